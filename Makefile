@@ -1,0 +1,34 @@
+# Two commands do all the set-up on a fresh machine:
+#   make run    # the whole study on the built-in plant -> results/
+#   make test   # the test suite
+PY      ?= python3.11
+VENV    := .venv
+BIN     := $(VENV)/bin
+OUT     ?= results
+ARGS    ?=
+
+.PHONY: run quick test bench clean
+
+$(BIN)/usv-nmpc: pyproject.toml
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found; install Python 3.11 or run 'make PY=/path/to/python3.11'"; exit 1; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --upgrade --quiet pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	@touch $@
+
+$(VENV): $(BIN)/usv-nmpc
+
+run: $(VENV)
+	$(BIN)/usv-nmpc reproduce --out $(OUT) $(ARGS)
+
+quick: $(VENV)
+	$(BIN)/usv-nmpc reproduce --out $(OUT)-quick --quick $(ARGS)
+
+test: $(VENV)
+	$(BIN)/python -m pytest -q $(ARGS)
+
+bench: $(VENV)
+	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) build src/*.egg-info

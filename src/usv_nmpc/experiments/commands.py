@@ -1,0 +1,33 @@
+"""CLI: `usv-nmpc reproduce` (the whole study) and `usv-nmpc report` (rebuild the report)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from .pipeline import StageError
+    from .reproduce import reproduce
+
+    opts = {"progress": not args.no_progress and sys.stderr.isatty(), "full_sweep": args.full_sweep}
+    try:
+        doc = reproduce(args.out, quick=args.quick, options=opts, only=args.only)
+    except StageError as exc:
+        print(f"usv-nmpc reproduce: {exc}\n  finished stages are kept under {args.out}/stages; "
+              f"fix the cause and rerun the same command to resume.", file=sys.stderr)
+        return 1
+    print(f"results: {Path(args.out) / 'results.json'}\nreport:  {Path(args.out) / 'report.md'}"
+          f"\nwall time: {doc['wall_time_s']} s")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("reproduce", help="run the whole study on the built-in plant (cached, resumable)")
+    p.add_argument("--out", required=True, help="output folder (results.json, report.md, stages/)")
+    p.add_argument("--quick", action="store_true", help="short data, few epochs, H = 5 only: a first look")
+    p.add_argument("--full-sweep", action="store_true", help="the thesis's full architecture grid (slow)")
+    p.add_argument("--only", nargs="+", metavar="STAGE", help="run only these stages (and what they need)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_reproduce)

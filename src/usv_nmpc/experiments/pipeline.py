@@ -1,0 +1,128 @@
+"""Stages of the study, cached by their settings so a rerun skips finished work.
+
+A `Stage` names what it needs (earlier stages), what determines its outputs (`settings`), how it
+runs (inside its own folder), how it adds to results.json (`publish`) and to the report
+(`report`). Its folder is DIR/stages/<name>-<key>, where key hashes its settings and the keys of
+the stages it needs; a finished stage leaves result.json there and is never run twice. Adding a
+stage is one entry in `experiments.reproduce.stages()`.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..utils.io import atomic_directory, atomic_write_json, sha256_json
+
+RESULT_FILE = "result.json"
+
+
+@dataclass
+class RunContext:
+    out: Path
+    quick: bool = False
+    options: dict = field(default_factory=dict)  # reproduce flags: full_sweep, seeds, progress, ...
+    _dirs: dict = field(default_factory=dict)
+    _results: dict = field(default_factory=dict)
+    _keys: dict = field(default_factory=dict)
+
+    @property
+    def progress(self) -> bool:
+        return bool(self.options.get("progress", True))
+
+    def result(self, name: str) -> dict:
+        """The result of a finished stage this one requires."""
+        if name not in self._results:
+            raise KeyError(f"stage '{name}' has not run; declare it in `requires`")
+        return self._results[name]
+
+    def stage_dir(self, name: str) -> Path:
+        return self._dirs[name]
+
+    def path(self, name: str, key: str) -> Path:
+        """A file a finished stage wrote: its result[key] is relative to its folder."""
+        return self.stage_dir(name) / self.result(name)[key]
+
+
+@dataclass
+class Stage:
+    name: str
+    title: str
+    # Does the work in the given folder and returns a JSON-able result; file paths in it are
+    # relative to that folder (it is renamed on success): ctx.stage_dir(name) / path finds them.
+    run: Callable[[RunContext, Path], dict]
+    settings: Callable[[RunContext], dict] = lambda ctx: {}
+    requires: tuple[str, ...] = ()
+    publish: Callable[[dict, dict], None] | None = None  # (results_json, result) -> None, in place
+    report: Callable[[RunContext, dict], str] | None = None  # markdown section for report.md
+    weight: float = 1.0  # rough relative cost, for the overall time-left estimate
+
+
+class StageError(RuntimeError):
+    """A stage that failed; the message says which stage and what to do."""
+
+
+def stage_key(ctx: RunContext, stage: Stage) -> str:
+    deps = {name: ctx._keys[name] for name in stage.requires}
+    return sha256_json({"stage": stage.name, "settings": stage.settings(ctx), "deps": deps})[:12]
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
+    """Run (or load) every stage in order; returns {name: result}."""
+    root = ctx.out / "stages"
+    root.mkdir(parents=True, exist_ok=True)
+    total_w = sum(s.weight for s in stages)
+    done_w = 0.0
+    t_start = time.perf_counter()
+    for i, stage in enumerate(stages, 1):
+        missing = [r for r in stage.requires if r not in ctx._results]
+        if missing:
+            raise StageError(f"stage '{stage.name}' needs {missing}, which come later or are missing")
+        key = stage_key(ctx, stage)
+        folder = root / f"{stage.name}-{key}"
+        ctx._keys[stage.name] = key
+        ctx._dirs[stage.name] = folder
+        result_file = folder / RESULT_FILE
+        head = f"[{i}/{len(stages)}] {stage.title}"
+        if result_file.is_file():
+            ctx._results[stage.name] = json.loads(result_file.read_text())
+            _log(f"{head}: cached ({folder.name})")
+        else:
+            _log(f"{head}: running -> {folder}")
+            t0 = time.perf_counter()
+            try:
+                with atomic_directory(folder) as staging:
+                    ctx._dirs[stage.name] = staging  # the stage writes here; renamed on success
+                    result = stage.run(ctx, staging)
+                    atomic_write_json(staging / RESULT_FILE, result)
+            except KeyboardInterrupt:
+                raise
+            except Exception as exc:
+                raise StageError(f"stage '{stage.name}' failed: {exc}") from exc
+            finally:
+                ctx._dirs[stage.name] = folder
+            ctx._results[stage.name] = result
+            _log(f"{head}: done in {time.perf_counter() - t0:.1f} s")
+        done_w += stage.weight
+        elapsed = time.perf_counter() - t_start
+        if done_w < total_w and elapsed > 1.0:
+            left = elapsed / done_w * (total_w - done_w)
+            _log(f"    overall {100 * done_w / total_w:.0f} %, elapsed {elapsed:.0f} s, about {left:.0f} s left")
+    return dict(ctx._results)
+
+
+def prune_stale(ctx: RunContext) -> None:
+    """Remove stage folders of earlier settings (keeps the cache from growing without end)."""
+    root = ctx.out / "stages"
+    live = {p.name for p in ctx._dirs.values()}
+    for p in root.iterdir() if root.is_dir() else []:
+        if p.is_dir() and p.name not in live and not p.name.startswith("."):
+            shutil.rmtree(p, ignore_errors=True)

@@ -1,0 +1,118 @@
+"""The one predictor interface the experiments and the NMPC consume.
+
+Every model (Fossen, MS-MLP, Seq2Seq, or a fourth of yours) is a `Predictor`: it is fitted on a
+dataset, predicts an H-step velocity trajectory in physical units from histories and planned
+thrusts, saves and loads itself as a folder, and hands the controller a CasADi `Transition`.
+The controller never asks which model it holds; it reads `Transition.structure`.
+
+To add a model: subclass `Predictor` in this folder, decorate it with `@register`, import it in
+`models/__init__.py`. The CLI and the pipeline list models from the registry.
+"""
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, ClassVar, Literal
+
+import numpy as np
+
+ARTIFACT_META = "model.json"  # every saved model folder has this file, with at least {"model": name}
+
+_REGISTRY: dict[str, type["Predictor"]] = {}
+
+
+def register(cls: type["Predictor"]) -> type["Predictor"]:
+    if not getattr(cls, "name", None):
+        raise TypeError(f"{cls.__name__} needs a class attribute `name`")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available_models() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def predictor_class(name: str) -> type["Predictor"]:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown model '{name}'; available: {available_models()}") from None
+
+
+def load_predictor(path: str | Path) -> "Predictor":
+    """Load any saved model folder; the folder's model.json says which class reads it."""
+    path = Path(path)
+    meta_file = path / ARTIFACT_META
+    if not meta_file.is_file():
+        raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
+    try:
+        name = json.loads(meta_file.read_text())["model"]
+    except (json.JSONDecodeError, KeyError) as exc:
+        raise ValueError(f"{meta_file}: corrupt model metadata ({exc})") from None
+    return predictor_class(name).load(path)
+
+
+@dataclass
+class Transition:
+    """A predictor written in CasADi MX for an OCP, with physical units in and out.
+
+    structure "recursive": x[k+1] = x_next(x[k], u[k]) with u = (F_left, F_right); the velocity
+        inside x is nu(x). The OCP has H stages.
+    structure "condensed": one stage whose decision u is the whole thrust plan in R^{2H}
+        (tau_k, ..., tau_{k+H-1} stacked); nu_horizon(x, u) in R^{3H} is nu_{k+1} ... nu_{k+H}.
+        x holds the histories and stays constant (x_next = x).
+    initial_state maps the measured histories to x0 in the preparation step (for the Seq2Seq this
+        is the encoder pass); it takes nu_hist (vel_history, 3) ending at nu_k and tau_hist
+        (thrust_history, 2) = tau_{k-n} ... tau_{k-1}.
+    """
+
+    structure: Literal["recursive", "condensed"]
+    x: object  # casadi.MX column
+    u: object  # casadi.MX column
+    x_next: object  # casadi.MX expression
+    nu: object  # casadi.MX (3,) velocity part of x (recursive); for condensed, nu_k from the history
+    initial_state: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    nu_horizon: object | None = None  # casadi.MX (3H,), condensed only
+    horizon: int | None = None  # condensed only: the H the model was trained for
+    name: str = "model"
+    extra: dict = field(default_factory=dict)  # e.g. custom Jacobian helpers
+
+
+class Predictor(ABC):
+    """Base class; see the module docstring."""
+
+    name: ClassVar[str] = ""
+    vel_history: int = 1  # velocity samples needed, ending at nu_k
+    thrust_history: int = 0  # past thrusts needed, tau_{k-n} ... tau_{k-1}
+    trained_horizon: int | None = None  # fixed horizon of a multi-step model; None: any horizon
+
+    @abstractmethod
+    def fit(self, train, val=None, **kwargs) -> "Predictor":
+        """Identify from a `Dataset` (and a validation `Dataset` for model selection)."""
+
+    @abstractmethod
+    def predict(self, nu_hist: np.ndarray, tau_hist: np.ndarray, tau_future: np.ndarray) -> np.ndarray:
+        """(B, vel_history, 3), (B, thrust_history, 2), (B, H, 2) -> (B, H, 3): nu_{k+1..k+H}."""
+
+    @abstractmethod
+    def save(self, path: str | Path) -> Path:
+        """Write the model as a folder, atomically, with ARTIFACT_META describing it."""
+
+    @classmethod
+    @abstractmethod
+    def load(cls, path: str | Path) -> "Predictor":
+        """Read a folder written by `save`; anything missing or inconsistent is an error."""
+
+    @abstractmethod
+    def transition(self, horizon: int) -> Transition:
+        """The CasADi form of this model for an OCP of the given horizon."""
+
+    def artifact_hash(self) -> str:
+        """Identity of the model (weights and settings) for solver caches."""
+        raise NotImplementedError
+
+    def check_horizon(self, horizon: int) -> None:
+        if self.trained_horizon is not None and horizon != self.trained_horizon:
+            raise ValueError(f"{self.name} was trained for H = {self.trained_horizon}, asked for H = {horizon}")

@@ -1,0 +1,52 @@
+"""The stage cache behind `reproduce`: finished work is reused, failures keep what was done."""
+import json
+
+import pytest
+
+from usv_nmpc.experiments.pipeline import RunContext, Stage, StageError, run_stages
+
+
+def _counting_stages(calls, fail_second=False, param=1):
+    def first(ctx, folder):
+        calls.append("first")
+        (folder / "a.txt").write_text(str(param))
+        return {"file": "a.txt", "value": param}
+
+    def second(ctx, folder):
+        calls.append("second")
+        if fail_second:
+            raise RuntimeError("boom")
+        return {"double": 2 * int(ctx.path("first", "file").read_text())}
+
+    return [Stage("first", "first", first, settings=lambda ctx: {"param": param}),
+            Stage("second", "second", second, requires=("first",))]
+
+
+def test_rerun_skips_finished_stages(tmp_path):
+    calls = []
+    res = run_stages(RunContext(out=tmp_path), _counting_stages(calls))
+    assert res["second"] == {"double": 2}
+    assert calls == ["first", "second"]
+    res2 = run_stages(RunContext(out=tmp_path), _counting_stages(calls))
+    assert calls == ["first", "second"]  # nothing ran again
+    assert res2 == res
+
+
+def test_changed_settings_rerun_the_stage_and_its_dependants(tmp_path):
+    calls = []
+    run_stages(RunContext(out=tmp_path), _counting_stages(calls, param=1))
+    res = run_stages(RunContext(out=tmp_path), _counting_stages(calls, param=3))
+    assert calls == ["first", "second", "first", "second"]
+    assert res["second"] == {"double": 6}
+
+
+def test_failed_stage_leaves_no_partial_folder_and_resumes(tmp_path):
+    calls = []
+    with pytest.raises(StageError, match="stage 'second' failed: boom"):
+        run_stages(RunContext(out=tmp_path), _counting_stages(calls, fail_second=True))
+    folders = sorted(p.name for p in (tmp_path / "stages").iterdir())
+    assert len(folders) == 1 and folders[0].startswith("first-")  # no half-written 'second'
+    run_stages(RunContext(out=tmp_path), _counting_stages(calls))
+    assert calls == ["first", "second", "second"]  # the finished stage was not redone
+    result = json.loads(next((tmp_path / "stages").glob("second-*/result.json")).read_text())
+    assert result == {"double": 2}
