@@ -95,7 +95,7 @@ def read_dataset(path: str | Path, *, ts: float = TS, check_limits: bool = True)
     header = [h.strip() for h in header]
     missing = [c for c in DATASET_COLUMNS if c not in header]
     if missing:
-        raise DatasetError(f"{path}: missing column(s) {missing}; expected {list(DATASET_COLUMNS)}, found {header}")
+        raise DatasetError(f"{path}: row 1 (header): missing column(s) {missing}; expected {list(DATASET_COLUMNS)}, found {header}")
     try:
         raw = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, invalid_raise=True, ndmin=2)
     except ValueError as exc:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -18,8 +17,23 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"usv-nmpc reproduce: {exc}\n  finished stages are kept under {args.out}/stages; "
               f"fix the cause and rerun the same command to resume.", file=sys.stderr)
         return 1
-    print(f"results: {Path(args.out) / 'results.json'}\nreport:  {Path(args.out) / 'report.md'}"
-          f"\nwall time: {doc['wall_time_s']} s")
+    _print_summary(doc, Path(args.out))
+    return 0
+
+
+def _print_summary(doc: dict, out: Path) -> None:
+    for line in doc.get("summary", []):
+        print(f"  {line}")
+    print(f"results: {out / 'results.json'}\nreport:  {out / 'report.html'} (and report.md)")
+    if doc.get("wall_time_s") is not None:
+        print(f"wall time: {doc['wall_time_s']} s")
+
+
+def _report(args: argparse.Namespace) -> int:
+    from .reproduce import rebuild_report
+
+    doc = rebuild_report(args.dir)
+    _print_summary(doc, Path(args.dir))
     return 0
 
 
@@ -31,3 +45,7 @@ def register(sub) -> None:
     p.add_argument("--only", nargs="+", metavar="STAGE", help="run only these stages (and what they need)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_reproduce)
+
+    p = sub.add_parser("report", help="rebuild report.html / report.md / results.json from a finished study")
+    p.add_argument("dir", help="the folder given to `reproduce --out`")
+    p.set_defaults(func=_report)

@@ -59,6 +59,7 @@ class Stage:
     requires: tuple[str, ...] = ()
     publish: Callable[[dict, dict], None] | None = None  # (results_json, result) -> None, in place
     report: Callable[[RunContext, dict], str] | None = None  # markdown section for report.md
+    summary: Callable[[dict], str] | None = None  # one line for the terminal at the end
     weight: float = 1.0  # rough relative cost, for the overall time-left estimate
 
 
@@ -116,6 +117,21 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
         if done_w < total_w and elapsed > 1.0:
             left = elapsed / done_w * (total_w - done_w)
             _log(f"    overall {100 * done_w / total_w:.0f} %, elapsed {elapsed:.0f} s, about {left:.0f} s left")
+    return dict(ctx._results)
+
+
+def load_stages(ctx: RunContext, stages: list[Stage]) -> dict:
+    """Load the results of finished stages without running anything (for `usv-nmpc report`)."""
+    root = ctx.out / "stages"
+    for stage in stages:
+        if any(r not in ctx._results for r in stage.requires):
+            continue
+        key = stage_key(ctx, stage)
+        folder = root / f"{stage.name}-{key}"
+        ctx._keys[stage.name] = key
+        ctx._dirs[stage.name] = folder
+        if (folder / RESULT_FILE).is_file():
+            ctx._results[stage.name] = json.loads((folder / RESULT_FILE).read_text())
     return dict(ctx._results)
 
 

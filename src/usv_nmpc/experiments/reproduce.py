@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..utils.io import atomic_write_json, atomic_write_text
-from .pipeline import RunContext, Stage, prune_stale, run_stages
+from .pipeline import RunContext, Stage, load_stages, prune_stale, run_stages
 
 
 @dataclass(frozen=True)
@@ -170,10 +170,38 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
         all_stages = [s for s in all_stages if s.name in keep]
     t0 = time.perf_counter()
     results = run_stages(ctx, all_stages)
-    doc = build_results(ctx, all_stages, results)
-    doc["wall_time_s"] = round(time.perf_counter() - t0, 1)
-    atomic_write_json(ctx.out / "results.json", doc)
-    atomic_write_text(ctx.out / "report.md", build_report(ctx, all_stages, results))
+    doc = write_outputs(ctx, all_stages, results, wall_time_s=round(time.perf_counter() - t0, 1))
     if opts.get("prune", True) and not only:
         prune_stale(ctx)
     return doc
+
+
+def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_time_s: float | None) -> dict:
+    from .report_html import markdown_to_html
+
+    doc = build_results(ctx, all_stages, results)
+    doc["wall_time_s"] = wall_time_s
+    doc["summary"] = [f"{s.title}: {s.summary(results[s.name])}" for s in all_stages
+                      if s.summary and s.name in results]
+    md = build_report(ctx, all_stages, results)
+    atomic_write_json(ctx.out / "results.json", doc)
+    atomic_write_text(ctx.out / "report.md", md)
+    atomic_write_text(ctx.out / "report.html", markdown_to_html(md, ctx.out))
+    return doc
+
+
+def rebuild_report(out: str | Path) -> dict:
+    """Rebuild results.json, report.md and report.html from finished stages; runs nothing."""
+    import json
+
+    out = Path(out)
+    prev = out / "results.json"
+    if not prev.is_file():
+        raise FileNotFoundError(f"{out}: no results.json; run `usv-nmpc reproduce --out {out}` first")
+    old = json.loads(prev.read_text())
+    ctx = RunContext(out=out, quick=bool(old.get("quick")), options=dict(old.get("options") or {}))
+    all_stages = stages()
+    results = load_stages(ctx, all_stages)
+    if not results:
+        raise FileNotFoundError(f"{out}/stages: no finished stage matches the settings in results.json")
+    return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"))

@@ -1,0 +1,110 @@
+"""CLI: `usv-nmpc collect` (excite the plant, write a dataset) and `usv-nmpc dataset check FILE`."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..config import NU_MAX, NU_MIN, NU_NAMES, TS
+
+
+def _range_summary(ds) -> str:
+    """u/v/r ranges next to the Table 4.4 limits, e.g. 'u [-1.80, 2.73] (Tab. 4.4 [-1.78, 2.68])'."""
+    parts = []
+    for i, name in enumerate(NU_NAMES):
+        col = ds.nu[:, i]
+        parts.append(f"{name} [{col.min():.2f}, {col.max():.2f}] (Tab. 4.4 [{NU_MIN[i]:.2f}, {NU_MAX[i]:.2f}])")
+    return ", ".join(parts)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not np.isfinite(val) or val <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return val
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not np.isfinite(val) or val < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
+    return val
+
+
+def cmd_collect(args) -> int:
+    from .collect import collect_dataset
+    from .dataset import write_dataset
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".csv":
+        raise ValueError(f"--out must name a .csv file (the sidecar goes next to it as .json), got {out}")
+    plant_kwargs = {}
+    if args.latency is not None:
+        plant_kwargs["latency"] = args.latency
+    ds = collect_dataset(args.duration, args.seed, noise_std=args.noise_std, plant_kwargs=plant_kwargs,
+                         progress=not args.no_progress)
+    write_dataset(out, ds)
+    print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s, seed {args.seed}; {_range_summary(ds)}")
+    if args.plot:
+        from .figures import plot_dataset
+
+        t1 = min(float(ds.t[-1]), float(ds.t[0]) + args.plot_window) if args.plot_window else None
+        plot_dataset(ds, args.plot, t1=t1)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def cmd_dataset_check(args) -> int:
+    from .dataset import read_dataset
+
+    ds = read_dataset(args.file)
+    meta = ds.meta or {}
+    extra = []
+    for key in ("seed", "noise_std"):
+        if key in meta:
+            extra.append(f"{key} {meta[key]}")
+    if isinstance(meta.get("plant"), dict) and "class" in meta["plant"]:
+        extra.append(f"plant {meta['plant']['class'].rsplit('.', 1)[-1]}")
+    if not meta:
+        extra.append("no sidecar")
+    tau = ds.tau
+    print(f"{args.file}: OK, {len(ds)} rows, t = {ds.t[0]:.1f} ... {ds.t[-1]:.1f} s"
+          + (f" ({', '.join(extra)})" if extra else "")
+          + f"; F_left [{tau[:, 0].min():.2f}, {tau[:, 0].max():.2f}] N, "
+            f"F_right [{tau[:, 1].min():.2f}, {tau[:, 1].max():.2f}] N; {_range_summary(ds)}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "collect", help="excite the plant with a random event sequence and write a dataset (thesis 4.2)",
+        description="Run the built-in Heron plant on a seeded event-based thrust sequence (sinusoids, chirps, "
+                    "constants, breaks), synchronize odometry onto the command stamps, and write CSV + JSON "
+                    "sidecar. The same seed gives a byte-identical file.")
+    p.add_argument("--duration", type=_positive_float, default=764.1,
+                   help="record length [s]; rows = round(duration / 0.1) (default 764.1, the thesis training set; "
+                        "the thesis validation set is 180)")
+    p.add_argument("--seed", type=int, default=0, help="seed of excitation and plant noise (default 0)")
+    p.add_argument("--out", required=True, help="output CSV path (sidecar written next to it as .json)")
+    p.add_argument("--noise-std", type=_nonneg_float, default=0.0,
+                   help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
+    p.add_argument("--latency", type=_nonneg_float, default=None,
+                   help="actuation latency of the plant [s] (default: the plant's, 0.05 s)")
+    p.add_argument("--plot", default=None, metavar="PNG", help="also save a snapshot figure (thesis Fig. 4.3 style)")
+    p.add_argument("--plot-window", type=_positive_float, default=150.0, metavar="S",
+                   help="length of the plotted window from the start [s] (default 150)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_collect)
+
+    d = subparsers.add_parser("dataset", help="inspect dataset files")
+    dsub = d.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
+    c = dsub.add_parser("check", aliases=["inspect"], help="validate a dataset CSV and print a summary")
+    c.add_argument("file", help="dataset CSV")
+    c.set_defaults(func=cmd_dataset_check)

@@ -1,0 +1,360 @@
+"""Data area: excitation, collection + synchronization, dataset files, normalization, windows, CLI."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from usv_nmpc.cli import main
+from usv_nmpc.config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN, THRUST_MAX, THRUST_MIN
+from usv_nmpc.data.collect import (add_velocity_noise, collect, collect_dataset, interpolate_odometry,
+                                   synchronize, wrap_angle)
+from usv_nmpc.data.dataset import Dataset, DatasetError, read_dataset, write_dataset
+from usv_nmpc.data.excitation import (Break, Chirp, Constant, ExcitationConfig, Sinusoid, event_from_dict,
+                                      event_to_dict, generate_events, generate_excitation, play)
+from usv_nmpc.data.normalization import Normalization
+from usv_nmpc.data.windows import make_windows
+from usv_nmpc.plant.base import Observation
+from usv_nmpc.plant.heron import HeronPlant
+
+
+# ---------------------------------------------------------------- excitation
+
+@pytest.mark.parametrize("duration", [764.1, 180.0, 12.3, 0.1])
+def test_excitation_length_and_thrust_bounds(duration):
+    tau = generate_excitation(duration, seed=1)
+    assert tau.shape == (round(duration / 0.1), 2)
+    assert np.all(np.isfinite(tau))
+    assert tau.min() >= THRUST_MIN and tau.max() <= THRUST_MAX
+
+
+def test_excitation_is_seeded():
+    a = generate_excitation(180.0, seed=7)
+    b = generate_excitation(180.0, seed=7)
+    c = generate_excitation(180.0, seed=8)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_all_event_families_appear_and_params_in_ranges():
+    cfg = ExcitationConfig()
+    events = generate_events(764.1, seed=0, config=cfg)
+    kinds = {e.kind for e in events}
+    assert kinds == {"sinusoid", "chirp", "constant", "break"}
+    n_break = sum(e.kind == "break" for e in events)
+    assert n_break >= 10  # "many break events" (thesis 4.2)
+    for e in events:
+        if isinstance(e, Sinusoid):
+            assert cfg.sin_frequency[0] <= e.frequency <= cfg.sin_frequency[1]
+            assert cfg.sin_duration[0] - 0.05 <= e.duration <= cfg.sin_duration[1] + 0.05
+        elif isinstance(e, Chirp):
+            assert cfg.chirp_frequency[0] <= min(e.f_start, e.f_end) <= max(e.f_start, e.f_end) <= cfg.chirp_frequency[1]
+        elif isinstance(e, Break):
+            assert cfg.break_duration[0] - 0.05 <= e.duration <= cfg.break_duration[1] + 0.05
+        # every event survives the trip through the sidecar
+        assert event_from_dict(json.loads(json.dumps(event_to_dict(e)))) == e
+    # the shuffled library, played, is the excitation
+    assert np.array_equal(play(events, 7641), generate_excitation(764.1, seed=0))
+
+
+def test_event_waveforms():
+    n = 100
+    # phase pi: differential thrust around each thruster's bias -> yaw excitation
+    s = Sinusoid(frequency=0.2, bias=(5.0, 8.0), amplitude=10.0, phase=math.pi, duration=n * 0.1).play()
+    assert s.shape == (n, 2)
+    np.testing.assert_allclose(s[:, 0] - 5.0, -(s[:, 1] - 8.0), atol=1e-9)
+    assert s[:, 0].max() == pytest.approx(15.0, abs=0.1)
+    # phase 0: common mode
+    s0 = Sinusoid(frequency=0.2, bias=(5.0, 5.0), amplitude=10.0, phase=0.0, duration=n * 0.1).play()
+    np.testing.assert_allclose(s0[:, 0], s0[:, 1])
+    # an up-chirp oscillates faster at the end than at the start
+    c = Chirp(f_start=0.05, f_end=1.0, duration=20.0, amplitude=5.0, bias=(0.0, 0.0), phase=0.0).play()
+    sign_changes = np.flatnonzero(np.diff(np.sign(c[:, 0])) != 0)
+    assert np.sum(sign_changes > 150) > 3 * np.sum(sign_changes < 50)
+    np.testing.assert_array_equal(Constant(3.0, -4.0, 0.5).play(), [[3.0, -4.0]] * 5)
+    np.testing.assert_array_equal(Break(0.3).play(), np.zeros((3, 2)))
+
+
+def test_excitation_config_rejects_bad_ranges():
+    with pytest.raises(ValueError, match="sin_frequency"):
+        ExcitationConfig(sin_frequency=(0.5, 0.1))
+    with pytest.raises(ValueError, match="weights"):
+        ExcitationConfig(weights=(1.0, 0.0, -1.0, 0.0))
+    with pytest.raises(ValueError, match="duration"):
+        generate_excitation(0.0, seed=0)
+
+
+# ---------------------------------------------------------------- collection
+
+@pytest.fixture(scope="module")
+def train_ds():
+    """The thesis-length training record (764.1 s), collected once from the built-in Heron."""
+    return collect_dataset(764.1, seed=0, progress=False)
+
+
+def test_full_collection_rows_and_operating_range(train_ds):
+    ds = train_ds
+    assert len(ds) == 7641
+    np.testing.assert_allclose(np.diff(ds.t), 0.1, atol=1e-9)
+    assert ds.t[0] == 0.0
+    u, v, r = ds.nu.T
+    # Table 4.4: full ahead, full astern, strong turning both ways, and near rest are all visited.
+    assert u.max() > 2.3 and u.min() < -1.4
+    assert r.max() > 1.2 and r.min() < -1.2
+    assert np.abs(v).max() > 0.5
+    assert np.mean(np.linalg.norm(ds.nu, axis=1) < 0.05) > 0.02
+    # recorded thrusts are the excitation of the same seed
+    np.testing.assert_array_equal(ds.tau, generate_excitation(764.1, seed=0))
+    assert np.all(np.abs(ds.eta[:, 2]) <= math.pi)
+
+
+def test_collection_meta(train_ds):
+    import usv_nmpc
+
+    m = train_ds.meta
+    assert m["seed"] == 0 and m["duration"] == 764.1 and m["noise_std"] == 0.0
+    assert m["version"] == usv_nmpc.__version__
+    assert m["plant"]["class"].endswith("HeronPlant")
+    assert m["plant"]["latency"] == pytest.approx(0.05)
+    assert m["plant"]["params"]["m"] == 28.0
+    assert m["excitation"]["config"] == ExcitationConfig().to_dict()
+    ev = m["excitation"]["events"]
+    assert ev[0]["start"] == 0.0
+    assert sum(e["played"] for e in ev) == pytest.approx(764.1)
+    assert m["raw"]["commands"] == 7641
+    assert m["raw"]["odometry"] == 2 * 7641 + 1  # 20 Hz odometry plus the sample at reset
+    json.dumps(m)  # the whole sidecar is plain JSON
+
+
+def test_validation_length():
+    assert len(collect_dataset(180.0, seed=1, progress=False)) == 1800
+
+
+def test_synchronize_odometry_phase_offset_reproduces_true_velocity_at_command_stamps():
+    tau = generate_excitation(120.0, seed=3)
+    shifted = collect(HeronPlant(seed=0, odom_phase=0.025), tau, progress=False)
+    # an identical plant whose odometry falls exactly on the command stamps gives the truth there
+    aligned = collect(HeronPlant(seed=0, odom_phase=0.0), tau, progress=False)
+    t_cmd = shifted.cmd[:, 0]
+    np.testing.assert_allclose(t_cmd, np.arange(len(tau)) * 0.1, atol=1e-9)
+    assert not np.any(np.isin(np.round(shifted.odom[1:, 0], 6), np.round(t_cmd, 6)))
+    idx = np.searchsorted(aligned.odom_true[:, 0], t_cmd - 1e-9)
+    np.testing.assert_allclose(aligned.odom_true[idx, 0], t_cmd, atol=1e-9)
+    truth_nu, truth_eta = aligned.odom_true[idx, 1:4], aligned.odom_true[idx, 4:7]
+
+    ds = synchronize(shifted)
+    np.testing.assert_array_equal(ds.tau, tau)
+    err = ds.nu - truth_nu
+    assert np.abs(err).max() < 0.02
+    assert np.sqrt(np.mean(err**2)) < 2e-3
+    # the latest sample before each stamp (no interpolation) is an order of magnitude worse
+    j = np.searchsorted(shifted.odom[:, 0], t_cmd, side="right") - 1
+    hold_err = shifted.odom[j, 1:4] - truth_nu
+    assert np.sqrt(np.mean(err**2)) < 0.1 * np.sqrt(np.mean(hold_err**2))
+    assert np.abs(ds.eta[:, :2] - truth_eta[:, :2]).max() < 5e-3
+    assert np.abs(wrap_angle(ds.eta[:, 2] - truth_eta[:, 2])).max() < 5e-3
+
+
+def test_interpolation_unwraps_yaw():
+    t = np.arange(0.0, 20.0, 0.05) + 0.025
+    psi_true = 1.3 * t - 0.2  # several turns
+    odom = np.column_stack([t, np.ones_like(t), 0 * t, 1.3 + 0 * t, t, t, wrap_angle(psi_true)])
+    tq = np.arange(0.1, 19.9, 0.1)
+    nu, eta = interpolate_odometry(odom, tq)
+    np.testing.assert_allclose(wrap_angle(eta[:, 2] - (1.3 * tq - 0.2)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(eta[:, 0], tq, atol=1e-9)
+    np.testing.assert_allclose(nu[:, 2], 1.3)
+
+
+class _BarePlant:
+    """A plant that only fills obs.t/nu/eta (no info["odom"], no cmd_time): the fallback path."""
+
+    def __init__(self, inner):
+        self.inner, self.ts = inner, inner.ts
+
+    def _strip(self, obs):
+        return Observation(t=obs.t, nu=obs.nu, eta=obs.eta, true_nu=np.full(3, np.nan), true_eta=np.full(3, np.nan))
+
+    def reset(self):
+        return self._strip(self.inner.reset())
+
+    def step(self, tau):
+        return self._strip(self.inner.step(tau))
+
+
+def test_collect_any_plant_falls_back_to_observation_samples():
+    tau = generate_excitation(30.0, seed=4)
+    full = synchronize(collect(HeronPlant(seed=0), tau, progress=False))
+    raw = collect(_BarePlant(HeronPlant(seed=0)), tau, progress=False)
+    assert raw.odom_true is None
+    assert len(raw.odom) == len(tau) + 1  # one sample per step plus the reset sample
+    bare = synchronize(raw)
+    np.testing.assert_allclose(bare.t, full.t)
+    np.testing.assert_allclose(bare.nu, full.nu, atol=1e-12)
+    np.testing.assert_allclose(bare.eta, full.eta, atol=1e-12)
+
+
+def test_collect_rejects_bad_thrust_array():
+    with pytest.raises(ValueError, match="shape"):
+        collect(HeronPlant(), np.zeros((5, 3)), progress=False)
+    with pytest.raises(ValueError, match="not finite"):
+        collect(HeronPlant(), np.array([[0.0, 0.0], [np.nan, 1.0]]), progress=False)
+
+
+def test_add_velocity_noise_is_seeded_and_only_touches_velocities(train_ds):
+    a = add_velocity_noise(train_ds, 0.1, seed=5)
+    b = add_velocity_noise(train_ds, 0.1, seed=5)
+    c = add_velocity_noise(train_ds, 0.1, seed=6)
+    np.testing.assert_array_equal(a.nu, b.nu)
+    assert not np.allclose(a.nu, c.nu)
+    d = a.nu - train_ds.nu
+    assert np.abs(d.mean(axis=0)).max() < 0.01
+    np.testing.assert_allclose(d.std(axis=0), 0.1, rtol=0.05)
+    np.testing.assert_array_equal(a.tau, train_ds.tau)
+    np.testing.assert_array_equal(a.eta, train_ds.eta)
+    assert a.meta["added_velocity_noise"] == {"std": [0.1, 0.1, 0.1], "seed": 5}
+    assert "added_velocity_noise" not in train_ds.meta
+
+
+def test_measurement_noise_reaches_dataset():
+    clean = collect_dataset(20.0, seed=2, progress=False)
+    noisy = collect_dataset(20.0, seed=2, noise_std=0.1, progress=False)
+    d = noisy.nu - clean.nu
+    assert 0.08 < d.std() < 0.12
+    np.testing.assert_array_equal(noisy.tau, clean.tau)
+
+
+# ---------------------------------------------------------------- CLI and files
+
+def test_cli_collect_is_byte_identical(tmp_path, capsys):
+    paths = []
+    for name in ("a", "b"):
+        out = tmp_path / name / "train.csv"
+        rc = main(["collect", "--duration", "30", "--seed", "0", "--out", str(out), "--no-progress"])
+        assert rc == 0
+        paths.append(out)
+    text = capsys.readouterr().out
+    assert "300 rows" in text and "Tab. 4.4" in text
+    a, b = paths
+    assert a.read_bytes() == b.read_bytes()
+    assert a.with_suffix(".json").read_bytes() == b.with_suffix(".json").read_bytes()
+    other = tmp_path / "c" / "train.csv"
+    assert main(["collect", "--duration", "30", "--seed", "1", "--out", str(other), "--no-progress"]) == 0
+    assert other.read_bytes() != a.read_bytes()
+    ds = read_dataset(a)
+    assert len(ds) == 300 and ds.meta["seed"] == 0 and ds.meta["rows"] == 300
+
+
+def test_cli_collect_latency_and_plot(tmp_path):
+    out = tmp_path / "val.csv"
+    png = tmp_path / "val.png"
+    rc = main(["collect", "--duration", "20", "--seed", "3", "--out", str(out), "--latency", "0",
+               "--plot", str(png), "--no-progress"])
+    assert rc == 0
+    assert read_dataset(out).meta["plant"]["latency"] == 0.0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_dataset_check(tmp_path, capsys):
+    path = _small_dataset(tmp_path)
+    assert main(["dataset", "check", str(path)]) == 0
+    assert "OK, 50 rows" in capsys.readouterr().out
+    bad = tmp_path / "bad.csv"
+    bad.write_text(path.read_text().replace("t,F_left", "t,F_lft", 1))
+    assert main(["dataset", "inspect", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "bad.csv" in err and "F_left" in err
+
+
+def _small_dataset(tmp_path, n=50):
+    k = np.arange(n)
+    ds = Dataset(t=k * 0.1, tau=np.column_stack([np.sin(k / 5) * 10, np.cos(k / 5) * 10]),
+                 nu=np.column_stack([k / n, -k / (2 * n), 0.01 * k]), eta=np.column_stack([k, 2 * k, 0 * k]),
+                 meta={"seed": 0})
+    return write_dataset(tmp_path / "small.csv", ds)
+
+
+def _corrupt(path, row, column, value):
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[row - 1].split(",")
+    cells[header.index(column)] = value
+    lines[row - 1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_dataset_roundtrip(tmp_path):
+    path = _small_dataset(tmp_path)
+    ds = read_dataset(path)
+    assert len(ds) == 50 and ds.meta["seed"] == 0
+    np.testing.assert_allclose(ds.nu[:, 2], 0.01 * np.arange(50), atol=1e-9)
+
+
+@pytest.mark.parametrize("row, column, value, message", [
+    (7, "u", "nan", "not finite"),
+    (12, "v", "", "not finite"),
+    (9, "t", "0.3", "time step"),  # row 9 repeats an earlier time: not monotonic
+    (20, "F_right", "50", "outside the physical range"),
+])
+def test_dataset_errors_name_file_row_column(tmp_path, row, column, value, message):
+    path = _small_dataset(tmp_path)
+    _corrupt(path, row, column, value)
+    with pytest.raises(DatasetError) as info:
+        read_dataset(path)
+    text = str(info.value)
+    assert "small.csv" in text and f"row {row}" in text and f"column '{column}'" in text and message in text
+
+
+def test_dataset_missing_column(tmp_path):
+    path = _small_dataset(tmp_path)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(",".join(line.split(",")[:-1]) for line in lines) + "\n")  # drop psi
+    with pytest.raises(DatasetError, match=r"small\.csv: row 1 \(header\): missing column\(s\) \['psi'\]"):
+        read_dataset(path)
+
+
+def test_plot_dataset(tmp_path, train_ds):
+    from usv_nmpc.data.figures import plot_dataset
+
+    out = plot_dataset(train_ds, tmp_path / "snap.png", t0=100.0, t1=250.0)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="window"):
+        plot_dataset(train_ds, tmp_path / "x.png", t0=900.0, t1=1000.0)
+
+
+# ---------------------------------------------------------------- normalization and windows
+
+def test_normalization_maps_table_4_4_limits_to_unit_interval():
+    norm = Normalization()
+    np.testing.assert_allclose(norm.nu.normalize(NU_MIN), -1.0)
+    np.testing.assert_allclose(norm.nu.normalize(NU_MAX), 1.0)
+    np.testing.assert_allclose(norm.tau.normalize(TAU_MIN), -1.0)
+    np.testing.assert_allclose(norm.tau.normalize(TAU_MAX), 1.0)
+    np.testing.assert_allclose(norm.tau.normalize([6.86, 6.86]), 0.0, atol=1e-12)  # centre of [-19.88, 33.6]
+    z = np.array([[0.3, -0.2, 1.1], [2.0, 1.0, -1.4]])
+    np.testing.assert_allclose(norm.nu.denormalize(norm.nu.normalize(z)), z)
+    assert Normalization.from_dict(json.loads(json.dumps(norm.to_dict()))) == norm
+
+
+def test_windows_literal():
+    # nu_k = (k, -k, 10k), tau_k = (100 + k, -100 - k), k = 0..6
+    nu = np.array([[0, 0, 0], [1, -1, 10], [2, -2, 20], [3, -3, 30], [4, -4, 40], [5, -5, 50], [6, -6, 60]], float)
+    tau = np.array([[100, -100], [101, -101], [102, -102], [103, -103], [104, -104], [105, -105], [106, -106]],
+                   float)
+    w = make_windows(nu, tau, vel_history=2, thrust_history=2, horizon=2)
+    assert len(w) == 3
+    np.testing.assert_array_equal(w.anchor, [2, 3, 4])
+    # first window, anchored at k = 2
+    np.testing.assert_array_equal(w.nu_hist[0], [[1, -1, 10], [2, -2, 20]])
+    np.testing.assert_array_equal(w.tau_hist[0], [[100, -100], [101, -101]])
+    np.testing.assert_array_equal(w.tau_future[0], [[102, -102], [103, -103]])
+    np.testing.assert_array_equal(w.target[0], [[3, -3, 30], [4, -4, 40]])
+    # last window, anchored at k = 4
+    np.testing.assert_array_equal(w.nu_hist[-1], [[3, -3, 30], [4, -4, 40]])
+    np.testing.assert_array_equal(w.tau_hist[-1], [[102, -102], [103, -103]])
+    np.testing.assert_array_equal(w.tau_future[-1], [[104, -104], [105, -105]])
+    np.testing.assert_array_equal(w.target[-1], [[5, -5, 50], [6, -6, 60]])
+    with pytest.raises(ValueError, match="too short"):
+        make_windows(nu[:4], tau[:4], vel_history=2, thrust_history=2, horizon=2)
