@@ -1,0 +1,525 @@
+"""What the two learned predictors share: windows -> tensors, the training loop, artifacts, CasADi pieces.
+
+Training (thesis 3.2.3, 4.4.2): all sliding windows are built once (data.windows), normalized to
+[-1, 1] with the Table 4.4 limits (eqs. 4.3-4.6), and kept as float32 tensors; an epoch is a
+seeded permutation cut into mini-batches, Adam with a step learning-rate schedule, and one cheap
+full-batch pass over the validation windows. The checkpoint with the lowest validation loss is
+kept (4.4.2). The loss is eq. (3.4) on normalized targets: the mean over windows and horizon
+steps of the squared Euclidean norm of the 3-vector error.
+
+Validation: the `val` Dataset's windows; without one, the last 20 % of each training record's
+rows (windows are built separately on both parts, so no validation target is seen in training).
+
+Noise-trained variants (4.5.3): with noise_std > 0, zero-mean Gaussian noise with that standard
+deviation [physical units] is added once to the training velocity record, before windowing, so
+the velocity inputs and targets carry the same noise, as if the boat had been measured with
+noise. The draw is fixed by the seed (not redrawn per epoch); validation data stay clean.
+
+Artifacts: a folder with weights.pt (a float32 state_dict, read with weights_only=True) and
+model.json (name, config, architecture, normalization, training summary, data hashes), plus
+training_history.csv (per-epoch losses, informative only). Everything is checked on load.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import time
+from abc import abstractmethod
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Callable, ClassVar, Iterator, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..data.dataset import Dataset
+from ..data.normalization import Normalization
+from ..data.windows import Windows, make_windows
+from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json
+from .base import ARTIFACT_META, Predictor
+
+WEIGHTS_FILE = "weights.pt"
+HISTORY_FILE = "training_history.csv"
+ARTIFACT_VERSION = 1  # format of the model folder; bump when model.json changes incompatibly
+VAL_HOLDOUT = 0.2  # fraction of training rows held out when no validation set is given
+
+
+class ArtifactError(ValueError):
+    """A model folder that cannot be used; the message names the file and what is wrong."""
+
+
+def resolve_threads(n: int | None) -> int:
+    """torch_threads=None -> 1: these nets are too small to gain from more threads (measured: 2 threads
+    saved 7 % per LSTM epoch on an idle 2-core machine and cost 25x on a loaded one)."""
+    if n is None:
+        return 1
+    if int(n) < 1:
+        raise ValueError(f"torch_threads must be >= 1 or None, got {n}")
+    return int(n)
+
+
+@contextmanager
+def torch_settings(threads: int | None) -> Iterator[None]:
+    """The thread count for one training run; the previous count comes back after.
+
+    torch.use_deterministic_algorithms is not switched on: it slowed the LSTM epoch by 10-30 %
+    in our measurement, and the CPU kernels used here (Linear, LSTM, Adam) already give the same
+    numbers for the same seed and thread count (tests/test_neural.py checks it).
+    """
+    import torch
+
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(resolve_threads(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev_threads)
+
+
+# --------------------------------------------------------------------------------------- training
+
+@dataclass
+class TrainResult:
+    epochs_run: int
+    best_epoch: int  # 1-based epoch whose weights were kept
+    best_val_loss: float
+    initial_val_loss: float  # before the first update: a training run must beat it
+    train_time_s: float
+    history: list[tuple[int, float, float, float]] = field(default_factory=list)  # epoch, train, val, lr
+
+    def summary(self) -> dict:
+        return {
+            "epochs_run": self.epochs_run,
+            "best_epoch": self.best_epoch,
+            "best_val_loss": self.best_val_loss,
+            "initial_val_loss": self.initial_val_loss,
+            "final_train_loss": self.history[-1][1] if self.history else None,
+            "train_time_s": round(self.train_time_s, 3),
+        }
+
+
+def horizon_mse(pred, target):
+    """Eq. (3.4): mean over windows and steps of ||Y - Y_hat||^2 (sum over u, v, r)."""
+    return ((pred - target) ** 2).sum(-1).mean()
+
+
+def train_network(net, train_inputs: Sequence, train_target, val_inputs: Sequence, val_target, *,
+                  epochs: int, batch_size: int, lr: float, lr_step_epochs: int, lr_gamma: float,
+                  grad_clip: float | None, seed: int, progress: bool = True,
+                  callback: Callable[[int, float, float], object] | None = None,
+                  desc: str = "training") -> TrainResult:
+    """Mini-batch Adam on tensors already in memory; keeps the best-validation weights in `net`.
+
+    `callback(epoch, train_loss, val_loss)` runs after every epoch (1-based); returning True stops
+    the training early (the best checkpoint so far is kept).
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    n = len(train_target)
+    gen = torch.Generator().manual_seed(int(seed))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, int(lr_step_epochs)), gamma=lr_gamma)
+    params = [p for p in net.parameters() if p.requires_grad]
+
+    def val_loss() -> float:
+        net.eval()
+        with torch.no_grad():
+            loss = float(horizon_mse(net(*val_inputs), val_target))
+        net.train()
+        return loss
+
+    best = val_loss()
+    initial = best
+    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    best_epoch = 0
+    history = []
+    t0 = time.perf_counter()
+    bar = tqdm(range(1, epochs + 1), desc=desc, unit="epoch", disable=None if progress else True,
+               dynamic_ncols=True, leave=False)
+    net.train()
+    epoch = 0
+    for epoch in bar:
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for start in range(0, n, batch_size):
+            idx = perm[start:start + batch_size]
+            loss = horizon_mse(net(*(x[idx] for x in train_inputs)), train_target[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if grad_clip:
+                torch.nn.utils.clip_grad_norm_(params, grad_clip)
+            opt.step()
+            total += loss.detach().item() * len(idx)
+        train_loss = total / n
+        lr_now = opt.param_groups[0]["lr"]
+        sched.step()
+        v = val_loss()
+        if v < best:  # strict: ties keep the earlier (smaller-step) checkpoint
+            best, best_epoch = v, epoch
+            best_state = {k: t.detach().clone() for k, t in net.state_dict().items()}
+        history.append((epoch, train_loss, v, lr_now))
+        bar.set_postfix(train=f"{train_loss:.3e}", val=f"{v:.3e}", best=f"{best:.3e}", refresh=False)
+        if not np.isfinite(train_loss):
+            bar.close()
+            raise FloatingPointError(f"{desc}: training loss became {train_loss} at epoch {epoch}; "
+                                     f"lower the learning rate (lr={lr}) or set grad_clip")
+        if callback is not None and callback(epoch, train_loss, v) is True:
+            break
+    bar.close()
+    net.load_state_dict(best_state)
+    net.eval()
+    return TrainResult(epochs_run=epoch, best_epoch=best_epoch, best_val_loss=float(best),
+                       initial_val_loss=float(initial), train_time_s=time.perf_counter() - t0, history=history)
+
+
+# --------------------------------------------------------------------------------------- data
+
+def as_datasets(data) -> list[Dataset]:
+    """A Dataset or a sequence of Datasets (separate records; windows never cross a record boundary)."""
+    items = [data] if isinstance(data, Dataset) else list(data)
+    if not items or not all(isinstance(d, Dataset) for d in items):
+        raise TypeError(f"expected a Dataset or a list of Datasets, got {type(data).__name__}")
+    return items
+
+
+def datasets_hash(items: list[Dataset]) -> str:
+    """Dataset.content_hash() for one record; for several, the sha256 of their hashes in order."""
+    if len(items) == 1:
+        return items[0].content_hash()
+    return hashlib.sha256("\n".join(d.content_hash() for d in items).encode()).hexdigest()
+
+
+def concat_windows(parts: list[Windows]) -> Windows:
+    if len(parts) == 1:
+        return parts[0]
+    return Windows(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Windows)))
+
+
+def build_windows(records: list[tuple[np.ndarray, np.ndarray]], vel_history: int, thrust_history: int,
+                  horizon: int, what: str) -> Windows:
+    parts = []
+    for i, (nu, tau) in enumerate(records):
+        try:
+            parts.append(make_windows(nu, tau, vel_history, thrust_history, horizon))
+        except ValueError as exc:
+            raise ValueError(f"{what} record {i}: {exc}") from None
+    return concat_windows(parts)
+
+
+def window_tensors(w: Windows, norm: Normalization):
+    """Normalized float32 tensors (nu_hist, tau_hist, tau_future) and the normalized target."""
+    import torch
+
+    def t(a):
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+    inputs = (t(norm.nu.normalize(w.nu_hist)), t(norm.tau.normalize(w.tau_hist)),
+              t(norm.tau.normalize(w.tau_future)))
+    return inputs, t(norm.nu.normalize(w.target))
+
+
+# --------------------------------------------------------------------------------------- CasADi
+
+def dm(a) -> "object":
+    import casadi as ca
+
+    return ca.DM(np.asarray(a, dtype=float))
+
+
+def mx_sigmoid(z):
+    """sigma(z) = (1 + tanh(z/2)) / 2: equal to 1/(1+exp(-z)) and never overflows."""
+    import casadi as ca
+
+    return 0.5 * (1.0 + ca.tanh(0.5 * z))
+
+
+# --------------------------------------------------------------------------------------- predictor base
+
+class NeuralPredictor(Predictor):
+    """Shared fit / predict / save / load for the torch predictors (MS-MLP, Seq2Seq).
+
+    A subclass gives `config_cls`, `architecture()` (a JSON dict that fully determines the torch
+    module) and `build_net(architecture)`; its module maps normalized (nu_hist, tau_hist,
+    tau_future) of shapes (B, Hv, 3), (B, Hu, 2), (B, H, 2) to the normalized nu_hat (B, H, 3).
+    """
+
+    config_cls: ClassVar[type]
+
+    def __init__(self, config=None, *, normalization: Normalization | None = None, **overrides):
+        if config is None:
+            config = self.config_cls(**overrides)
+        elif overrides:
+            config = self.config_cls(**{**asdict(config), **overrides})
+        if not isinstance(config, self.config_cls):
+            raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got {type(config).__name__}")
+        self.config = config
+        self.normalization = normalization or Normalization()  # Table 4.4 (4.4.1)
+        self.net = None  # float32 torch module once fitted or loaded
+        self._net64 = None  # float64 copy used by predict()
+        self.training: dict = {}
+        self.history: list[tuple[int, float, float, float]] = []
+        self.train_hash: str | None = None
+        self.val_hash: str | None = None
+
+    # --- subclass hooks
+    @abstractmethod
+    def architecture(self) -> dict: ...
+
+    @staticmethod
+    @abstractmethod
+    def build_net(architecture: dict): ...
+
+    @property
+    def horizon(self) -> int:
+        """The horizon the network is (or will be) trained for."""
+        return int(self.config.horizon)
+
+    # --- fit
+    def fit(self, train, val=None, *, progress: bool = True,
+            callback: Callable[[int, float, float], object] | None = None) -> "NeuralPredictor":
+        """Train on a Dataset (or list of records); `val` selects the checkpoint (default: last 20 % of train)."""
+        cfg = self.config
+        trains = as_datasets(train)
+        train_hash = datasets_hash(trains)
+        if val is None:
+            train_rec, val_rec = [], []
+            for ds in trains:
+                split = int(round(len(ds) * (1.0 - VAL_HOLDOUT)))
+                train_rec.append((ds.nu[:split], ds.tau[:split]))
+                val_rec.append((ds.nu[split:], ds.tau[split:]))
+            val_hash, validation = None, f"holdout: last {VAL_HOLDOUT:.0%} of the training rows"
+        else:
+            vals = as_datasets(val)
+            train_rec = [(ds.nu, ds.tau) for ds in trains]
+            val_rec = [(ds.nu, ds.tau) for ds in vals]
+            val_hash, validation = datasets_hash(vals), "given"
+        if cfg.noise_std > 0:  # 4.5.3: fixed draw, seeded, training velocities only
+            rng = np.random.default_rng(cfg.seed)
+            train_rec = [(nu + rng.normal(0.0, cfg.noise_std, nu.shape), tau) for nu, tau in train_rec]
+        args = (self.vel_history, self.thrust_history, self.horizon)
+        w_train = build_windows(train_rec, *args, what="training")
+        w_val = build_windows(val_rec, *args, what="validation")
+        x_tr, y_tr = window_tensors(w_train, self.normalization)
+        x_va, y_va = window_tensors(w_val, self.normalization)
+
+        import torch
+
+        with torch_settings(cfg.torch_threads):
+            torch.manual_seed(cfg.seed)
+            net = self.build_net(self.architecture())
+            result = train_network(
+                net, x_tr, y_tr, x_va, y_va, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+                lr_step_epochs=cfg.lr_step_epochs, lr_gamma=cfg.lr_gamma, grad_clip=cfg.grad_clip,
+                seed=cfg.seed, progress=progress, callback=callback, desc=f"{self.name} H={self.horizon}")
+        self._set_net(net)
+        self.history = result.history
+        self.training = {**result.summary(), "n_train_windows": len(w_train), "n_val_windows": len(w_val),
+                         "validation": validation, "torch_threads": resolve_threads(cfg.torch_threads)}
+        self.train_hash, self.val_hash = train_hash, val_hash
+        return self
+
+    def _set_net(self, net) -> None:
+        net.eval()
+        self.net = net
+        self._net64 = None
+        self._on_new_weights()
+
+    def _on_new_weights(self) -> None:
+        """Subclasses drop caches derived from the weights (NumPy encoders, CasADi functions)."""
+
+    def _require_net(self):
+        if self.net is None:
+            raise RuntimeError(f"{self.name}: the model is not trained; call fit() or load() first")
+        return self.net
+
+    def net64(self):
+        """A float64 copy of the network (predictions and export checks in double precision)."""
+        import copy
+
+        if self._net64 is None:
+            self._net64 = copy.deepcopy(self._require_net()).double().eval()
+        return self._net64
+
+    def numpy_weights(self) -> dict[str, np.ndarray]:
+        return {k: v.detach().cpu().double().numpy().copy() for k, v in self._require_net().state_dict().items()}
+
+    # --- predict
+    def _check_inputs(self, nu_hist, tau_hist, tau_future):
+        nu_hist = np.asarray(nu_hist, dtype=float)
+        tau_hist = np.asarray(tau_hist, dtype=float)
+        tau_future = np.asarray(tau_future, dtype=float)
+        for name, a, d in (("nu_hist", nu_hist, 3), ("tau_hist", tau_hist, 2), ("tau_future", tau_future, 2)):
+            if a.ndim != 3 or a.shape[2] != d:
+                raise ValueError(f"{self.name}.predict: {name} must have shape (B, steps, {d}), got {a.shape}")
+        if not (len(nu_hist) == len(tau_hist) == len(tau_future)):
+            raise ValueError(f"{self.name}.predict: batch sizes differ: nu_hist {len(nu_hist)}, "
+                             f"tau_hist {len(tau_hist)}, tau_future {len(tau_future)}")
+        if nu_hist.shape[1] < self.vel_history:
+            raise ValueError(f"{self.name}.predict: needs {self.vel_history} velocity samples, got {nu_hist.shape[1]}")
+        if tau_hist.shape[1] < self.thrust_history:
+            raise ValueError(f"{self.name}.predict: needs {self.thrust_history} past thrusts, got {tau_hist.shape[1]}")
+        if tau_future.shape[1] < 1:
+            raise ValueError(f"{self.name}.predict: tau_future has no steps")
+        self.check_horizon(tau_future.shape[1])
+        # longer histories are accepted: the most recent samples are used
+        nu_hist = nu_hist[:, nu_hist.shape[1] - self.vel_history:]
+        tau_hist = tau_hist[:, tau_hist.shape[1] - self.thrust_history:]
+        return nu_hist, tau_hist, tau_future
+
+    def predict(self, nu_hist, tau_hist, tau_future) -> np.ndarray:
+        """(B, Hv, 3), (B, Hu, 2), (B, H, 2) in physical units -> nu_{k+1..k+H} (B, H, 3), float64."""
+        import torch
+
+        nu_hist, tau_hist, tau_future = self._check_inputs(nu_hist, tau_hist, tau_future)
+        norm = self.normalization
+        net = self.net64()
+        with torch.no_grad():
+            out = net(torch.from_numpy(norm.nu.normalize(nu_hist)), torch.from_numpy(norm.tau.normalize(tau_hist)),
+                      torch.from_numpy(norm.tau.normalize(tau_future))).numpy()
+        return norm.nu.denormalize(out)
+
+    # --- artifacts
+    def _meta(self) -> dict:
+        return {
+            "model": self.name,
+            "config": asdict(self.config),
+            "architecture": self.architecture(),
+            "horizon": self.horizon,
+            "vel_history": self.vel_history,
+            "thrust_history": self.thrust_history,
+            "normalization": self.normalization.to_dict(),
+            "training": self.training,
+            "seed": self.config.seed,
+            "train_hash": self.train_hash,
+            "val_hash": self.val_hash,
+            "version": ARTIFACT_VERSION,
+            "package_version": __version__,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        import torch
+
+        net = self._require_net()
+        state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+        path = Path(path)
+        with atomic_directory(path) as stage:
+            torch.save(state, stage / WEIGHTS_FILE)
+            buf = io.StringIO()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow(["epoch", "train_loss", "val_loss", "lr"])
+            writer.writerows((e, f"{a:.9g}", f"{b:.9g}", f"{c:.6g}") for e, a, b, c in self.history)
+            atomic_write_text(stage / HISTORY_FILE, buf.getvalue())
+            atomic_write_json(stage / ARTIFACT_META, self._meta())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, expect_train_hash: str | None = None) -> "NeuralPredictor":
+        import torch
+
+        path = Path(path)
+        if not path.is_dir():
+            raise FileNotFoundError(f"{path}: no such model folder")
+        meta_file, weights_file = path / ARTIFACT_META, path / WEIGHTS_FILE
+        for f in (meta_file, weights_file):
+            if not f.is_file():
+                raise FileNotFoundError(f"{f}: missing; {path} is not a complete {cls.name} model folder")
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ArtifactError(f"{meta_file}: not valid JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise ArtifactError(f"{meta_file}: expected a JSON object, got {type(meta).__name__}")
+        if meta.get("model") != cls.name:
+            raise ArtifactError(f"{meta_file}: holds model '{meta.get('model')}', expected '{cls.name}'")
+        missing = [k for k in ("config", "architecture", "normalization") if not meta.get(k)]
+        if missing:
+            raise ArtifactError(f"{meta_file}: missing field(s) {missing}")
+        if meta.get("version") != ARTIFACT_VERSION:
+            raise ArtifactError(f"{meta_file}: artifact version {meta.get('version')}, this package reads "
+                                f"version {ARTIFACT_VERSION}; retrain or convert the model")
+        names = {f.name for f in fields(cls.config_cls)}
+        unknown = sorted(set(meta["config"]) - names)
+        if unknown:
+            raise ArtifactError(f"{meta_file}: unknown config field(s) {unknown} for {cls.config_cls.__name__}")
+        try:
+            config = cls.config_cls(**meta["config"])
+        except (TypeError, ValueError) as exc:
+            raise ArtifactError(f"{meta_file}: invalid config ({exc})") from None
+        try:
+            norm = Normalization.from_dict(meta["normalization"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ArtifactError(f"{meta_file}: invalid normalization ({type(exc).__name__}: {exc})") from None
+        model = cls(config, normalization=norm)
+        arch = meta["architecture"]
+        if arch != model.architecture():
+            raise ArtifactError(f"{meta_file}: architecture {arch} does not follow from its config "
+                                f"(expected {model.architecture()})")
+        net = cls.build_net(arch)
+        try:
+            state = torch.load(weights_file, map_location="cpu", weights_only=True)
+        except Exception as exc:  # truncated zip, pickle error, ...: all mean "unreadable"
+            raise ArtifactError(f"{weights_file}: cannot be read as a torch state_dict, the file is truncated "
+                                f"or corrupt ({type(exc).__name__}: {exc})") from None
+        if not isinstance(state, dict):
+            raise ArtifactError(f"{weights_file}: expected a state_dict, found {type(state).__name__}")
+        expected = net.state_dict()
+        lost, extra = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
+        if lost or extra:
+            raise ArtifactError(f"{weights_file}: tensors do not match the architecture in {meta_file}: "
+                                f"missing {lost}, unexpected {extra}")
+        for k, ref in expected.items():
+            got = state[k]
+            if not isinstance(got, torch.Tensor) or tuple(got.shape) != tuple(ref.shape):
+                shape = tuple(got.shape) if isinstance(got, torch.Tensor) else type(got).__name__
+                raise ArtifactError(f"{weights_file}: tensor '{k}' has shape {shape}, the architecture in "
+                                    f"{meta_file} needs {tuple(ref.shape)}")
+            if not torch.isfinite(got).all():
+                raise ArtifactError(f"{weights_file}: tensor '{k}' contains non-finite values")
+        net.load_state_dict({k: v.to(ref.dtype) for k, v, ref in ((k, state[k], expected[k]) for k in expected)})
+        if expect_train_hash is not None and meta.get("train_hash") != expect_train_hash:
+            raise ArtifactError(f"{meta_file}: model was trained on dataset {meta.get('train_hash')}, "
+                                f"expected {expect_train_hash}; retrain on the current data")
+        model._set_net(net)
+        model.training = meta.get("training") or {}
+        model.train_hash, model.val_hash = meta.get("train_hash"), meta.get("val_hash")
+        model.path = path
+        return model
+
+    def artifact_hash(self) -> str:
+        """sha256 over name, architecture, normalization (canonical JSON) and the raw weight bytes.
+
+        The tensor bytes are hashed rather than the weights.pt file, so the hash is the same before
+        and after save/load and does not depend on torch's zip layout.
+        """
+        net = self._require_net()
+        h = hashlib.sha256()
+        h.update(dumps_json({"model": self.name, "architecture": self.architecture(),
+                             "normalization": self.normalization.to_dict()}).encode())
+        for k, v in sorted(net.state_dict().items()):
+            a = v.detach().cpu().contiguous().numpy()
+            h.update(f"{k}:{a.dtype}:{a.shape}".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+
+def check_training_fields(cfg) -> None:
+    """Validation shared by both configs (clear messages for sweeps with bad values)."""
+    for name in ("horizon", "layers", "width", "epochs", "batch_size", "lr_step_epochs"):
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{type(cfg).__name__}.{name} must be an integer >= 1, got {v!r}")
+    if not (cfg.lr > 0):
+        raise ValueError(f"{type(cfg).__name__}.lr must be > 0, got {cfg.lr}")
+    if not (0 < cfg.lr_gamma <= 1):
+        raise ValueError(f"{type(cfg).__name__}.lr_gamma must be in (0, 1], got {cfg.lr_gamma}")
+    if cfg.noise_std < 0:
+        raise ValueError(f"{type(cfg).__name__}.noise_std must be >= 0, got {cfg.noise_std}")
+    if cfg.grad_clip is not None and not cfg.grad_clip > 0:
+        raise ValueError(f"{type(cfg).__name__}.grad_clip must be > 0 or None, got {cfg.grad_clip}")
+    if cfg.torch_threads is not None:
+        resolve_threads(cfg.torch_threads)
