@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "usv_nmpc.models.commands",  # identify, train, evaluate
     "usv_nmpc.control.commands",  # control velocity / position
     "usv_nmpc.experiments.commands",  # reproduce, report, sweep
+    "usv_nmpc.plant.commands",  # serve-sim
 )
 
 

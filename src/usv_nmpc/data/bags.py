@@ -24,7 +24,7 @@ t_k = t_first + k Ts by zero-order hold: tau_k is the last command received at o
 *middle* of [t_k, t_k + Ts), i.e. the command in force over that row's interval (a controller
 issuing at 10 Hz with up to Ts/2 jitter gets its own commands back one per row). The grid starts
 at the first instant when every command stream and the odometry have started, and ends at the
-last odometry sample. The resampled commands and the odometry then go through the same
+last odometry sample or Ts/2 after the last command, whichever is first. The resampled commands and the odometry then go through the same
 `data.collect.synchronize` as the built-in collection (odometry linearly interpolated onto the
 grid stamps), so a bag dataset has the format and row convention of every other dataset. The
 t column is relative to the first grid stamp (absolute times are in the sidecar).
@@ -154,9 +154,12 @@ def _topic_list(topics: dict) -> str:
     return ", ".join(f"{n} ({t}, {c} msgs)" for n, (t, c) in sorted(topics.items())) or "none"
 
 
-def _stamp(msg) -> float:
+def _stamp(msg, base_ns: int) -> float | None:
+    """Header stamp [s] relative to base_ns (integer nanoseconds first: float64 keeps full precision);
+    None for an unset (zero) stamp."""
     st = msg.header.stamp
-    return float(st.sec) + 1e-9 * float(st.nanosec)
+    ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+    return (ns - base_ns) * 1e-9 if ns else None
 
 
 def _yaw(q) -> float:
@@ -164,7 +167,7 @@ def _yaw(q) -> float:
 
 
 def _read_topic(reader, path: Path, topic: str, topics: dict, allowed: tuple[str, ...]):
-    """Yield (record time [s], message) of one topic, checking that it exists with a supported type."""
+    """Yield (record time [s] after the bag start, message) of one topic, checking its type."""
     if topic not in topics:
         raise ValueError(f"{path}: bag has no topic {topic!r}; topics in the bag: {_topic_list(topics)}")
     msgtype = topics[topic][0]
@@ -172,14 +175,14 @@ def _read_topic(reader, path: Path, topic: str, topics: dict, allowed: tuple[str
         raise ValueError(f"{path}: topic {topic!r} has message type {msgtype}; supported: {', '.join(allowed)}")
     conns = [c for c in reader.connections if c.topic == topic]
     for conn, t_ns, raw in reader.messages(connections=conns):
-        yield t_ns * 1e-9, reader.deserialize(raw, conn.msgtype)
+        yield (t_ns - reader.start_time) * 1e-9, reader.deserialize(raw, conn.msgtype)
 
 
 def _odometry(reader, path, topic, topics, odom_time) -> np.ndarray:
     rows = []
     for t_rec, msg in _read_topic(reader, path, topic, topics, (ODOMETRY_TYPE,)):
-        t = _stamp(msg) if odom_time == "header" else t_rec
-        if t == 0.0:
+        t = _stamp(msg, reader.start_time) if odom_time == "header" else t_rec
+        if t is None:
             t = t_rec
         tw, po = msg.twist.twist, msg.pose.pose
         rows.append((t, tw.linear.x, tw.linear.y, tw.angular.z, po.position.x, po.position.y, _yaw(po.orientation)))
@@ -224,8 +227,8 @@ def _command_streams(reader, path, cfg: BagConfig, topics) -> tuple[list[np.ndar
         for topic in (left, right):
             rows = []
             for t_rec, m in _read_topic(reader, path, topic, topics, THRUSTER_TYPES):
-                t = _stamp(m) if hasattr(m, "header") else t_rec
-                rows.append((t if t > 0.0 else t_rec, float(m.data)))
+                t = _stamp(m, reader.start_time) if hasattr(m, "header") else t_rec
+                rows.append((t_rec if t is None else t, float(m.data)))
             if not rows:
                 raise ValueError(f"{path}: topic {topic!r} has no messages")
             types.append(topics[topic][0])
@@ -261,6 +264,7 @@ def read_bag(path: str | Path, config: BagConfig | None = None, **overrides):
     reader = _open_reader(path)
     try:
         topics = {name: (info.msgtype, int(info.msgcount)) for name, info in reader.topics.items()}
+        base_ns = int(reader.start_time)
         odom = _odometry(reader, path, cfg.odom_topic, topics, cfg.odom_time)
         if cfg.pose_topic is not None:
             pose = _odometry(reader, path, cfg.pose_topic, topics, cfg.odom_time)
@@ -272,7 +276,9 @@ def read_bag(path: str | Path, config: BagConfig | None = None, **overrides):
 
     ts = float(cfg.ts)
     t_first = max([s[0, 0] for s in streams] + [odom[0, 0]])
-    t_last = odom[-1, 0]
+    # Last row: odometry still covers its stamp, and a command was seen within Ts/2 of it (no row
+    # past the end of the recorded commands on the strength of the hold alone).
+    t_last = min([odom[-1, 0]] + [s[-1, 0] + 0.5 * cfg.ts for s in streams])
     n = int(math.floor((t_last - t_first) / ts + 1e-9)) + 1
     if n < 2:
         raise ValueError(f"{path}: commands and odometry overlap for {max(0.0, t_last - t_first):.3f} s only; "
@@ -298,7 +304,7 @@ def read_bag(path: str | Path, config: BagConfig | None = None, **overrides):
         "generator": "usv_nmpc.data.bags.read_bag",
         "bag": str(path),
         "bag_format": "ros2" if path.is_dir() else "ros1",
-        "t0_abs_s": t0,  # absolute time of row 0 (bag clock)
+        "t0_abs_s": base_ns * 1e-9 + t0,  # absolute time of row 0 (bag clock)
         "commands": source,
         "odometry": {"topic": cfg.odom_topic, "pose_topic": cfg.pose_topic or cfg.odom_topic,
                      "stamp": cfg.odom_time, "samples": int(len(odom))},

@@ -45,6 +45,8 @@ def cmd_collect(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".csv":
         raise ValueError(f"--out must name a .csv file (the sidecar goes next to it as .json), got {out}")
+    if getattr(args, "from_bag", None):
+        return _collect_from_bag(args, out)
     plant_kwargs = {}
     if args.latency is not None:
         plant_kwargs["latency"] = args.latency
@@ -58,6 +60,21 @@ def cmd_collect(args) -> int:
         t1 = min(float(ds.t[-1]), float(ds.t[0]) + args.plot_window) if args.plot_window else None
         plot_dataset(ds, args.plot, t1=t1)
         print(f"wrote {args.plot}")
+    return 0
+
+
+def _collect_from_bag(args, out: Path) -> int:
+    """`collect --from-bag FILE`: a recorded ROS bag (ROS 1 .bag or ROS 2 folder) to a dataset."""
+    from .bags import BagConfig, read_bag
+    from .dataset import write_dataset
+
+    cfg = BagConfig(odom_topic=args.odom_topic, pose_topic=args.pose_topic, cmd_topic=args.cmd_topic)
+    ds = read_bag(args.from_bag, cfg)
+    write_dataset(out, ds)
+    src = ds.meta["commands"]["topic"]
+    print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s from {args.from_bag} "
+          f"(commands {src if isinstance(src, str) else ' + '.join(src)}, odometry {cfg.odom_topic}); "
+          f"{_range_summary(ds)}")
     return 0
 
 
@@ -101,6 +118,15 @@ def register(subparsers) -> None:
     p.add_argument("--plot-window", type=_positive_float, default=150.0, metavar="S",
                    help="length of the plotted window from the start [s] (default 150)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b = p.add_argument_group("from a recorded ROS bag (needs the 'ros' extra)")
+    b.add_argument("--from-bag", default=None, metavar="BAG",
+                   help="read commands and odometry from a ROS 1 .bag or ROS 2 bag folder instead of running the "
+                        "plant (commands resampled to 10 Hz by zero-order hold; see docs/ros.md)")
+    b.add_argument("--odom-topic", default="/odometry/base", help="nav_msgs/Odometry body-frame topic of the bag")
+    b.add_argument("--pose-topic", default=None,
+                   help="nav_msgs/Odometry topic for the pose (default: the pose of --odom-topic)")
+    b.add_argument("--cmd-topic", default=None,
+                   help="heron_msgs/Drive topic (default /cmd_drive if present, else /heron/thrusters/{1,0}/input)")
     p.set_defaults(func=cmd_collect)
 
     d = subparsers.add_parser("dataset", help="inspect dataset files")

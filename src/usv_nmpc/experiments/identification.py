@@ -23,14 +23,14 @@ the longest horizon of the run.
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import math
 import multiprocessing
 import os
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
@@ -52,9 +52,10 @@ LABELS = {"fossen": "Fossen", "msmlp": "MS-MLP", "seq2seq": "Seq2Seq LSTM"}
 COLORS = {"fossen": "tab:red", "msmlp": "tab:blue", "seq2seq": "tab:green"}
 NOISE_STD = 0.1  # thesis 4.5.3: zero-mean Gaussian velocity noise, sigma = 0.1
 THESIS_EPOCHS = {"msmlp": 1000, "seq2seq": 2000}  # thesis 4.4.2
-SMALL_GRID = {"widths": (16, 64), "layers": (1, 2)}  # default sweep: corners of the thesis grid
+SMALL_GRID = {"widths": (32, 64), "layers": (1, 2)}  # default sweep: holds both selected architectures
 FULL_GRID = {"widths": (16, 32, 64, 128), "layers": (1, 2, 3)}  # thesis-like grid (Figs. 4.5-4.7)
 LATENCIES = (0.0, 0.025, 0.05, 0.1)  # [s] actuation latencies of the latency study
+MIN_LR_STEP = 10  # [epochs] shortest learning-rate halving period of a compressed schedule
 _MODEL_MODULES = {"fossen": "usv_nmpc.models.fossen", "msmlp": "usv_nmpc.models.msmlp",
                   "seq2seq": "usv_nmpc.models.seq2seq"}
 
@@ -165,12 +166,24 @@ def evaluate_horizon(models: Mapping[str, Predictor], val, horizon: int) -> Hori
     return HorizonEvaluation(horizon, w, preds, mse, rmse, w.nu_hist.shape[1], w.tau_hist.shape[1])
 
 
+def model_horizon(model: Predictor) -> int | None:
+    """The horizon a model was trained for (None: a one-step model, good at any horizon).
+
+    A Seq2Seq can roll out any horizon (trained_horizon None) but was trained for one
+    (its `horizon`); it is compared at that one, as in Table 4.5.
+    """
+    if model.trained_horizon is not None:
+        return int(model.trained_horizon)
+    h = getattr(model, "horizon", None)
+    return None if h is None else int(h)
+
+
 def evaluate_models(models: Mapping[str, Predictor], val, horizons: Iterable[int]) -> dict[str, dict[str, float]]:
-    """{"H": {name: MSE(H)}} on the validation set; a model trained for a fixed horizon appears
-    only at that horizon, a one-step model (Fossen) at every horizon."""
+    """{"H": {name: MSE(H)}} on the validation set; a model trained for one horizon appears only
+    at that horizon (`model_horizon`), a one-step model (Fossen) at every horizon."""
     out: dict[str, dict[str, float]] = {}
     for H in horizons:
-        group = {n: m for n, m in models.items() if m.trained_horizon is None or int(m.trained_horizon) == int(H)}
+        group = {n: m for n, m in models.items() if model_horizon(m) in (None, int(H))}
         if group:
             out[str(int(H))] = evaluate_horizon(group, val, int(H)).mse
     return out
@@ -202,18 +215,21 @@ def plot_rmse_growth(ev: HorizonEvaluation, path, title: str | None = None) -> P
     plt = _plt()
     H = ev.horizon
     steps = np.arange(1, H + 1)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), constrained_layout=True)
     for i, ax in enumerate(axes):
         for k, (name, r) in enumerate(ev.rmse_per_step.items()):
+            variant = " " in name  # e.g. "msmlp (noise-trained)": same colour, dashed
             ax.plot(steps * TS, r[:, i], marker="o", ms=3, lw=1.6, color=_color(name, k),
-                    label=f"{label(name)} (MSE {ev.mse[name]:.2e})")
+                    ls="--" if variant else "-", mfc="white" if variant else None,
+                    label=f"{label(name)} (MSE {ev.mse[name]:.2e})" if i == 0 else None)
         ax.set_title(_STATE_LABELS[i].split(" [")[0])
         ax.set_xlabel("prediction time ahead [s]")
         ax.set_ylabel("RMSE " + _STATE_LABELS[i].split(" ", 1)[1])
         ax.set_xlim(0, H * TS * 1.02)
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
     fig.suptitle(title or f"Horizon-wise RMSE growth on the validation set, H = {H} ({H * TS:.1f} s), "
                  f"{ev.n_windows} windows")
     path = Path(path)
@@ -270,9 +286,10 @@ def plot_example_segment(ev: HorizonEvaluation, val, path, *, seed: int = 0, dur
         ax.set_ylabel(_STATE_LABELS[i])
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
-    axes[0].legend(fontsize=8, ncol=4, loc="upper left")
     fig.suptitle(title or f"Validation segment: measured vs {H}-step predictions (H = {H}, {H * TS:.1f} s) "
                  f"from the marked anchors")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=9, frameon=False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -290,7 +307,12 @@ def horizon_figures(ev: HorizonEvaluation, val, out_dir, *, seed: int = 0, prefi
 # training jobs, run in worker processes
 
 
-def _init_worker() -> None:
+_PROGRESS_QUEUE = None  # set in worker processes: (job index, epochs done) messages to the parent
+
+
+def _init_worker(queue=None) -> None:
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = queue
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["MKL_NUM_THREADS"] = "1"
     import torch
@@ -314,39 +336,79 @@ def schedule_for(name: str, epochs: int | None) -> dict:
     """{"epochs", "lr_step_epochs"} with the model's learning-rate schedule compressed to `epochs`.
 
     The thesis set-up halves the step every 100 (MS-MLP) / 200 (Seq2Seq) of 1000 / 2000 epochs;
-    a shorter run keeps the same number of halvings, so it still ends at a small step.
+    a shorter run keeps the same number of halvings, so it still ends at a small step, but never
+    halves more often than every MIN_LR_STEP epochs (a smoke run of 20 epochs keeps its step).
     """
     defaults = model_class(name).config_cls()
     if epochs is None:
         return {}
     epochs = max(1, int(epochs))
-    step = max(1, int(round(defaults.lr_step_epochs * epochs / defaults.epochs)))
+    step = max(min(MIN_LR_STEP, defaults.lr_step_epochs),
+               int(round(defaults.lr_step_epochs * epochs / defaults.epochs)))
     return {"epochs": epochs, "lr_step_epochs": step}
 
 
 def train_model(name: str, train, val, horizon: int, *, progress: bool = False, scale_schedule: bool = True,
-                **config) -> Predictor:
+                callback=None, **config) -> Predictor:
     """A fresh `name` network for `horizon` with the given config overrides, fitted on train (val
     selects the checkpoint). With `scale_schedule`, an `epochs` override without `lr_step_epochs`
-    compresses the learning-rate schedule to it (`schedule_for`)."""
+    compresses the learning-rate schedule to it (`schedule_for`). callback(epoch, train_loss,
+    val_loss) runs after every epoch."""
     if scale_schedule and config.get("epochs") is not None and "lr_step_epochs" not in config:
         config = {**config, **schedule_for(name, config["epochs"])}
     model = model_class(name)(horizon=int(horizon), **config)
-    model.fit(train, val, progress=progress)
+    model.fit(train, val, progress=progress, callback=callback)
     return model
 
 
-def _train_job(job: dict) -> dict:
+def job_epochs(job: dict) -> int:
+    e = job.get("config", {}).get("epochs")
+    return int(e) if e is not None else int(model_class(job["model"]).config_cls().epochs)
+
+
+def estimate_seconds(model: str, horizon: int, layers: int, width: int, epochs: int) -> float:
+    """Rough single-thread training time, from per-epoch times measured on thesis-size data
+    (7641 training rows): MS-MLP 2x64 ~0.04 s/epoch at any H; Seq2Seq 1x32 ~0.07 + 0.0235 H s/epoch.
+    Only used to order jobs and to weigh the progress bar."""
+    if model == "seq2seq":
+        per = (0.07 + 0.0235 * horizon) * layers ** 0.9 * (0.7 + 0.3 * width / 32)
+    else:
+        per = 0.04 * (0.6 + 0.4 * layers * width / 128) * (1 + horizon / 100)
+    return per * epochs
+
+
+def _job_cost(job: dict) -> float:
+    if job.get("cost") is not None:
+        return float(job["cost"])
+    cfg = job.get("config", {})
+    defaults = SELECTED.get(job["model"], {"layers": 1, "width": 32})
+    return estimate_seconds(job["model"], int(job["horizon"]), int(cfg.get("layers", defaults["layers"])),
+                            int(cfg.get("width", defaults["width"])), job_epochs(job))
+
+
+def _train_job(job: dict, index: int | None = None, on_epoch=None) -> dict:
     """One network: fit, evaluate MSE(H) on each dataset in job["eval"], optionally save it."""
     t0 = time.perf_counter()
     train, val = _as_dataset(job["train"]), _as_dataset(job.get("val"))
     cfg = dict(job.get("config", {}))
     cfg.setdefault("torch_threads", 1)
-    model = train_model(job["model"], train, val, job["horizon"], progress=job.get("progress", False), **cfg)
+    every = max(1, job_epochs(job) // 100)
+    callback = None
+    if on_epoch is not None:
+        def callback(epoch, train_loss, val_loss):
+            on_epoch(index, epoch)
+    elif _PROGRESS_QUEUE is not None and index is not None:
+        def callback(epoch, train_loss, val_loss):
+            if epoch % every == 0:
+                _PROGRESS_QUEUE.put((index, epoch))
+    model = train_model(job["model"], train, val, job["horizon"], progress=job.get("progress", False),
+                        callback=callback, **cfg)
     fit_s = time.perf_counter() - t0
-    out = {"key": job.get("key"), "model": job["model"], "horizon": int(job["horizon"]), "config": cfg,
-           "fit_seconds": fit_s, "mse": {}}
-    epochs = int(cfg.get("epochs") or getattr(getattr(model, "config", None), "epochs", 0) or 0)
+    mcfg = getattr(model, "config", None)
+    used = dataclasses.asdict(mcfg) if dataclasses.is_dataclass(mcfg) else cfg
+    out = {"key": job.get("key"), "model": job["model"], "horizon": int(job["horizon"]), "config": used,
+           "fit_seconds": fit_s, "mse": {}, "training": dict(getattr(model, "training", {}) or {})}
+    epochs = int(out["training"].get("epochs_run") or used.get("epochs") or 0)
     if epochs:
         out["seconds_per_epoch"] = fit_s / epochs
     for tag, ds in (job.get("eval") or {}).items():
@@ -367,22 +429,57 @@ def default_workers(n_jobs: int) -> int:
     return max(1, min(cores, n_jobs))
 
 
+class _WorkBar:
+    """tqdm in percent of the estimated work (epochs weighted by each job's estimated cost)."""
+
+    def __init__(self, jobs: Sequence[dict], desc: str, progress: bool):
+        from tqdm.auto import tqdm
+
+        self.cost = [max(_job_cost(j), 1e-9) for j in jobs]
+        self.epochs = [max(1, job_epochs(j)) for j in jobs]
+        self.total = sum(self.cost)
+        self.frac = [0.0] * len(jobs)
+        self.done = 0
+        self.n_jobs = len(jobs)
+        self.bar = tqdm(total=100.0, desc=desc, unit="%", disable=None if progress else True, smoothing=0.1,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]{postfix}")
+        self._show()
+
+    def epoch(self, i: int, epoch: int) -> None:
+        self.frac[i] = min(1.0, epoch / self.epochs[i])
+        self._show()
+
+    def finish(self, i: int) -> None:
+        self.frac[i] = 1.0
+        self.done += 1
+        self._show()
+
+    def _show(self) -> None:
+        n = 100.0 * sum(c * f for c, f in zip(self.cost, self.frac)) / self.total
+        self.bar.set_postfix_str(f"jobs {self.done}/{self.n_jobs}", refresh=False)
+        self.bar.update(n - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def run_jobs(jobs: Sequence[dict], *, workers: int | None = None, progress: bool = True,
              desc: str = "training") -> list[dict]:
-    """Run training jobs (in the given order of results) over `workers` spawned processes.
+    """Run training jobs over `workers` spawned processes (one torch thread each); results in job order.
 
-    workers=1 runs in this process (no start-up cost); jobs are submitted longest first
-    (job["cost"]) so the pool finishes together. A failing job raises with its key.
+    workers=1 runs in this process (no start-up cost). Jobs are submitted longest first (by
+    estimated cost) so the pool finishes together. The progress bar follows the epochs of every
+    running job. A failing job raises RuntimeError naming it.
     """
-    from tqdm.auto import tqdm
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     jobs = list(jobs)
     if not jobs:
         return []
     workers = default_workers(len(jobs)) if workers is None else max(1, min(int(workers), len(jobs)))
-    order = sorted(range(len(jobs)), key=lambda i: -float(jobs[i].get("cost", 1.0)))
+    order = sorted(range(len(jobs)), key=lambda i: -_job_cost(jobs[i]))
     results: list[dict | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc=desc, unit="job", disable=None if progress else True, smoothing=0.0)
+    bar = _WorkBar(jobs, desc, progress)
     try:
         if workers == 1:
             import torch
@@ -391,36 +488,59 @@ def run_jobs(jobs: Sequence[dict], *, workers: int | None = None, progress: bool
             torch.set_num_threads(1)
             try:
                 for i in order:
-                    results[i] = _run_one(jobs[i])
-                    bar.set_postfix_str(str(jobs[i].get("key", "")), refresh=False)
-                    bar.update(1)
+                    results[i] = _run_one(jobs[i], i, bar.epoch)
+                    bar.finish(i)
             finally:
                 torch.set_num_threads(before)
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-                futures = {pool.submit(_train_job, jobs[i]): i for i in order}
-                try:
-                    for fut in as_completed(futures):
+            queue = ctx.Queue()
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                       initargs=(queue,))
+            try:
+                futures = {pool.submit(_train_job, jobs[i], i): i for i in order}
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    _drain(queue, bar, results)
+                    for fut in done:
                         i = futures[fut]
                         try:
                             results[i] = fut.result()
                         except Exception as exc:
                             raise RuntimeError(f"training job {jobs[i].get('key', i)} failed: {exc}") from exc
-                        bar.set_postfix_str(str(jobs[i].get("key", "")), refresh=False)
-                        bar.update(1)
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+                        bar.finish(i)
+            except BaseException:
+                # A failed job or Ctrl-C: stop the workers this call started instead of waiting
+                # minutes for their running jobs.
+                for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                    proc.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            else:
+                pool.shutdown(wait=True)
+            finally:
+                queue.close()
     finally:
         bar.close()
     return results  # type: ignore[return-value]
 
 
-def _run_one(job: dict) -> dict:
+def _drain(queue, bar: _WorkBar, results) -> None:
+    import queue as _q
+
+    while True:
+        try:
+            i, epoch = queue.get_nowait()
+        except (_q.Empty, OSError, ValueError):
+            return
+        if results[i] is None:
+            bar.epoch(i, epoch)
+
+
+def _run_one(job: dict, index: int | None = None, on_epoch=None) -> dict:
     try:
-        return _train_job(job)
+        return _train_job(job, index, on_epoch)
     except Exception as exc:
         raise RuntimeError(f"training job {job.get('key', '')} failed: {exc}") from exc
 
@@ -452,8 +572,7 @@ def run_sweep(train, val, *, horizons: Sequence[int] = HORIZONS, widths: Sequenc
                     if ep[m] is not None:
                         cfg["epochs"] = ep[m]
                     jobs.append({"key": f"{m} H={H} {L}x{W}", "model": m, "horizon": H, "config": cfg,
-                                 "train": train, "val": val, "eval": {"val": val},
-                                 "cost": (ep[m] or THESIS_EPOCHS.get(m, 1)) * H * L * W * (3 if m == "seq2seq" else 1)})
+                                 "train": train, "val": val, "eval": {"val": val}})
     res = run_jobs(jobs, workers=workers, progress=progress, desc="sweep")
     mse = {m: {str(H): [[math.nan] * len(widths) for _ in layers] for H in horizons} for m in models}
     secs = {m: {str(H): [[math.nan] * len(widths) for _ in layers] for H in horizons} for m in models}
@@ -504,15 +623,18 @@ def plot_sweep_heatmap(sweep: dict, horizon: int, path, selected: Mapping[str, d
                 dark = np.isfinite(v) and v > 0 and norm(v) > 0.55
                 ax.text(j, i, txt, ha="center", va="center", fontsize=9, color="white" if dark else "black")
         sel = selected.get(m)
+        note = ""
         if sel and sel["layers"] in layers and sel["width"] in widths:
             i, j = layers.index(sel["layers"]), widths.index(sel["width"])
             ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=3))
+        elif sel:
+            note = f"\n(selected {sel['layers']}x{sel['width']} not in this grid)"
         ax.set_xticks(range(len(widths)), [str(w) for w in widths])
         ax.set_yticks(range(len(layers)), [str(n) for n in layers])
         ax.set_xlabel("hidden width")
         ax.set_ylabel("layers")
         ep = sweep.get("epochs", {}).get(m)
-        ax.set_title(f"{label(m)}" + (f" ({ep} epochs)" if ep else ""))
+        ax.set_title(f"{label(m)}" + (f" ({ep} epoch{'s' if ep != 1 else ''})" if ep else "") + note)
     cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9)
     cb.set_label("validation MSE (physical units)")
     fig.suptitle(f"Validation MSE, H = {H} ({int(H) * TS:.1f} s); red box: selected architecture")
@@ -558,8 +680,7 @@ def latency_study(latencies: Sequence[float] = LATENCIES, train_duration: float 
             if ep[m] is not None:
                 cfg["epochs"] = ep[m]
             jobs.append({"key": f"{m} latency={1000 * L:g} ms", "model": m, "horizon": int(horizon), "config": cfg,
-                         "train": train, "val": val, "eval": {"val": val},
-                         "cost": (ep[m] or THESIS_EPOCHS.get(m, 1)) * (3 if m == "seq2seq" else 1)})
+                         "train": train, "val": val, "eval": {"val": val}})
     res = run_jobs(jobs, workers=workers, progress=progress, desc="latency study")
     mse = {"fossen": fossen_mse}
     for m in models:
@@ -581,6 +702,8 @@ def plot_latency(study: dict, path) -> Path:
             ax.plot(x, study["mse"][name], marker="o", lw=1.8, color=_color(name, k), label=label(name))
     ax.set_yscale("log")
     ax.set_xticks(x)
+    ax.axvline(50.0, color="gray", ls="--", lw=1)  # the built-in plant's default latency (heron.md)
+    ax.text(50.0, 0.98, " default plant", transform=ax.get_xaxis_transform(), va="top", fontsize=8, color="gray")
     ax.set_xlabel("actuation latency of the plant [ms]")
     ax.set_ylabel(f"validation MSE, H = {study['horizon']}")
     ax.set_title("Prediction error against actuation latency")
@@ -644,17 +767,28 @@ def _horizons(ctx) -> list[int]:
 
 
 def neural_settings(ctx) -> dict:
-    """What determines the trained networks. Budget (2 cores, whole study ~60 min): see below."""
+    """What determines the trained networks (the cache key of the "neural" stage).
+
+    Budget: the whole study must run in about an hour on 2 cores. Measured single-thread
+    training times on thesis-size data (7641 rows, shared machine): MS-MLP 2x64 0.024-0.046
+    s/epoch at any H; Seq2Seq 1x32 0.19 (H=5), 0.37 (H=12), 0.45-0.74 (H=20) s/epoch. The thesis's
+    2000 Seq2Seq epochs would take ~37 core-minutes for the three horizons alone, so:
+    - MS-MLP at the thesis's 1000 epochs (4.4.2): cheap, and still improving at 1000;
+    - Seq2Seq at 500 epochs with the learning-rate schedule compressed to the same number of
+      halvings (`schedule_for`): measured at H = 20, 250 -> 500 epochs took the validation
+      MSE from 2.8e-4 to 1.7e-4, already well below the thesis's 8.3e-4 (Table 4.5);
+    - noise-trained models (H = 20 only, thesis 4.5.3): MS-MLP 1000, Seq2Seq 250 epochs.
+    About 850 core-seconds: ~7 min on 2 workers. options["thesis_epochs"] trains the clean
+    models at 1000 / 2000 epochs (~20 min more); options["epochs_scale"] scales every count.
+    """
     if ctx.quick:
-        # Quick mode: short data (data stage) and 20 epochs: a smoke run of every path.
-        epochs = {"msmlp": 20, "seq2seq": 20}
-        noisy_epochs = {"msmlp": 20, "seq2seq": 20}
+        # Short data (150 s, data stage): an epoch is a few mini-batches, so a few hundred steps
+        # cost seconds; enough for the three models to rank sensibly, not for thesis numbers.
+        epochs = {"msmlp": 200, "seq2seq": 100}
+        noisy_epochs = {"msmlp": 200, "seq2seq": 100}
     else:
-        # Clean selected models at the thesis epochs (4.4.2): they are what Table 4.5 reports.
-        epochs = dict(THESIS_EPOCHS)
-        # Noise-trained models (4.5.3, H = 20 only) at half the epochs: the noise keeps the
-        # validation loss from improving much after that, and the budget is tight.
-        noisy_epochs = {"msmlp": 500, "seq2seq": 1000}
+        epochs = dict(THESIS_EPOCHS) if ctx.options.get("thesis_epochs") else {"msmlp": 1000, "seq2seq": 500}
+        noisy_epochs = {"msmlp": 1000, "seq2seq": 250}
     return {
         "quick": bool(ctx.quick),
         "horizons": _horizons(ctx),
@@ -662,6 +796,7 @@ def neural_settings(ctx) -> dict:
         "architectures": SELECTED,
         "epochs": {m: _scale(ctx, e) for m, e in epochs.items()},
         "noisy_epochs": {m: _scale(ctx, e) for m, e in noisy_epochs.items()},
+        "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}",
         "noise_std": NOISE_STD,
         "seed": int(ctx.options.get("seed", 0)),
     }
@@ -687,8 +822,7 @@ def _run_neural(ctx, folder: Path) -> dict:
                 ev = {"val": val, "val_noisy": val_n} if noisy else {"val": val}
                 jobs.append({"key": key, "model": m, "horizon": H, "config": cfg,
                              "train": train_n if noisy else train, "val": val_n if noisy else val, "eval": ev,
-                             "save_to": str(folder / key),
-                             "cost": ep * (3 if m == "seq2seq" else 1) * (1 + H / 10)})
+                             "save_to": str(folder / key)})
     res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models")
     out: dict = {"models": {}, "noisy_models": {}, "training": {}}
     for job, r in zip(jobs, res):
@@ -764,12 +898,17 @@ def _report_identification(ctx, result: dict) -> str:
              "", format_mse_table(result["identification_mse"])]
     if result.get("noisy_models_clean_val_mse"):
         lines += ["Noise-trained networks (thesis 4.5.3: training and checkpoint-selection data measured with "
-                  f"sigma = {NOISE_STD} velocity noise), MSE on the clean and on the noisy validation set:", "",
-                  "| Horizon | model | clean validation | noisy validation |", "|---|---|---:|---:|"]
+                  f"sigma = {NOISE_STD} velocity noise), MSE(H) on the clean and on the noisy validation set, "
+                  "beside the clean-trained network on the clean set. On the noisy set the targets carry the "
+                  f"noise too, so even a perfect model scores about 3 sigma^2 = {3 * NOISE_STD ** 2:.2f}.", "",
+                  "| Horizon | model | noise-trained, clean validation | noise-trained, noisy validation "
+                  "| clean-trained, clean validation |", "|---|---|---:|---:|---:|"]
+        fmt = lambda v: "-" if v is None else f"{v:.6f}"  # noqa: E731
         for H, d in result["noisy_models_clean_val_mse"].items():
             for m, v in d.items():
                 vn = result.get("noisy_models_noisy_val_mse", {}).get(H, {}).get(m)
-                lines.append(f"| H = {H} | {label(m)} | {v:.6f} | {'-' if vn is None else f'{vn:.6f}'} |")
+                vc = result["identification_mse"].get(H, {}).get(m)
+                lines.append(f"| H = {H} | {label(m)} | {fmt(v)} | {fmt(vn)} | {fmt(vc)} |")
         lines.append("")
     for f in result["figures"]:
         lines.append(f"![{f}]({_rel(ctx, 'identification', f)})")
@@ -777,15 +916,24 @@ def _report_identification(ctx, result: dict) -> str:
 
 
 def sweep_settings(ctx) -> dict:
+    """Grid, horizons and epochs of the sweeps. The sweeps rank architectures, they need not
+    converge them (compressed learning-rate schedules keep short runs meaningful).
+
+    Default grid 2 x 2 (widths 32, 64 x layers 1, 2: it holds both selected architectures), 3
+    horizons, both models = 24 jobs: MS-MLP 200 epochs, Seq2Seq 60 epochs, about 550
+    core-seconds (~5 min on 2 workers).
+    options["full_sweep"]: the thesis-like 4 x 3 grid at MS-MLP 300 / Seq2Seq 100 epochs, about
+    3500 core-seconds (~30 min on 2 workers).
+    """
     full = bool(ctx.options.get("full_sweep"))
     grid = FULL_GRID if full else SMALL_GRID
     if ctx.quick:
-        epochs, horizons = {"msmlp": 10, "seq2seq": 10}, [5]
+        epochs, horizons = {"msmlp": 50, "seq2seq": 30}, [5]
     else:
-        # Reduced epochs: the sweep ranks architectures, it need not converge them fully.
-        epochs, horizons = ({"msmlp": 150, "seq2seq": 150} if not full else {"msmlp": 300, "seq2seq": 300}), list(HORIZONS)
+        epochs, horizons = ({"msmlp": 300, "seq2seq": 100} if full else {"msmlp": 200, "seq2seq": 60}), list(HORIZONS)
     return {"quick": bool(ctx.quick), "full_sweep": full, "widths": list(grid["widths"]), "layers": list(grid["layers"]),
             "horizons": horizons, "epochs": {m: _scale(ctx, e) for m, e in epochs.items()},
+            "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}",
             "seed": int(ctx.options.get("seed", 0))}
 
 
@@ -812,15 +960,20 @@ def _report_sweep(ctx, result: dict) -> str:
 
 
 def latency_settings(ctx) -> dict:
+    """Latencies, data and epochs of the latency study.
+
+    Full: 4 latencies (0, 25, 50, 100 ms), thesis-size data (4.2), H = 20, MS-MLP 300 and Seq2Seq
+    150 epochs (the trend over latency matters, not the last digit): about 400 core-seconds
+    (~3.5 min on 2 workers). Quick: 2 latencies (0, 50 ms), 120 s / 40 s of data, H = 5, 30 epochs.
+    """
+    seed = int(ctx.options.get("seed", 0)) + 100  # excitation draws of their own, same for every latency
     if ctx.quick:
-        # Two latencies, short data, few epochs: checks the path, not the numbers.
         return {"quick": True, "latencies": [0.0, 0.05], "train_duration": 120.0, "val_duration": 40.0,
-                "epochs": {"msmlp": _scale(ctx, 10), "seq2seq": _scale(ctx, 10)}, "horizon": 5,
-                "seed": int(ctx.options.get("seed", 0)) + 100}
+                "epochs": {"msmlp": _scale(ctx, 50), "seq2seq": _scale(ctx, 30)}, "horizon": 5, "seed": seed,
+                "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}"}
     return {"quick": False, "latencies": list(LATENCIES), "train_duration": 764.1, "val_duration": 180.0,
-            # Thesis-size data (4.2); reduced epochs (the trend over latency, not the last digit, matters).
-            "epochs": {"msmlp": _scale(ctx, 200), "seq2seq": _scale(ctx, 200)}, "horizon": 20,
-            "seed": int(ctx.options.get("seed", 0)) + 100}
+            "epochs": {"msmlp": _scale(ctx, 300), "seq2seq": _scale(ctx, 150)}, "horizon": 20, "seed": seed,
+            "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}"}
 
 
 def _run_latency(ctx, folder: Path) -> dict:
@@ -848,20 +1001,50 @@ def _report_latency(ctx, result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _summary_neural(result: dict) -> str:
+    t = result.get("training", {})
+    return f"{len(t)} networks, {sum(v['fit_seconds'] for v in t.values()):.0f} s of training in total"
+
+
+def _summary_identification(result: dict) -> str:
+    H = max(result["identification_mse"], key=int)
+    mse = result["identification_mse"][H]
+    ours = ", ".join(f"{label(n)} {mse[n]:.2e}" for n in MODEL_ORDER if n in mse)
+    ref = THESIS_ID_MSE.get(H)
+    return f"MSE(H={H}) {ours}" + (f" (thesis: {', '.join(f'{label(n)} {ref[n]:.2e}' for n in MODEL_ORDER)})" if ref else "")
+
+
+def _summary_sweep(result: dict) -> str:
+    parts = []
+    for m in result["models"]:
+        for H in map(str, result["horizons"]):
+            g = np.asarray(result["mse"][m][H], float)
+            if np.isfinite(g).any():
+                i, j = np.unravel_index(np.nanargmin(g), g.shape)
+                parts.append(f"{label(m)} H={H} best {result['layers'][i]}x{result['widths'][j]}")
+    return "; ".join(parts)
+
+
+def _summary_latency(result: dict) -> str:
+    return "; ".join(f"{label(n)} " + " / ".join(f"{v:.1e}" for v in vals) for n, vals in result["mse"].items()) + \
+        f" at {' / '.join(f'{L:g}' for L in result['latencies_ms'])} ms"
+
+
 def stages() -> list:
     """The identification stages, in order (after the lead's "data" and "fossen")."""
     from .pipeline import Stage
 
     return [
         Stage("neural", "Train the selected MS-MLP and Seq2Seq models (clean and noise-trained)", _run_neural,
-              settings=neural_settings, requires=("data",), weight=8.0),
+              settings=neural_settings, requires=("data",), summary=_summary_neural, weight=8.0),
         Stage("identification", "Evaluate the models (Table 4.5, Figs. 4.8-4.13)", _run_identification,
               settings=identification_settings, requires=("data", "fossen", "neural"),
-              publish=_publish_identification, report=_report_identification, weight=0.3),
+              publish=_publish_identification, report=_report_identification, summary=_summary_identification,
+              weight=0.3),
         Stage("sweep", "Architecture sweeps (Figs. 4.5-4.7)", _run_sweep, settings=sweep_settings,
-              requires=("data",), publish=_publish_sweep, report=_report_sweep, weight=3.0),
+              requires=("data",), publish=_publish_sweep, report=_report_sweep, summary=_summary_sweep, weight=3.0),
         Stage("latency", "Prediction error against actuation latency", _run_latency, settings=latency_settings,
-              publish=_publish_latency, report=_report_latency, weight=2.0),
+              publish=_publish_latency, report=_report_latency, summary=_summary_latency, weight=2.0),
     ]
 
 
@@ -875,38 +1058,34 @@ __all__ = ["HorizonEvaluation", "common_windows", "model_inputs", "predict_windo
 # evaluation of saved model folders (the `evaluate` command)
 
 
-def group_by_horizon(models: Mapping[str, Predictor], horizons: Sequence[int]) -> tuple[dict[int, dict], list[str]]:
-    """{H: {name: model}} for the requested horizons: a fixed-horizon model only at its own H,
-    a one-step model at every H. Also returns the names of models whose H was not requested."""
-    groups: dict[int, dict] = {int(H): {} for H in horizons}
+def group_by_horizon(models: Sequence[tuple[str, Predictor]], horizons: Sequence[int]
+                     ) -> tuple[dict[int, dict[str, Predictor]], list[str]]:
+    """{H: {name: model}} from (folder, model) pairs: a model trained for one horizon only at
+    that H (`model_horizon`), a one-step model at every requested H. A model is named by its
+    model name, or "name (folder)" where the name repeats within a horizon. Also returns the
+    models whose training horizon was not requested."""
+    wanted = [int(H) for H in horizons]
+    items: dict[int, list] = {H: [] for H in wanted}
     skipped = []
-    for name, m in models.items():
-        if m.trained_horizon is None:
-            for H in groups:
-                groups[H][name] = m
-        elif int(m.trained_horizon) in groups:
-            groups[int(m.trained_horizon)][name] = m
-        else:
-            skipped.append(f"{name} (H = {m.trained_horizon})")
-    return {H: g for H, g in groups.items() if g}, skipped
-
-
-def load_model_folders(dirs: Sequence) -> dict[str, Predictor]:
-    """Load model folders; each is named by its model name, or "name (folder)" where that repeats
-    within one horizon."""
-    import_models()
-    loaded = [(Path(d), load_predictor(d)) for d in dirs]
-    count: dict[tuple, int] = {}
-    for _, m in loaded:
-        k = (m.name, m.trained_horizon)
-        count[k] = count.get(k, 0) + 1
-    out: dict[str, Predictor] = {}
-    for d, m in loaded:
-        name = m.name if count[(m.name, m.trained_horizon)] == 1 else f"{m.name} ({d.name})"
-        if name in out:
-            name = f"{m.name} ({d})"
-        out[name] = m
-    return out
+    for folder, m in models:
+        h = model_horizon(m)
+        targets = wanted if h is None else [h] if h in items else []
+        if not targets:
+            skipped.append(f"{m.name} from {folder} (trained for H = {h})")
+        for H in targets:
+            items[H].append((str(folder), m))
+    groups = {}
+    for H, pairs in items.items():
+        names = [m.name for _, m in pairs]
+        group: dict[str, Predictor] = {}
+        for folder, m in pairs:
+            name = m.name if names.count(m.name) == 1 else f"{m.name} ({Path(folder).name})"
+            if name in group:
+                name = f"{m.name} ({folder})"
+            group[name] = m
+        if group:
+            groups[H] = group
+    return groups, skipped
 
 
 def evaluate_folders(val, model_dirs: Sequence, horizons: Sequence[int] = HORIZONS, out_dir=None,
@@ -914,8 +1093,9 @@ def evaluate_folders(val, model_dirs: Sequence, horizons: Sequence[int] = HORIZO
     """Evaluate saved models on a validation Dataset; with out_dir, write figures and evaluation.json."""
     from ..utils.io import atomic_write_json
 
-    models = load_model_folders(model_dirs)
-    groups, skipped = group_by_horizon(models, horizons)
+    import_models()
+    loaded = [(Path(d), load_predictor(d)) for d in model_dirs]
+    groups, skipped = group_by_horizon(loaded, horizons)
     if not groups:
         raise ValueError(f"no model can be evaluated at the horizons {list(horizons)}; skipped: {skipped}")
     evs = {H: evaluate_horizon(g, val, H) for H, g in sorted(groups.items())}
@@ -926,7 +1106,7 @@ def evaluate_folders(val, model_dirs: Sequence, horizons: Sequence[int] = HORIZO
         for ev in evs.values():
             res["figures"] += [str(p) for p in horizon_figures(ev, val, out_dir, seed=seed)]
         atomic_write_json(out_dir / "evaluation.json", {
-            "val": str(getattr(val, "path", "")), "models": {n: str(d) for n, d in zip(models, model_dirs)},
+            "val": str(getattr(val, "path", "")), "models": [str(d) for d in model_dirs],
             "mse": res["mse"], "details": {str(H): ev.to_dict() for H, ev in evs.items()}, "skipped": skipped,
             "figures": [Path(f).name for f in res["figures"]]})
     return res

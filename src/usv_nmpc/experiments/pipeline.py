@@ -9,7 +9,6 @@ stage is one entry in `experiments.reproduce.stages()`.
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -133,12 +132,3 @@ def load_stages(ctx: RunContext, stages: list[Stage]) -> dict:
         if (folder / RESULT_FILE).is_file():
             ctx._results[stage.name] = json.loads((folder / RESULT_FILE).read_text())
     return dict(ctx._results)
-
-
-def prune_stale(ctx: RunContext) -> None:
-    """Remove stage folders of earlier settings (keeps the cache from growing without end)."""
-    root = ctx.out / "stages"
-    live = {p.name for p in ctx._dirs.values()}
-    for p in root.iterdir() if root.is_dir() else []:
-        if p.is_dir() and p.name not in live and not p.name.startswith("."):
-            shutil.rmtree(p, ignore_errors=True)

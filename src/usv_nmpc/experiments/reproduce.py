@@ -6,14 +6,16 @@ thesis's values). Adding a stage = one entry in `stages()`.
 from __future__ import annotations
 
 import importlib
+import sys
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .. import __version__
+from ..config import THESIS_FOSSEN_FIT
 from ..utils.io import atomic_write_json, atomic_write_text
-from .pipeline import RunContext, Stage, load_stages, prune_stale, run_stages
+from .pipeline import RunContext, Stage, load_stages, run_stages
 
 
 @dataclass(frozen=True)
@@ -29,7 +31,9 @@ QUICK_DATA = DataSettings(train_duration=150.0, val_duration=50.0)
 
 
 def data_settings(ctx: RunContext) -> DataSettings:
-    return QUICK_DATA if ctx.quick else DataSettings()
+    base = QUICK_DATA if ctx.quick else DataSettings()
+    seed = int(ctx.options.get("seed", 0))  # --seeds: study seed s draws excitations 2s and 2s + 1
+    return replace(base, train_seed=base.train_seed + 2 * seed, val_seed=base.val_seed + 2 * seed)
 
 
 # ---------------------------------------------------------------- data
@@ -99,10 +103,12 @@ def base_stages() -> list[Stage]:
     return [
         Stage("data", "collect identification data from the built-in Heron", _data_run,
               settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__}, report=_data_report,
-              weight=1.0),
+              summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=1.0),
         Stage("fossen", "identify the discrete Fossen model (eq. 3.1)", _fossen_run, requires=("data",),
               publish=lambda results, res: results.__setitem__("fossen", res["fossen"]),
-              report=_fossen_report, weight=0.5),
+              report=_fossen_report, weight=0.5,
+              summary=lambda r: "fit train u/v/r = " + " / ".join(f"{r['fossen']['fit_train'][k]:.1f} %" for k in "uvr")
+              + f" (thesis {THESIS_FOSSEN_FIT['u']} / {THESIS_FOSSEN_FIT['v']} / {THESIS_FOSSEN_FIT['r']} %)"),
     ]
 
 
@@ -150,10 +156,69 @@ def build_report(ctx: RunContext, all_stages: list[Stage], results: dict) -> str
     return "\n".join(parts)
 
 
+# Stages repeated for every extra seed of --seeds (the sweeps and the latency study are run once).
+SEEDED_STAGES = ("data", "fossen", "neural", "identification", "velocity", "position")
+# results.json keys summarised as mean +- std over seeds.
+SEED_SUMMARY_KEYS = ("fossen", "identification_mse", "velocity", "position")
+SEED_TABLE_PREFIXES = ("fossen.fit_", "fossen.mse_train", "fossen.mse_val", "identification_mse.", "velocity.fit.",
+                       "velocity.noisy_fit.", "position.star.completion_s.", "position.s.")
+
+
+def _leaves(obj, prefix=""):
+    if isinstance(obj, bool) or obj is None:
+        return
+    if isinstance(obj, (int, float)):
+        yield prefix, float(obj)
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _leaves(v, f"{prefix}.{k}" if prefix else str(k))
+
+
+def seed_statistics(docs: list[dict]) -> dict:
+    """{"n", "seeds", "mean": {path: m}, "std": {path: s}} over the numeric leaves that every seed has."""
+    import numpy as np
+
+    per = [dict(_leaves({k: d[k] for k in SEED_SUMMARY_KEYS if k in d})) for d in docs]
+    common = [p for p in per[0] if all(p in q for q in per[1:])]
+    vals = {p: np.array([q[p] for q in per]) for p in common}
+    return {"n": len(docs), "mean": {p: float(np.mean(v)) for p, v in vals.items()},
+            "std": {p: float(np.std(v, ddof=1)) if len(v) > 1 else 0.0 for p, v in vals.items()},
+            "values": {p: v.tolist() for p, v in vals.items()}}
+
+
+def format_seed_table(stats: dict) -> str:
+    rows = [f"## Across {stats['n']} seeds (mean ± std)\n",
+            "The thesis reports single runs; here data, initialization and noise were drawn again for each "
+            "seed (`--seeds`). Rows are the results.json paths.\n", "| quantity | mean ± std |", "|---|---|"]
+    for p in stats["mean"]:
+        if not p.startswith(SEED_TABLE_PREFIXES) or ".timing_ms." in p:
+            continue
+        rows.append(f"| `{p}` | {stats['mean'][p]:.4g} ± {stats['std'][p]:.2g} |")
+    return "\n".join(rows) + "\n"
+
+
 def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = None,
-              only: list[str] | None = None) -> dict:
-    opts = dict(options or {})
-    ctx = RunContext(out=Path(out), quick=quick, options=opts)
+              only: list[str] | None = None, seeds: int = 1) -> dict:
+    """Run the study; with seeds > 1 the seeded stages run again for seeds 1 .. seeds-1."""
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    t0 = time.perf_counter()
+    opts = dict(options or {}, seed=int((options or {}).get("seed", 0)))
+    doc = _reproduce_one(Path(out), quick, opts, only, write=seeds == 1)
+    if seeds > 1:
+        docs = [doc]
+        for k in range(1, seeds):
+            print(f"=== seed {k} of {seeds - 1} extra ===", file=sys.stderr, flush=True)
+            keep = [s for s in SEEDED_STAGES if not only or s in only]
+            docs.append(_reproduce_one(Path(out), quick, dict(opts, seed=opts["seed"] + k), keep, write=False))
+        doc = _reproduce_one(Path(out), quick, opts, only, write=True, seed_stats=seed_statistics(docs))
+    doc["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    atomic_write_json(Path(out) / "results.json", doc)
+    return doc
+
+
+def _reproduce_one(out: Path, quick: bool, opts: dict, only, write: bool, seed_stats: dict | None = None) -> dict:
+    ctx = RunContext(out=out, quick=quick, options=opts)
     ctx.out.mkdir(parents=True, exist_ok=True)
     all_stages = stages()
     if only:
@@ -168,22 +233,25 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
                 keep.add(name)
                 todo.extend(by_name[name].requires)
         all_stages = [s for s in all_stages if s.name in keep]
-    t0 = time.perf_counter()
     results = run_stages(ctx, all_stages)
-    doc = write_outputs(ctx, all_stages, results, wall_time_s=round(time.perf_counter() - t0, 1))
-    if opts.get("prune", True) and not only:
-        prune_stale(ctx)
-    return doc
+    if not write:
+        return build_results(ctx, all_stages, results)
+    return write_outputs(ctx, all_stages, results, wall_time_s=None, seed_stats=seed_stats)
 
 
-def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_time_s: float | None) -> dict:
+def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_time_s: float | None,
+                  seed_stats: dict | None = None) -> dict:
     from .report_html import markdown_to_html
 
     doc = build_results(ctx, all_stages, results)
     doc["wall_time_s"] = wall_time_s
     doc["summary"] = [f"{s.title}: {s.summary(results[s.name])}" for s in all_stages
                       if s.summary and s.name in results]
+    if seed_stats:
+        doc["seeds"] = seed_stats
     md = build_report(ctx, all_stages, results)
+    if seed_stats:
+        md += "\n" + format_seed_table(seed_stats)
     atomic_write_json(ctx.out / "results.json", doc)
     atomic_write_text(ctx.out / "report.md", md)
     atomic_write_text(ctx.out / "report.html", markdown_to_html(md, ctx.out))
@@ -204,4 +272,4 @@ def rebuild_report(out: str | Path) -> dict:
     results = load_stages(ctx, all_stages)
     if not results:
         raise FileNotFoundError(f"{out}/stages: no finished stage matches the settings in results.json")
-    return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"))
+    return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"), seed_stats=old.get("seeds"))

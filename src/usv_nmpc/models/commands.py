@@ -91,7 +91,9 @@ def _add_train(subparsers) -> None:
     p.add_argument("--width", type=int, default=None, help="hidden width (default: selected, 64 / 32)")
     p.add_argument("--noise-std", type=float, default=None,
                    help="velocity noise std added to the training data (thesis 4.5.3 uses 0.1; default 0)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs (default: thesis, 1000 / 2000)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="epochs (default: thesis, 1000 / 2000); another count compresses or stretches the "
+                        "learning-rate schedule to the same number of halvings")
     p.add_argument("--seed", type=int, default=None, help="seed of weights, shuffling and noise (default 0)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: 1, fastest for these small nets)")
     p.add_argument("--out", required=True, type=Path, help="model folder to write")

@@ -251,12 +251,14 @@ class Seq2Seq(NeuralPredictor):
         self._casadi = {"f_enc_vel": f_enc, "f_dec": f_dec, "f_head_vel": f_head}
         return self._casadi
 
-    def transition(self, horizon: int, *, analytic_jacobian: bool = True) -> Transition:
+    def transition(self, horizon: int, *, analytic_jacobian: bool = True, c_code: bool = True) -> Transition:
         """Recursive form (3.17-3.18): x = [nu; h; c], u = tau, x+ = [f_head_vel(h+); h+; c+].
 
         With one LSTM layer and `analytic_jacobian`, extra["jacobian"] holds d x+ / d [x; u] in
         closed form (control/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
         instead of CasADi's AD (cheaper per RTI step). Deeper decoders are left to AD.
+        With `c_code` too, extra["c_fun_jac"] writes the same step + Jacobian as hand-written C
+        (lstm_jacobian.decoder_c_source), which the OCP compiles for the hot per-stage call.
         """
         import casadi as ca
 
@@ -274,8 +276,20 @@ class Seq2Seq(NeuralPredictor):
         extra = dict(fns)
         if analytic_jacobian and self.config.layers == 1:
             extra["jacobian"] = self._analytic_jacobian(x, u)
+            if c_code:
+                extra["c_fun_jac"] = self._decoder_c_source
         return Transition(structure="recursive", x=x, u=u, x_next=x_next, nu=x[:3],
                           initial_state=self.initial_state, name=self.name, extra=extra)
+
+    def _decoder_c_source(self, function_name: str) -> str:
+        """C source of the single-layer decoder step + head and its Jacobian (OCP fast path)."""
+        from ..control.lstm_jacobian import decoder_c_source
+
+        w, nm = self.numpy_weights(), self.normalization
+        return decoder_c_source(
+            function_name, w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
+            w["decoder.bias_hh_l0"], [(w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])],
+            "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
 
     def _analytic_jacobian(self, x, u):
         """d x_next / d [x; u] of the single-layer decoder step + head, as an MX expression in x, u."""

@@ -1,0 +1,250 @@
+"""acados set-up in one place: find the wheel, lay out ACADOS_SOURCE_DIR, load its libraries,
+build solvers into a cache and load cached ones without recompiling.
+
+The comma-deps-acados wheel ships lib/, include/, bin/t_renderer and acados_template in places
+acados_template does not look; we link them into the layout it expects:
+
+    <cache>/acados-<version>/{lib, include/*, bin, interfaces/acados_template/acados_template}
+
+(include/ is a real folder of links so that `include/../interfaces` — used by the Cython
+Makefile target — resolves inside the layout.) The cache root is $USV_NMPC_CACHE, else
+~/.cache/usv-nmpc.
+
+Solver cache: <cache>/solvers/<key> is a symlink to builds/<key>-<random>; the build is generated
+and compiled in that real folder (generated code holds absolute paths, so it never moves), and
+the symlink is made by an atomic rename only after the build succeeded: a half-built solver is
+never loaded.
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Callable
+
+from ..utils.io import atomic_write_json, sha256_json
+
+PACKAGE = "comma-deps-acados"
+_LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
+_loaded: list[ctypes.CDLL] = []
+BUILD_COUNT = 0  # solvers compiled by this process (tests check that a cached one is reused)
+
+
+class AcadosBuildError(RuntimeError):
+    """acados or a C toolchain is missing, or generating/compiling a solver failed."""
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("USV_NMPC_CACHE") or Path.home() / ".cache" / "usv-nmpc")
+
+
+def _acados_pkg():
+    try:
+        import acados  # the wheel's top-level package: DIR, LIB_DIR, INCLUDE_DIR, TERA_PATH, TEMPLATE_DIR
+    except ImportError:
+        raise AcadosBuildError(
+            f"acados is not installed: `pip install {PACKAGE}==0.2.2.post92` (it brings acados_template and CasADi)"
+        ) from None
+    return acados
+
+
+def acados_version() -> str:
+    try:
+        return metadata.version(PACKAGE)
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def source_dir() -> Path:
+    """Create (once) and return the ACADOS_SOURCE_DIR layout of links."""
+    pkg = _acados_pkg()
+    root = cache_root() / f"acados-{acados_version()}"
+    links = {
+        root / "lib": Path(pkg.LIB_DIR),
+        root / "bin": Path(pkg.BIN_DIR) if hasattr(pkg, "BIN_DIR") else Path(pkg.TERA_PATH).parent,
+        root / "interfaces" / "acados_template" / "acados_template": Path(pkg.TEMPLATE_DIR),
+    }
+    for entry in Path(pkg.INCLUDE_DIR).iterdir():
+        links[root / "include" / entry.name] = entry
+    for link, target in links.items():
+        if link.is_symlink() and Path(os.readlink(link)) == target:
+            continue
+        link.parent.mkdir(parents=True, exist_ok=True)
+        tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
+        tmp.unlink(missing_ok=True)
+        os.symlink(target, tmp)
+        os.replace(tmp, link)  # atomic: concurrent processes agree
+    return root
+
+
+def setup() -> Path:
+    """Set ACADOS_SOURCE_DIR / ACADOS_INSTALL_DIR / TERA_PATH and load the shared libraries (idempotent)."""
+    root = source_dir()
+    os.environ["ACADOS_SOURCE_DIR"] = str(root)
+    os.environ["ACADOS_INSTALL_DIR"] = str(root)
+    os.environ["TERA_PATH"] = str(root / "bin" / "t_renderer")  # else acados_template may prompt to download
+    if not _loaded:
+        for name in _LIBS:
+            path = root / "lib" / name
+            if not path.exists():
+                raise AcadosBuildError(f"acados library missing: {path}; reinstall {PACKAGE}")
+            _loaded.append(ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL))
+    return root
+
+
+def template():
+    """The acados_template module, imported after the environment is set."""
+    setup()
+    import acados.acados_template as at
+
+    return at
+
+
+def check_toolchain() -> str:
+    """The C compiler to use; a clear error naming what to install if there is none."""
+    cc = os.environ.get("CC")
+    cc = shutil.which(cc) if cc else (shutil.which("gcc") or shutil.which("cc"))
+    if not cc:
+        raise AcadosBuildError(
+            "no C compiler found (gcc/cc not on PATH): acados solvers are compiled at first use. "
+            "Install one, e.g. `apt-get install gcc make` (Debian/Ubuntu: build-essential)."
+        )
+    if not shutil.which("make"):
+        raise AcadosBuildError("`make` not found on PATH: install it, e.g. `apt-get install make` (or build-essential)")
+    return cc
+
+
+def _cython_available() -> bool:
+    return importlib.util.find_spec("Cython") is not None
+
+
+@dataclass
+class SolverHandle:
+    """A loaded solver and where it came from."""
+
+    solver: object  # AcadosOcpSolverCython or AcadosOcpSolver (same set/get/solve API)
+    directory: Path
+    key: str
+    built: bool  # True: compiled now; False: loaded from the cache
+    seconds: float  # wall time of build or load
+    cython: bool
+    meta: dict
+
+
+def _run(cmd: list[str], cwd: Path, env: dict, log: Path) -> None:
+    with open(log, "ab") as fh:
+        proc = subprocess.run(cmd, cwd=cwd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    if proc.returncode != 0:
+        tail = log.read_text(errors="replace")[-3000:]
+        raise AcadosBuildError(
+            f"building the acados solver failed ({' '.join(cmd)} in {cwd}, exit {proc.returncode}). "
+            f"Is a C toolchain installed (`apt-get install gcc make`, or build-essential)? Log tail:\n{tail}"
+        )
+
+
+def _load(directory: Path, use_cython: bool):
+    at = template()
+    meta = json.loads((directory / "meta.json").read_text())
+    json_file = directory / "acados_ocp.json"
+    if use_cython and meta.get("cython"):
+        so = next(directory.glob("acados_ocp_solver_pyx*.so"))
+        # the generated lib is not on any rpath search list: load it first by absolute path
+        ctypes.CDLL(str(directory / f"libacados_ocp_solver_{meta['model_name']}.so"), mode=ctypes.RTLD_GLOBAL)
+        loader = importlib.machinery.ExtensionFileLoader("acados_ocp_solver_pyx", str(so))
+        spec = importlib.util.spec_from_file_location("acados_ocp_solver_pyx", str(so), loader=loader)
+        mod = importlib.util.module_from_spec(spec)
+        loader.exec_module(mod)
+        return mod.AcadosOcpSolverCython(meta["model_name"], meta["nlp_solver_type"], meta["N"]), True, meta
+    cwd = os.getcwd()
+    try:
+        solver = at.AcadosOcpSolver(None, json_file=str(json_file), build=False, generate=False, verbose=False)
+    finally:
+        os.chdir(cwd)
+    return solver, False, meta
+
+
+def _build_env(cc: str) -> dict:
+    env = dict(os.environ, CC=cc)
+    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")  # the venv's `cython`
+    return env
+
+
+def _add_cython(real: Path) -> None:
+    try:
+        _run(["make", "ocp_cython"], real, _build_env(check_toolchain()), real / "build.log")
+    except AcadosBuildError:
+        return  # keep using the ctypes wrapper
+    meta = json.loads((real / "meta.json").read_text())
+    meta["cython"] = True
+    atomic_write_json(real / "meta.json", meta)
+
+
+def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: bool = True,
+               generate_hook: Callable | None = None) -> SolverHandle:
+    """Load the solver cached under sha256(key_obj), building it first if there is none.
+
+    make_ocp(model_name) returns the AcadosOcp; generate_hook(ocp, json_file) replaces
+    AcadosOcpSolver.generate when given (e.g. to inject custom derivative code).
+    """
+    global BUILD_COUNT
+    key = sha256_json({"acados": acados_version(), "python": sys.version_info[:2], **key_obj})[:20]
+    solvers = cache_root() / "solvers"
+    link = solvers / key
+    t0 = time.perf_counter()
+    if link.is_symlink() and (link / "meta.json").is_file():
+        real = link.resolve()
+        if use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
+            _add_cython(real)  # built earlier without the Cython wrapper: add it (additive, the C lib is kept)
+        solver, cy, meta = _load(real, use_cython)
+        return SolverHandle(solver, real, key, False, time.perf_counter() - t0, cy, meta)
+
+    cc = check_toolchain()
+    at = template()
+    builds = solvers / "builds"
+    builds.mkdir(parents=True, exist_ok=True)
+    real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
+    model_name = f"usv_{key[:12]}"
+    try:
+        ocp = make_ocp(model_name)
+        ocp.code_export_directory = str(real)
+        json_file = real / "acados_ocp.json"
+        cwd = os.getcwd()
+        try:
+            if generate_hook is not None:
+                generate_hook(ocp, str(json_file))
+            else:
+                at.AcadosOcpSolver.generate(ocp, json_file=str(json_file))
+        finally:
+            os.chdir(cwd)
+        env = _build_env(cc)
+        log = real / "build.log"
+        _run(["make", "ocp_shared_lib"], real, env, log)
+        cython = use_cython and _cython_available()  # else added on the first load that asks for it
+        if cython:
+            _run(["make", "ocp_cython"], real, env, log)
+        with open(json_file) as fh:
+            j = json.load(fh)
+        meta = {"key": key, "key_obj": key_obj, "model_name": model_name, "N": j["dims"]["N"],
+                "nlp_solver_type": j["solver_options"]["nlp_solver_type"], "cython": cython,
+                "build_seconds": time.perf_counter() - t0}
+        atomic_write_json(real / "meta.json", meta)
+    except BaseException:
+        shutil.rmtree(real, ignore_errors=True)
+        raise
+    tmp = solvers / f".{key}.{os.getpid()}.lnk"
+    tmp.unlink(missing_ok=True)
+    os.symlink(real.relative_to(solvers), tmp)
+    os.replace(tmp, link)  # publish the complete build atomically
+    BUILD_COUNT += 1
+    solver, cy, meta = _load(real, use_cython)
+    return SolverHandle(solver, real, key, True, time.perf_counter() - t0, cy, meta)

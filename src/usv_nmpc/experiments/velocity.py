@@ -1,0 +1,292 @@
+"""Velocity-control experiments of thesis 4.5 on the built-in Heron: tasks, metrics, figures, tables.
+
+Tasks (references in control/references.py):
+- "yaw" (4.5.1) and "surge" (4.5.2): two halves with different biases, noiseless, H in {5, 12, 20};
+- "noisy-surge" and "noisy-yaw" (4.5.3): sigma = 0.1 on the measured (u, v, r), H = 20, models
+  trained on noisy data.
+Run length: the thesis does not state it. Its figures show several periods of the 0.3 Hz / 0.2 Hz
+sinusoids in each half; we use 40 s for the two-half tasks (20 s = 6 periods per half) and 30 s for
+the noisy ones (6 periods).
+Fit: eq. (4.8) between the reference and the TRUE (noise-free) response; window t >= 2 s for surge
+(Table 4.7), the whole run for yaw rate (Table 4.8); the noiseless tasks use the same windows.
+Timing: per update, preparation and solve separately (Table 4.6, from the noiseless yaw runs).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..config import HORIZONS, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS
+from ..control import references as refs
+from ..control.loop import ClosedLoopLog, RtiController, run_closed_loop
+from ..control.ocp import VelocityOcpOptions
+from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+try:
+    from ..models.metrics import fit_percent
+except ImportError:  # pragma: no cover - shared helper missing
+    def fit_percent(y_ref, y, axis=0):
+        y_ref, y = np.asarray(y_ref, float), np.asarray(y, float)
+        return float(100 * (1 - np.linalg.norm(y_ref - y) / np.linalg.norm(y_ref - y_ref.mean())))
+
+MODEL_ORDER = ("fossen", "msmlp", "seq2seq")
+NOISE_STD = 0.1  # sigma of the velocity measurement noise, 4.5.3
+
+
+@dataclass(frozen=True)
+class VelocityTask:
+    name: str
+    reference: Callable[[float], refs.Reference]
+    duration: float  # [s], our choice (module docstring)
+    noise_std: float  # on measured (u, v, r)
+    axis: int  # 0 surge, 2 yaw rate: the commanded component scored by the fit
+    fit_from: float  # [s] start of the fit window (Tables 4.7/4.8)
+
+
+TASKS = {
+    "yaw": VelocityTask("yaw", refs.yaw_task, 40.0, 0.0, 2, 0.0),
+    "surge": VelocityTask("surge", refs.surge_task, 40.0, 0.0, 0, 2.0),
+    "noisy-surge": VelocityTask("noisy-surge", refs.noisy_surge_task, 30.0, NOISE_STD, 0, 2.0),
+    "noisy-yaw": VelocityTask("noisy-yaw", refs.noisy_yaw_task, 30.0, NOISE_STD, 2, 0.0),
+}
+
+
+def get_task(name: str) -> VelocityTask:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown velocity task {name!r}; choose one of {sorted(TASKS)}") from None
+
+
+def task_fit(log: ClosedLoopLog, task: VelocityTask) -> float:
+    m = log.t >= task.fit_from - 1e-9
+    return float(fit_percent(log.ref[m, task.axis], log.true_nu[m, task.axis]))
+
+
+def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: int = 0,
+                      options: VelocityOcpOptions | None = None, duration: float | None = None,
+                      noise_std: float | None = None, plant=None, controller: RtiController | None = None,
+                      progress: bool = False) -> tuple[ClosedLoopLog, dict]:
+    """One closed-loop run; returns (log, metrics)."""
+    from ..plant.heron import HeronPlant
+
+    task = get_task(task) if isinstance(task, str) else task
+    duration = task.duration if duration is None else float(duration)
+    sigma = task.noise_std if noise_std is None else float(noise_std)
+    if controller is None:
+        opts = options or VelocityOcpOptions(horizon=horizon)
+        controller = RtiController(model, opts)
+    plant = plant if plant is not None else HeronPlant(seed=seed, noise_std=sigma)
+    log = run_closed_loop(plant, controller, task.reference(duration), duration, progress=progress)
+    metrics = {"task": task.name, "model": getattr(model, "name", "model"), "horizon": controller.horizon,
+               "duration_s": duration, "noise_std": sigma, "seed": seed, "fit": task_fit(log, task),
+               "fit_window_from_s": task.fit_from, "fit_axis": "uvr"[task.axis],
+               "timing_ms": log.timing_ms, "qp_failures": sum(log.failures.values()), "failures": log.failures,
+               "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built}
+    return log, metrics
+
+
+# ------------------------------------------------------------------------------------ figures
+_COLORS = {"fossen": "tab:blue", "msmlp": "tab:orange", "seq2seq": "tab:green"}
+
+
+def plot_velocity(logs: dict[str, ClosedLoopLog], title: str, noisy: bool = False) -> bytes:
+    """Figs. 4.14-4.23 style: (u, v, r) vs the reference and the thrusts (F1, F2), models overlaid -> PNG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
+    labels = ("u [m/s]", "v [m/s]", "r [rad/s]", "F1 (left) [N]", "F2 (right) [N]")
+    first = next(iter(logs.values()))
+    for j in range(3):
+        axes[j].plot(first.t, first.ref[:, j], "k--", lw=1.5, label="reference")
+    for name, log in logs.items():
+        col = _COLORS.get(name, None)
+        for j in range(3):
+            if noisy:
+                axes[j].plot(log.t, log.nu[:, j], color=col, lw=0.5, alpha=0.3)
+            axes[j].plot(log.t, log.true_nu[:, j], color=col, lw=1.2, label=f"{name}" + (" (true)" if noisy else ""))
+        for j in range(2):
+            axes[3 + j].step(log.t, log.tau[:, j], where="post", color=col, lw=1.0, label=name)
+    for ax, lab in zip(axes, labels):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", ncol=4, fontsize=8)
+    axes[3].legend(loc="upper right", ncol=3, fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title + ("  (faint: measured with noise)" if noisy else ""))
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_run(out_dir: Path, log: ClosedLoopLog, metrics: dict, figure: bytes | None = None) -> None:
+    out_dir = Path(out_dir)
+    atomic_write_text(out_dir / "log.csv", log.to_csv())
+    atomic_write_json(out_dir / "metrics.json", metrics)
+    if figure is not None:
+        atomic_write_bytes(out_dir / "figure.png", figure)
+
+
+# ------------------------------------------------------------------------------------ study
+def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool = True, *, seed: int = 0,
+                       horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20) -> dict:
+    """All of 4.5: yaw and surge at each H with `models[H][name]`, noisy tasks at H = 20 with `noisy_models`.
+
+    models: {H (int or str): {"fossen": Predictor, "msmlp": ..., "seq2seq": ...}};
+    noisy_models: {"fossen": ..., "msmlp": ..., "seq2seq": ...} (H = 20). Missing entries are skipped.
+    Writes per-run log CSVs, figures and velocity.json under out_dir; returns the summary dict
+    {"timing_ms", "fit", "noisy_fit", "qp_failures", "figures", "durations_s"}.
+    """
+    out = Path(out_dir)
+    dur = {k: t.duration for k, t in TASKS.items()} | dict(duration or {})
+    res = {"timing_ms": {}, "fit": {"yaw": {}, "surge": {}}, "noisy_fit": {"surge": {}, "yaw": {}},
+           "qp_failures": {}, "build_s": {}, "figures": [], "durations_s": dur}
+    jobs = []
+    for H in horizons:
+        hm = models.get(H, models.get(str(H), {}))
+        for task in ("yaw", "surge"):
+            for name in MODEL_ORDER:
+                if name in hm:
+                    jobs.append((task, H, name, hm[name]))
+    for task in ("noisy-surge", "noisy-yaw"):
+        for name in MODEL_ORDER:
+            if name in noisy_models:
+                jobs.append((task, noisy_horizon, name, noisy_models[name]))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        import sys
+
+        bar = tqdm(total=len(jobs), desc="velocity NMPC runs", unit="run", disable=not sys.stderr.isatty())
+    groups: dict[tuple[str, int], dict[str, ClosedLoopLog]] = {}
+    for task, H, name, model in jobs:
+        if bar is not None:
+            bar.set_postfix_str(f"{task} H={H} {name}")
+        log, met = run_velocity_task(model, task, H, seed=seed, duration=dur[task])
+        run_dir = out / f"{task}_H{H}" / name
+        write_run(run_dir, log, met)
+        groups.setdefault((task, H), {})[name] = log
+        h = str(H)
+        res["qp_failures"].setdefault(task, {}).setdefault(h, {})[name] = met["qp_failures"]
+        res["build_s"].setdefault(h, {})[name] = met["build_s"]
+        if task == "yaw":
+            t = met["timing_ms"]
+            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in ("mean", "max", "prep_mean", "solve_mean",
+                                                                          "prep_max", "solve_max")}
+        if task in ("yaw", "surge"):
+            res["fit"][task].setdefault(h, {})[name] = met["fit"]
+        else:
+            res["noisy_fit"][task.split("-")[1]][name] = met["fit"]
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    for (task, H), logs in groups.items():
+        noisy = task.startswith("noisy")
+        png = plot_velocity(logs, f"{task} tracking, H = {H} ({H * 0.1:.1f} s)", noisy=noisy)
+        rel = f"fig_{task}_H{H}.png"
+        atomic_write_bytes(out / rel, png)
+        res["figures"].append(rel)
+    atomic_write_json(out / "velocity.json", res)
+    return res
+
+
+def _f(x, fmt="{:.3f}"):
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else fmt.format(x)
+
+
+def format_velocity_tables(result: dict) -> str:
+    """Markdown Tables 4.6-4.8, ours beside the thesis's."""
+    lines = ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
+             "(preparation + solve) vs thesis mean / max.", "",
+             "| model | H | ours mean | ours max | ours prep mean | ours solve mean | thesis mean | thesis max |",
+             "|---|---|---|---|---|---|---|---|"]
+    for h in sorted(result.get("timing_ms", {}), key=int):
+        for name in MODEL_ORDER:
+            t = result["timing_ms"][h].get(name)
+            if t is None:
+                continue
+            th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
+            lines.append(f"| {name} | {h} | {_f(t['mean'])} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
+                         f"{_f(t['solve_mean'])} | {_f(th[0])} | {_f(th[1])} |")
+    lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
+              "figures 4.14-4.19):", "", "| task | H | " + " | ".join(MODEL_ORDER) + " |",
+              "|---|---|" + "---|" * len(MODEL_ORDER)]
+    for task in ("yaw", "surge"):
+        for h in sorted(result.get("fit", {}).get(task, {}), key=int):
+            row = result["fit"][task][h]
+            lines.append(f"| {task} | {h} | " + " | ".join(_f(row.get(n), "{:.2f}") for n in MODEL_ORDER) + " |")
+    for task, tab in (("surge", "4.7"), ("yaw", "4.8")):
+        win = "t >= 2 s" if task == "surge" else "whole run"
+        lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = 0.1, H = 20, "
+                  f"{win}):", "", "| model | ours | thesis |", "|---|---|---|"]
+        for name in MODEL_ORDER:
+            ours = result.get("noisy_fit", {}).get(task, {}).get(name)
+            lines.append(f"| {name} | {_f(ours, '{:.2f}')} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
+    fails = result.get("qp_failures", {})
+    total = sum(v for t in fails.values() for h in t.values() for v in h.values())
+    lines += ["", f"QP failures / non-finite solutions replaced by the shifted previous plan: {total} in all runs."]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------ pipeline stage
+QUICK_DURATION_S = 12.0  # --quick: a few reference periods per task, enough to exercise every path
+
+
+def velocity_settings(ctx) -> dict:
+    from .identification import _horizons
+
+    horizons = _horizons(ctx)
+    dur = {k: (QUICK_DURATION_S if ctx.quick else t.duration) for k, t in TASKS.items()}
+    return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
+            "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R}
+
+
+def _run_velocity(ctx, folder: Path) -> dict:
+    from ..models import load_predictor
+    from .identification import _load_neural
+
+    s = velocity_settings(ctx)
+    fossen = load_predictor(ctx.path("fossen", "model_dir"))
+    nets, noisy = _load_neural(ctx), _load_neural(ctx, noisy=True)
+    models = {H: {"fossen": fossen} | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
+              for H in s["horizons"]}
+    # The thesis does not retrain Fossen on noisy data (4.5.3): the same model flies the noisy tasks.
+    noisy_models = {"fossen": fossen} | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
+                                         if str(s["noisy_horizon"]) in hs}
+    return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
+                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"])
+
+
+def _report_velocity(ctx, res: dict) -> str:
+    rel = f"stages/{ctx.stage_dir('velocity').name}"
+    figs = "\n".join(f"![{f}]({rel}/{f})\n" for f in res.get("figures", []))
+    return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + format_velocity_tables(res)
+            + "\nEach figure overlays the three models: the commanded velocity should sit on the dashed "
+              "reference, the others near 0; the lower panels show the thrusts.\n\n" + figs)
+
+
+def _summary_velocity(res: dict) -> str:
+    parts = [f"noisy {task} fit " + ", ".join(f"{m} {v:.1f} %" for m, v in res["noisy_fit"][task].items())
+             for task in ("surge", "yaw") if res["noisy_fit"].get(task)]
+    return "; ".join(parts)
+
+
+def stages() -> list:
+    from .pipeline import Stage
+
+    return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
+                  settings=velocity_settings, requires=("fossen", "neural"),
+                  publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
+                      "timing_ms", "fit", "noisy_fit", "qp_failures")}),
+                  report=_report_velocity, summary=_summary_velocity, weight=3.0)]

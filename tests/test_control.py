@@ -1,0 +1,265 @@
+"""Velocity NMPC (control/): acados set-up and cache, OCP builders, the RTI loop's safety, CLI.
+
+Solver builds take seconds each, so the suite builds few: one Fossen H = 10 solver (shared), one
+small condensed and one small recursive synthetic solver, and a deliberately failing build.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from usv_nmpc.control import acados_env
+from usv_nmpc.control import references as refs
+from usv_nmpc.control.loop import RtiController, run_closed_loop
+from usv_nmpc.control.ocp import VelocityOcpOptions, build_velocity_ocp
+from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq
+from usv_nmpc.models.fossen import FossenModel
+
+H = 10
+
+
+@pytest.fixture(scope="session", autouse=True)
+def solver_cache(tmp_path_factory):
+    old = os.environ.get("USV_NMPC_CACHE")
+    root = tmp_path_factory.mktemp("usv-cache")
+    os.environ["USV_NMPC_CACHE"] = str(root)
+    yield root
+    if old is None:
+        os.environ.pop("USV_NMPC_CACHE", None)
+    else:
+        os.environ["USV_NMPC_CACHE"] = old
+
+
+@pytest.fixture(scope="session")
+def fossen():
+    return FossenModel.thesis()
+
+
+@pytest.fixture(scope="session")
+def fossen_controller(fossen):
+    return RtiController(fossen, VelocityOcpOptions(horizon=H))
+
+
+class FossenPlant:
+    """The Fossen model itself as plant (reset/step like HeronPlant)."""
+
+    ts = 0.1
+
+    def __init__(self, model):
+        self.model = model
+
+    def _obs(self):
+        from usv_nmpc.plant.base import Observation
+
+        return Observation(t=self.k * self.ts, nu=self.nu.copy(), eta=np.zeros(3), true_nu=self.nu.copy(),
+                           true_eta=np.zeros(3))
+
+    def reset(self):
+        self.k, self.nu, self.applied = 0, np.zeros(3), []
+        return self._obs()
+
+    def step(self, tau):
+        tau = np.asarray(tau, float)
+        assert tau.shape == (2,) and np.all(np.isfinite(tau)), f"non-finite thrust reached the plant: {tau}"
+        self.applied.append(tau)
+        self.nu = self.model.step(self.nu[None], tau[None])[0]
+        self.k += 1
+        return self._obs()
+
+
+def test_fossen_nmpc_tracks_constant_surge_on_heron(fossen_controller):
+    from usv_nmpc.plant.heron import HeronPlant
+
+    log = run_closed_loop(HeronPlant(seed=0), fossen_controller, refs.constant(u=1.0), 15.0)
+    tail = log.true_nu[log.t >= 10.0]
+    assert abs(tail[:, 0].mean() - 1.0) < 0.05  # within 5 % of the surge reference
+    assert np.all(np.abs(tail[:, 1:]) < 0.05)  # sway and yaw rate regulated to 0
+    assert np.all((log.tau >= -19.88 - 1e-9) & (log.tau <= 33.6 + 1e-9))
+    assert sum(log.failures.values()) == 0
+    assert log.timing_ms["n"] == len(log.t) - 1 and log.timing_ms["mean"] > 0
+
+
+def test_fossen_nmpc_tracks_surge_on_its_own_model(fossen, fossen_controller):
+    log = run_closed_loop(FossenPlant(fossen), fossen_controller, refs.constant(u=1.5), 12.0)
+    assert abs(log.true_nu[-20:, 0].mean() - 1.5) < 0.03
+
+
+def test_cached_solver_is_reused_without_rebuilding(fossen, fossen_controller):
+    before = acados_env.BUILD_COUNT
+    again = RtiController(fossen, VelocityOcpOptions(horizon=H))
+    assert acados_env.BUILD_COUNT == before
+    assert not again.ocp.handle.built
+    assert again.ocp.handle.directory == fossen_controller.ocp.handle.directory
+    assert again.build_seconds < 2.0
+    # the cached solver works: same first move as the original from the same state
+    w = refs.constant(u=1.0).window(0.0, H)
+    fossen_controller.reset()
+    np.testing.assert_allclose(again(np.zeros(3), w), fossen_controller(np.zeros(3), w), atol=1e-8)
+
+
+def test_other_options_get_another_solver(fossen, fossen_controller):
+    key_a = VelocityOcpOptions(horizon=H).solver_key()
+    key_b = VelocityOcpOptions(horizon=H, R=(1.0, 1.0)).solver_key()
+    assert key_a != key_b
+    assert VelocityOcpOptions(horizon=H, use_cython=False).solver_key() == key_a
+
+
+def test_qp_failure_never_reaches_the_plant_and_is_counted(fossen, fossen_controller, monkeypatch):
+    c = fossen_controller
+    c.reset()
+    w = refs.constant(u=1.0).window(0.0, H)
+    c(np.zeros(3), w)
+    good_plan = c.plan
+    real_solve = c.ocp.solve
+    monkeypatch.setattr(c.ocp, "solve", lambda: (4, np.full((H, 2), np.nan)))  # ACADOS_QP_FAILURE
+    tau = c(np.array([0.1, 0.0, 0.0]), w)
+    np.testing.assert_allclose(tau, good_plan[1])  # the shifted previous plan
+    assert c.failures["qp_status"] == 1
+    monkeypatch.setattr(c.ocp, "solve", lambda: (0, np.full((H, 2), np.inf)))  # "success" but not finite
+    tau = c(np.array([0.1, 0.0, 0.0]), w)
+    assert np.all(np.isfinite(tau)) and c.failures["non_finite"] == 1
+    monkeypatch.setattr(c.ocp, "solve", real_solve)
+    tau = c(np.array([np.nan, 0.0, 0.0]), w)  # a broken measurement is not fed to the solver
+    assert np.all(np.isfinite(tau)) and c.failures["bad_measurement"] == 1
+    tau = c(np.array([0.2, 0.0, 0.0]), w)  # and the loop goes on normally
+    assert np.all(np.isfinite(tau)) and c.failure_count == 3
+
+
+def test_failure_with_no_previous_plan_applies_zero_thrust(fossen_controller, monkeypatch):
+    c = fossen_controller
+    c.reset()
+    monkeypatch.setattr(c.ocp, "solve", lambda: (3, np.full((H, 2), np.nan)))
+    tau = c(np.zeros(3), refs.constant(u=1.0).window(0.0, H))
+    np.testing.assert_array_equal(tau, [0.0, 0.0])
+    assert c.failures["qp_status"] == 1
+
+
+def test_nan_measurements_in_closed_loop_are_counted(fossen, fossen_controller):
+    class NaNEvery10(FossenPlant):
+        def _obs(self):
+            obs = super()._obs()
+            if self.k % 10 == 5:
+                object.__setattr__(obs, "nu", np.full(3, np.nan))
+            return obs
+
+    plant = NaNEvery10(fossen)
+    log = run_closed_loop(plant, fossen_controller, refs.constant(u=1.0), 5.0)
+    assert log.failures["bad_measurement"] == 5
+    assert np.all(np.isfinite(np.asarray(plant.applied)))
+
+
+def test_missing_compiler_is_a_clear_error(fossen, monkeypatch, tmp_path):
+    monkeypatch.setenv("PATH", str(tmp_path))  # no gcc, cc or make
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(acados_env.AcadosBuildError, match="apt-get install gcc"):
+        build_velocity_ocp(fossen.transition(H), VelocityOcpOptions(horizon=H, R=(0.7, 0.7)), fossen.artifact_hash())
+
+
+def test_failed_build_is_a_clear_error_and_leaves_no_cached_solver(fossen, monkeypatch, solver_cache):
+    monkeypatch.setenv("CC", shutil.which("false"))  # a "compiler" that always fails
+    opts = VelocityOcpOptions(horizon=3, R=(0.9, 0.9), use_cython=False)
+    with pytest.raises(acados_env.AcadosBuildError, match="build-essential"):
+        build_velocity_ocp(fossen.transition(3), opts, fossen.artifact_hash())
+    builds = solver_cache / "solvers" / "builds"
+    links = [p for p in (solver_cache / "solvers").iterdir() if p.is_symlink()]
+    targets = {p.resolve() for p in links}
+    assert all(d.resolve() in targets for d in builds.iterdir())  # no half-built folder left behind
+
+
+def test_condensed_builder_solves(solver_cache):
+    m = random_msmlp(H=5, seed=1)
+    c = RtiController(m, VelocityOcpOptions(horizon=5, use_cython=False))
+    assert c.ocp.structure == "condensed"
+    tau = c(np.array([0.5, 0.0, 0.1]), refs.constant(u=1.0).window(0.0, 5))
+    assert c.statuses[-1] == 0 and np.all(np.isfinite(tau))
+    assert np.all((tau >= -19.88 - 1e-9) & (tau <= 33.6 + 1e-9))
+    assert c.plan.shape == (5, 2)
+    with pytest.raises(ValueError, match="trained for H = 5"):
+        RtiController(m, VelocityOcpOptions(horizon=6, use_cython=False))
+
+
+def test_recursive_builder_with_custom_jacobian_solves(solver_cache):
+    m = random_seq2seq(seed=2)
+    c = RtiController(m, VelocityOcpOptions(horizon=4, use_cython=False))
+    assert c.ocp.structure == "recursive" and c.ocp.nx == 67
+    meta = c.ocp.handle.meta["key_obj"]
+    assert meta["custom_jacobian"] and meta["cost"] == "LINEAR_LS"
+    for k in range(3):
+        tau = c(np.array([0.5, 0.0, 0.1]), refs.constant(r=0.3).window(0.1 * k, 4))
+        assert c.statuses[-1] == 0 and np.all(np.isfinite(tau))
+
+
+def test_analytic_lstm_jacobian_matches_automatic_differentiation():
+    import casadi as ca
+
+    tr = random_seq2seq(seed=3).transition(5)
+    J = tr.extra["jacobian"]
+    Jad = ca.jacobian(tr.x_next, ca.vertcat(tr.x, tr.u))
+    f = ca.Function("f", [tr.x, tr.u], [J, Jad])
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        a, b = f(rng.normal(size=67), rng.normal(scale=20, size=2))
+        np.testing.assert_allclose(np.array(a), np.array(b), atol=1e-12)
+
+
+def test_reference_window_is_the_future_signal():
+    r = refs.yaw_task(40.0)
+    w = r.window(19.5, 10)
+    assert w.shape == (11, 3)
+    t = 19.5 + 0.1 * np.arange(11)
+    expect = np.where(t < 20.0, 0.6, -0.6) + 0.5 * np.sin(2 * np.pi * 0.3 * t)
+    np.testing.assert_allclose(w[:, 2], expect)
+    np.testing.assert_array_equal(w[:, :2], 0.0)
+    s = refs.noisy_surge_task().at([0.0, 1.25])
+    np.testing.assert_allclose(s[:, 0], [0.5, 2.5])
+
+
+def test_options_reject_bad_weights():
+    with pytest.raises(ValueError, match="Q must be 3"):
+        VelocityOcpOptions(Q=(1.0, 2.0))
+    with pytest.raises(ValueError, match="horizon"):
+        VelocityOcpOptions(horizon=0)
+
+
+def test_cli_velocity_writes_metrics_log_and_figure(fossen_controller, tmp_path):
+    from usv_nmpc.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["control", "velocity", "--task", "surge", "--model", "fossen", "--horizon", str(H),
+               "--duration", "4", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["task"] == "surge" and metrics["horizon"] == H and not metrics["solver_built"]
+    assert np.isfinite(metrics["fit"]) and metrics["qp_failures"] == 0
+    lines = (out / "log.csv").read_text().splitlines()
+    assert lines[0].startswith("t,u,v,r") and len(lines) == 41
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_missing_model_folder_is_a_clear_error(tmp_path, capsys):
+    from usv_nmpc.cli import main
+
+    rc = main(["control", "velocity", "--task", "yaw", "--model", "msmlp", "--horizon", "5",
+               "--model-dir", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert rc == 1
+    assert "no msmlp model folder" in capsys.readouterr().err
+
+
+def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller, tmp_path):
+    from usv_nmpc.experiments.velocity import format_velocity_tables, run_velocity_study
+
+    res = run_velocity_study({H: {"fossen": fossen}}, {}, tmp_path, progress=False, horizons=(H,),
+                             duration={"yaw": 3.0, "surge": 3.0})
+    t = res["timing_ms"][str(H)]["fossen"]
+    assert t["mean"] > 0 and t["max"] >= t["mean"] and t["prep_mean"] + t["solve_mean"] == pytest.approx(t["mean"])
+    assert np.isfinite(res["fit"]["yaw"][str(H)]["fossen"]) and np.isfinite(res["fit"]["surge"][str(H)]["fossen"])
+    assert res["qp_failures"]["yaw"][str(H)]["fossen"] == 0
+    assert (tmp_path / f"yaw_H{H}" / "fossen" / "log.csv").is_file()
+    assert (tmp_path / f"fig_surge_H{H}.png").read_bytes()[:4] == b"\x89PNG"
+    md = format_velocity_tables(res)
+    assert "Table 4.6" in md and "Table 4.7" in md and "Table 4.8" in md
+    assert "90.56" in md  # the thesis's Seq2Seq noisy surge fit stands beside ours

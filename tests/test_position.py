@@ -1,0 +1,271 @@
+"""Position NMPC (thesis 3.4, 4.6): pose propagation, missions as data, metrics, the closed loop's end states.
+
+One Fossen position solver (thesis Table 4.2 parameters, H = 20) is built per module into a
+temporary cache and reused by every closed-loop test.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
+from usv_nmpc.control.missions import (Arc, Limits, Line, PathMission, Track, WaypointMission, load_mission,
+                                       s_mission, save_mission, star_mission)
+from usv_nmpc.experiments.position import path_metrics
+from usv_nmpc.plant.base import Observation
+
+
+@pytest.fixture(scope="module", autouse=True)
+def solver_cache(tmp_path_factory):
+    old = os.environ.get("USV_NMPC_CACHE")
+    os.environ["USV_NMPC_CACHE"] = str(tmp_path_factory.mktemp("usv-cache-position"))
+    yield
+    if old is None:
+        os.environ.pop("USV_NMPC_CACHE", None)
+    else:
+        os.environ["USV_NMPC_CACHE"] = old
+
+
+@pytest.fixture(scope="module")
+def fossen():
+    from usv_nmpc.models.fossen import FossenModel
+
+    return FossenModel(dict(THESIS_FOSSEN_PARAMS))
+
+
+@pytest.fixture(scope="module")
+def controller(fossen):
+    from usv_nmpc.control.position_ocp import PositionController, PositionOcpOptions
+
+    return PositionController(fossen, PositionOcpOptions(horizon=20))
+
+
+def _fly(controller, mission, noise_std=0.0, plant=None):
+    from usv_nmpc.control.position_ocp import run_mission
+    from usv_nmpc.plant.heron import HeronPlant
+
+    plant = plant or HeronPlant(seed=0, noise_std=noise_std, initial_eta=mission.start)
+    return run_mission(plant, controller, mission)
+
+
+# ------------------------------------------------------------------ formulation (no solver)
+
+def test_recursive_pose_rollout_is_the_midpoint_update_of_the_model(fossen):
+    """x_pos = [eta; nu]: the pose follows eqs. (3.23-3.24) on the model's own velocity prediction."""
+    from usv_nmpc.control.position_ocp import midpoint_pose, pose_model
+
+    H = 6
+    pm = pose_model(fossen.transition(H), H, TS)
+    rng = np.random.default_rng(1)
+    plan = rng.uniform(-10, 30, size=(H, 2))
+    eta, nu = np.array([1.0, -2.0, 0.7]), np.array([1.2, 0.1, 0.3])
+    x0 = np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu]  # heading carried as (cos, sin)
+    rows = np.asarray(pm.rollout(x0, plan.ravel())[0])
+    for i in range(H):
+        nu1 = fossen.step(nu, plan[i])
+        eta = midpoint_pose(eta, nu, nu1, TS)
+        nu = nu1
+        np.testing.assert_allclose(rows[i + 1], np.r_[eta[:2], math.atan2(math.sin(eta[2]), math.cos(eta[2])), nu],
+                                   atol=1e-10)
+
+
+def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
+    """MS-MLP form: y = [y_k .. y_{k+H-1} (9 each); h_x(eta_{k+H}, nu_{k+H})] built from nu_horizon."""
+    import casadi as ca
+
+    from usv_nmpc.control.position_ocp import NY, NY_X, midpoint_pose, pose_model
+    from usv_nmpc.control.synthetic import random_msmlp
+
+    H = 4
+    model = random_msmlp(H, width=8)
+    tr = model.transition(H)
+    pm = pose_model(tr, H, TS)
+    rng = np.random.default_rng(2)
+    hist = np.asarray(tr.initial_state(rng.normal(0, 0.3, (5, 3)), rng.uniform(0, 20, (4, 2)))).ravel()
+    p = np.r_[3.0, 4.0, -0.5, hist]
+    plan = rng.uniform(0, 30, 2 * H)
+    y = np.asarray(ca.Function("y", [pm.p, pm.u], [pm.y])(p, plan)).ravel()
+    assert y.shape == (NY * H + NY_X,)
+    nus = np.asarray(ca.Function("n", [tr.x, tr.u], [tr.nu_horizon])(hist, plan)).reshape(H, 3)
+    nu0 = np.asarray(ca.Function("n0", [tr.x], [tr.nu])(hist)).ravel()
+    eta, nu = p[:3], nu0
+    for i in range(H):
+        np.testing.assert_allclose(y[NY * i:NY * i + NY], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu,
+                                                                plan[2 * i:2 * i + 2]], atol=1e-10)
+        eta = midpoint_pose(eta, nu, nus[i], TS)
+        nu = nus[i]
+    np.testing.assert_allclose(y[NY * H:], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu], atol=1e-10)
+
+
+# ------------------------------------------------------------------ missions and metrics
+
+def test_star_has_ten_alternating_points():
+    m = star_mission()
+    r = np.hypot(*np.asarray(m.waypoints).T)
+    assert len(m.waypoints) == 10
+    assert np.allclose(r[0::2], r[0]) and np.allclose(r[1::2], r[1]) and r[1] < r[0]
+    assert m.acceptance_radius == 4.0 and m.u_ref == 1.5
+
+
+def test_track_distance_is_exact_at_known_offsets():
+    m = s_mission()
+    tr = m.track
+    line, arc1, arc2 = tr.segments[0], tr.segments[1], tr.segments[2]
+    pts, want = [], []
+    for th, d in ((-0.3, 0.5), (0.4, -0.7), (1.2, 0.25)):  # radial offsets on the first half circle
+        pts.append(np.asarray(arc1.center) + (arc1.radius + d) * np.array([math.cos(th), math.sin(th)]))
+        want.append(abs(d))
+    th = math.pi / 2 + 0.5  # second (clockwise) half circle: angle from its centre, start at -90 deg
+    pts.append(np.asarray(arc2.center) + (arc2.radius - 0.33) * np.array([math.cos(-th), math.sin(-th)]))
+    want.append(0.33)
+    pts.append([3.0, -0.42])  # below the lead-in
+    want.append(0.42)
+    end = tr.point(tr.length)
+    pts.append(end + [1.5, 0.0])  # beyond the end along the tangent: distance to the end point
+    want.append(1.5)
+    np.testing.assert_allclose(tr.distances(pts), want, atol=1e-12)
+    met = path_metrics(m, pts)
+    assert met["mean_dist"] == pytest.approx(np.mean(want), abs=1e-12)
+    assert met["max_dist"] == pytest.approx(max(want), abs=1e-12)
+    on_track = np.array([tr.point(s) for s in np.linspace(0, tr.length, 50)])
+    assert path_metrics(m, on_track)["fit"] == pytest.approx(100.0)
+
+
+def test_mission_json_round_trip(tmp_path):
+    for m in (s_mission(), star_mission()):
+        f = save_mission(m, tmp_path / f"{m.name}.json")
+        back = load_mission(f)
+        assert type(back) is type(m) and back.u_ref == m.u_ref and back.Q == m.Q
+        if isinstance(m, PathMission):
+            assert back.track.length == pytest.approx(m.track.length)
+            assert np.allclose(back.start, m.start)
+        else:
+            assert np.allclose(back.waypoints, m.waypoints)
+
+
+@pytest.mark.parametrize("patch, field", [
+    ({"acceptance_radius": -1}, "acceptance_radius"),
+    ({"waypoints": [[0, 0], [1]]}, "waypoints[1]"),
+    ({"speed": 2.0}, "speed"),
+    ({"weights": {"Q": [1, 2, 3]}}, "weights.Q"),
+])
+def test_bad_mission_json_names_file_and_field(tmp_path, patch, field):
+    d = {"type": "waypoints", "waypoints": [[0, 0], [10, 0]]}
+    d.update(patch)
+    f = tmp_path / "mine.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ValueError) as exc:
+        load_mission(f)
+    assert str(f) in str(exc.value) and field in str(exc.value)
+
+
+def test_broken_track_is_rejected(tmp_path):
+    f = tmp_path / "gap.json"
+    f.write_text(json.dumps({"type": "path", "segments": [
+        {"type": "line", "from": [0, 0], "to": [5, 0]},
+        {"type": "arc", "center": [5, 3], "radius": 4, "start_deg": -90, "sweep_deg": 90}]}))
+    with pytest.raises(ValueError, match=r"gap.json.*segment 1 starts"):
+        load_mission(f)
+
+
+def test_cli_bad_map_file_is_a_clear_error(tmp_path, capsys):
+    from usv_nmpc.cli import main
+
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps({"type": "waypoints", "waypoints": "north"}))
+    rc = main(["control", "position", "--map", str(f), "--out", str(tmp_path / "o")])
+    assert rc == 1
+    assert "bad.json" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ closed loop
+
+def test_fossen_completes_a_three_waypoint_mission(controller):
+    wps = ((10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
+    mission = WaypointMission(waypoints=wps, acceptance_radius=2.0, u_ref=1.5, start=(0.0, 0.0, 0.0),
+                              limits=Limits(time_limit_s=60.0), name="three")
+    run = _fly(controller, mission)
+    assert run.status == "completed", run.message
+    assert run.completion_s is not None and run.completion_s < 45.0
+    for w in wps:  # each acceptance circle was entered
+        assert np.min(np.hypot(*(run.true_eta[:, :2] - w).T)) < 2.0 + 0.2
+    assert np.all(np.diff(run.target) >= 0)  # waypoints in order
+    assert run.failures["qp_status"] == 0
+    assert np.all(run.tau >= -19.88 - 1e-9) and np.all(run.tau <= 33.6 + 1e-9)
+
+
+def test_fossen_follows_the_s_track_start(controller):
+    """A short path mission (lead-in and the first quarter circle) ends at the end of the track."""
+    tr = Track([Line((0.0, 0.0), (6.0, 0.0)), Arc((6.0, 4.0), 4.0, -math.pi / 2, math.pi / 2)])
+    mission = PathMission(track=tr, u_ref=1.5, limits=Limits(time_limit_s=30.0), name="quarter")
+    run = _fly(controller, mission, noise_std=0.1)
+    assert run.status == "completed", run.message
+    assert path_metrics(mission, run.true_eta[:, :2])["mean_dist"] < 0.5
+
+
+def test_unreachable_waypoint_times_out(controller):
+    mission = WaypointMission(waypoints=((300.0, 0.0),), start=(0.0, 0.0, 0.0),
+                              limits=Limits(time_limit_s=3.0), name="far")
+    run = _fly(controller, mission)
+    assert run.status == "timeout" and run.completion_s is None
+    assert run.t[-1] == pytest.approx(3.0, abs=TS + 1e-9)
+
+
+def test_no_progress_is_stuck(controller):
+    # demand more progress than the boat can make in 1 s
+    mission = WaypointMission(waypoints=((40.0, 0.0),), start=(0.0, 0.0, 0.0),
+                              limits=Limits(time_limit_s=30.0, stuck_time_s=1.0, stuck_progress_m=50.0), name="slow")
+    run = _fly(controller, mission)
+    assert run.status == "stuck" and run.completion_s is None
+    assert run.t[-1] < 2.0
+
+
+class _BrokenPlant:
+    """Odometry that turns non-finite after a few steps."""
+
+    ts = TS
+
+    def __init__(self):
+        self.k = 0
+
+    def _obs(self):
+        bad = self.k > 3
+        v = np.full(3, np.nan) if bad else np.zeros(3)
+        return Observation(t=self.k * TS, nu=v, eta=v.copy(), true_nu=v.copy(), true_eta=v.copy())
+
+    def reset(self):
+        self.k = 0
+        return self._obs()
+
+    def step(self, tau):
+        self.k += 1
+        return self._obs()
+
+
+def test_non_finite_state_is_diverged(controller):
+    mission = WaypointMission(waypoints=((20.0, 0.0),), name="nan")
+    run = _fly(controller, mission, plant=_BrokenPlant())
+    assert run.status == "diverged" and run.completion_s is None
+
+
+def test_cli_flies_a_user_mission_file(controller, tmp_path, capsys):
+    """`control position --map FILE`: a user's waypoint file is flown; metrics and figures are written."""
+    from usv_nmpc.cli import main
+
+    f = tmp_path / "square.json"
+    f.write_text(json.dumps({"type": "waypoints", "name": "square", "waypoints": [[8, 0], [8, 8]],
+                             "acceptance_radius": 2.5, "u_ref": 1.5, "time_limit_s": 40,
+                             "start": {"x": 0, "y": 0, "psi_deg": 0}}))
+    out = tmp_path / "run"
+    rc = main(["control", "position", "--map", str(f), "--model", "fossen", "--noise-std", "0.1",
+               "--out", str(out), "--no-progress"])
+    assert rc == 0, capsys.readouterr()
+    doc = json.loads((out / "square_metrics.json").read_text())
+    assert doc["metrics"]["fossen"]["status"] == "completed"
+    assert doc["metrics"]["fossen"]["completion_s"] > 0
+    for fig in doc["figures"]:
+        assert (out / fig).stat().st_size > 10_000
