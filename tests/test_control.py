@@ -263,3 +263,79 @@ def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller
     md = format_velocity_tables(res)
     assert "Table 4.6" in md and "Table 4.7" in md and "Table 4.8" in md
     assert "90.56" in md  # the thesis's Seq2Seq noisy surge fit stands beside ours
+
+
+def _compile_c_function(src: str, name: str, tmp_path):
+    """Build a CasADi-ABI C function into a shared library and return a NumPy caller (x, u) -> (x_next, d x_next / d [u; x])."""
+    import ctypes
+    import subprocess
+
+    c_file, so = tmp_path / f"{name}.c", tmp_path / f"{name}.so"
+    c_file.write_text(src)
+    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(so), str(c_file), "-lm"], check=True)
+    fun = getattr(ctypes.CDLL(str(so)), name)
+    P = ctypes.POINTER(ctypes.c_double)
+
+    def call(x, u):
+        x, u = np.ascontiguousarray(x, float), np.ascontiguousarray(u, float)
+        nx = x.size
+        xn, jac = np.zeros(nx), np.zeros((nx, nx + u.size))  # row i = column i of J^T (column-major J^T)
+        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), None),
+                   (P * 2)(xn.ctypes.data_as(P), jac.ctypes.data_as(P)), None, None, 0) == 0
+        return xn, jac  # jac = d x_next / d [u; x]
+
+    return call
+
+
+@pytest.mark.parametrize("source", ["synthetic", "trained"])
+def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
+    """The hand-written C of the Seq2Seq step (OCP fast path) is the MX transition and its AD Jacobian."""
+    import casadi as ca
+
+    if source == "synthetic":
+        m = random_seq2seq(seed=4)
+        tr, tr_ad = m.transition(5), random_seq2seq(seed=4, analytic=False).transition(5)
+    else:
+        torch = pytest.importorskip("torch")
+        from usv_nmpc.models.seq2seq import Seq2Seq
+
+        torch.manual_seed(0)
+        m = Seq2Seq(width=8, head_hidden=6, epochs=1)
+        m._set_net(m.build_net(m.architecture()))  # untrained weights, real state-dict names and normalization
+        tr, tr_ad = m.transition(5), m.transition(5, analytic_jacobian=False)
+    assert "c_fun_jac" in tr.extra and "c_fun_jac" not in tr_ad.extra
+    call = _compile_c_function(tr.extra["c_fun_jac"]("fj"), "fj", tmp_path)
+    ux = ca.vertcat(tr_ad.u, tr_ad.x)
+    f = ca.Function("f", [tr_ad.x, tr_ad.u], [tr_ad.x_next, ca.jacobian(tr_ad.x_next, ux)])
+    nx = tr.x.shape[0]
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x, u = rng.normal(size=nx), rng.uniform(-19.88, 33.6, size=2)
+        xn, J = call(x, u)
+        xn_ad, J_ad = f(x, u)
+        np.testing.assert_allclose(xn, np.array(xn_ad).ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, np.array(J_ad), rtol=0, atol=1e-12)
+
+
+def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
+    """Same thrusts from the C-function / N3-nx2-condensing solver as from plain CasADi AD + acados's condensing."""
+    Hs = 6
+    fast = RtiController(random_seq2seq(seed=5), VelocityOcpOptions(horizon=Hs))
+    plain = RtiController(random_seq2seq(seed=5, analytic=False),
+                          VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0))
+    assert fast.ocp.handle.meta["key_obj"].get("c_fun_jac") and "c_fun_jac" not in plain.ocp.handle.meta["key_obj"]
+    ref = refs.yaw_task(4.0)
+    nu = np.array([0.3, 0.0, 0.0])
+    for k in range(15):  # both fed the same measurements (the fast controller's own prediction)
+        w = ref.window(0.1 * k, Hs)
+        tau_fast, tau_plain = fast(nu, w), plain(nu, w)
+        np.testing.assert_allclose(tau_fast, tau_plain, rtol=0, atol=1e-8)
+        assert fast.statuses[-1] == 0
+        nu = fast.ocp.predicted_nu()[1, :3]
+
+
+def test_options_reject_bad_condensing_settings():
+    with pytest.raises(ValueError, match="hpipm_cond_alg"):
+        VelocityOcpOptions(hpipm_cond_alg=2)
+    with pytest.raises(ValueError, match="hpipm_mode"):
+        VelocityOcpOptions(hpipm_mode="FAST")

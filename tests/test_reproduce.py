@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -65,20 +66,34 @@ def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     assert "Table 4.5" in (quick_run / "report.md").read_text()
 
 
-def test_unreadable_dataset_stage_error_says_what_and_what_to_do(tmp_path, capsys):
-    bad = tmp_path / "train.csv"
-    bad.write_text("t,F_left,F_right,u,v,r,x,y\n0,0,0,0,0,0,0,0\n")
-    assert main(["identify", "fossen", "--train", str(bad), "--val", str(bad), "--out", str(tmp_path / "m"),
-                 "--no-progress"]) != 0
+def _copy_without(run: Path, dest: Path, stage: str) -> Path:
+    shutil.copytree(run, dest)
+    for folder in (dest / "stages").glob(f"{stage}-*"):
+        shutil.rmtree(folder)
+    return dest
+
+
+def test_unreadable_dataset_fails_its_stage_with_what_and_what_to_do(quick_run, tmp_path, capsys):
+    out = _copy_without(quick_run, tmp_path / "study", "fossen")
+    train = next((out / "stages").glob("data-*/train.csv"))
+    lines = train.read_text().splitlines()
+    lines[5] = lines[5].replace(lines[5].split(",")[3], "nan", 1)  # a non-finite surge velocity in row 6
+    train.write_text("\n".join(lines) + "\n")
+    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress"]) == 1
     err = capsys.readouterr().err
-    assert str(bad) in err and "psi" in err
+    assert "stage 'fossen' failed" in err and str(train) in err and "row 6" in err and "'u'" in err
+    assert "rerun the same command to resume" in err
+    assert not list((out / "stages").glob("fossen-*"))  # no half-written stage folder
 
 
-def test_missing_compiler_is_reported_with_what_to_install(tmp_path):
-    env = dict(os.environ, PATH=str(tmp_path), USV_NMPC_CACHE=str(tmp_path / "cache"))
-    code = ("import sys\nfrom usv_nmpc.cli import main\n"
-            f"sys.exit(main(['control', 'velocity', '--task', 'surge', '--model', 'fossen', '--horizon', '5',"
-            f" '--duration', '1', '--out', {str(tmp_path / 'run')!r}]))")
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0
-    assert "gcc" in proc.stderr.lower() and "install" in proc.stderr.lower(), proc.stderr[-2000:]
+def test_missing_compiler_fails_the_control_stage_with_what_to_install(quick_run, tmp_path):
+    out = _copy_without(quick_run, tmp_path / "study", "velocity")
+    bin_dir = tmp_path / "bin"  # a PATH with python but no compiler
+    bin_dir.mkdir()
+    os.symlink(sys.executable, bin_dir / "python")
+    env = dict(os.environ, PATH=str(bin_dir), USV_NMPC_CACHE=str(tmp_path / "cold-cache"))
+    proc = subprocess.run([sys.executable, "-m", "usv_nmpc.cli", "reproduce", "--out", str(out), "--quick",
+                           "--no-progress"], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "stage 'velocity' failed" in proc.stderr
+    assert "gcc" in proc.stderr and "install" in proc.stderr.lower(), proc.stderr[-2000:]

@@ -887,6 +887,9 @@ def _publish_identification(results: dict, result: dict) -> None:
     results["noisy_models_clean_val_mse"] = result["noisy_models_clean_val_mse"]
 
 
+from .captions import figure_md  # noqa: E402
+
+
 def _rel(ctx, stage: str, name: str) -> str:
     return os.path.relpath(ctx.stage_dir(stage) / name, ctx.out)
 
@@ -911,7 +914,7 @@ def _report_identification(ctx, result: dict) -> str:
                 lines.append(f"| H = {H} | {label(m)} | {fmt(v)} | {fmt(vn)} | {fmt(vc)} |")
         lines.append("")
     for f in result["figures"]:
-        lines.append(f"![{f}]({_rel(ctx, 'identification', f)})")
+        lines.append(figure_md(_rel(ctx, 'identification', f)))
     return "\n".join(lines) + "\n"
 
 
@@ -955,7 +958,7 @@ def _report_sweep(ctx, result: dict) -> str:
              f"Validation MSE over widths {result['widths']} x layers {result['layers']}, "
              f"epochs {result['epochs']} (fewer than the thesis's, so the values rank architectures "
              "rather than reproduce Table 4.5); red box: the selected architecture.", ""]
-    lines += [f"![{f}]({_rel(ctx, 'sweep', f)})" for f in result["figures"]]
+    lines += [figure_md(_rel(ctx, 'sweep', f)) for f in result["figures"]]
     return "\n".join(lines) + "\n"
 
 
@@ -997,7 +1000,7 @@ def _report_latency(ctx, result: dict) -> str:
     for i, L in enumerate(result["latencies_ms"]):
         lines.append(f"| {L:g} | " + " | ".join(f"{result['mse'][n][i]:.6f}" for n in names) + " |")
     if result.get("figure"):
-        lines += ["", f"![latency]({_rel(ctx, 'latency', result['figure'])})"]
+        lines += ["", figure_md(_rel(ctx, 'latency', result['figure']))]
     return "\n".join(lines) + "\n"
 
 

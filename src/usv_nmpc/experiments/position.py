@@ -432,6 +432,8 @@ def _publish(results: dict, res: dict) -> None:
 
 
 def _report(ctx, res: dict) -> str:
+    from .captions import figure_md
+
     folder = ctx.stage_dir("position").name
     parts = ["## Position control (thesis 4.6, Tables 4.9-4.11, Figs. 4.24-4.32)", "",
              f"Models: {res['note']}. Velocity measurement noise sigma = 0.1. Star map: 10 waypoints of a "
@@ -443,7 +445,7 @@ def _report(ctx, res: dict) -> str:
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
             if f.endswith(".png"):
-                parts.append(f"![{f}](stages/{folder}/{f})\n")
+                parts.append(figure_md(f"stages/{folder}/{f}"))
             else:
                 parts.append(f"Animation: `stages/{folder}/{f}`\n")
     return "\n".join(parts)

@@ -73,10 +73,11 @@ def _data_report(ctx: RunContext, res: dict) -> str:
         rows.append(f"| {key} | {s['rows']} | {s['duration_s']:.1f} | {s['seed']} | {s['noise_std']} | {rng} |")
     lim = " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in zip(NU_MIN, NU_MAX))
     rows.append(f"| thesis (Table 4.4 limits; 7641 / 1800 rows) | | 764.1 / 180.0 | | | {lim} |")
-    figs = "".join(f"\n![{k}](stages/{ctx.stage_dir('data').name}/{res[k]})\n" for k in res if k.startswith("figure_"))
+    from .captions import figure_md
+
+    figs = "".join("\n" + figure_md(f"stages/{ctx.stage_dir('data').name}/{res[k]}") for k in res
+                   if k.startswith("figure_"))
     return ("## Identification data (thesis 4.2, Figs. 4.3/4.4)\n\n" + "\n".join(rows) + "\n"
-            + "\nThrusts and velocities over the first two minutes of each record; look for the mix of "
-              "sinusoids, chirps, constant-thrust steps and breaks, and velocities reaching the Table 4.4 limits.\n"
             + figs)
 
 

@@ -269,11 +269,12 @@ def _run_velocity(ctx, folder: Path) -> dict:
 
 
 def _report_velocity(ctx, res: dict) -> str:
+    from .captions import figure_md
+
     rel = f"stages/{ctx.stage_dir('velocity').name}"
-    figs = "\n".join(f"![{f}]({rel}/{f})\n" for f in res.get("figures", []))
+    figs = "\n".join(figure_md(f"{rel}/{f}") for f in res.get("figures", []))
     return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + format_velocity_tables(res)
-            + "\nEach figure overlays the three models: the commanded velocity should sit on the dashed "
-              "reference, the others near 0; the lower panels show the thrusts.\n\n" + figs)
+            + "\n" + figs)
 
 
 def _summary_velocity(res: dict) -> str:
