@@ -9,6 +9,11 @@ Models: Fossen with the thesis's Table 4.2 parameters; MS-MLP and Seq2Seq from -
 (folders msmlp-H<H>, seq2seq-H<H>) if present, else random-weight stand-ins with the thesis's
 shapes (control/synthetic.py: same OCP size and cost, not the same closed-loop behaviour).
 --cold builds into a fresh temporary cache to time cold builds (default: the user cache).
+A second table splits the median update into Python preparation (x0 incl. the encoder, references,
+warm start), acados's linearization (model + cost evaluation, time_lin), condensing (HPIPM full
+condensing + solution expansion, time_qp_xcond), the dense QP (time_qp_solver_call), acados's
+remainder (time_tot minus those: workspace set-up, step) and the Python side of solve (getting
+the plan and states back); the acados timers are read after each update, outside the timed region.
 Targets (H = 20, mean incl. preparation): Fossen < 0.3 ms, MS-MLP < 1 ms, Seq2Seq < 1 ms, max < 3x mean.
 The machine is shared: the max is sensitive to other load (see `os.getloadavg()` printed).
 """
@@ -59,6 +64,39 @@ class quiet_stdout:
         os.close(self.saved)
 
 
+_STATS = ("time_tot", "time_lin", "time_qp", "time_qp_xcond", "time_qp_solver_call")
+
+
+def recording(controller_cls):
+    """A controller class that reads acados's timers after each update (outside the timed region)."""
+
+    class Recording(controller_cls):
+        def reset(self):
+            super().reset()
+            self.acados_times = {k: [] for k in _STATS}
+
+        def __call__(self, nu_measured, ref_window):
+            tau = super().__call__(nu_measured, ref_window)
+            if self.timing.solve[-1] > 0:  # a solve happened (not a skipped bad measurement)
+                s = self.ocp.solver
+                for k in _STATS:
+                    self.acados_times[k].append(float(np.ravel(s.get_stats(k))[0]))
+            return tau
+
+    return Recording
+
+
+def breakdown_ms(controller, log) -> dict:
+    """Median split of an update [ms] (see the module docstring)."""
+    t = {k: np.asarray(v[1:]) * 1e3 for k, v in controller.acados_times.items()}
+    med = {k: float(np.median(v)) for k, v in t.items()}
+    solve_py = float(np.median(log.solve_s[1:] * 1e3 - t["time_tot"])) if len(t["time_tot"]) == len(log.solve_s) - 1 \
+        else float("nan")
+    return {"prep": float(np.median(log.prep_s[1:]) * 1e3), "lin": med["time_lin"], "cond": med["time_qp_xcond"],
+            "qp": med["time_qp_solver_call"], "acados_rest": med["time_tot"] - med["time_lin"] - med["time_qp"],
+            "solve_py": solve_py, "acados_tot": med["time_tot"]}
+
+
 def closed_loop_cost(log, Q, R) -> float:
     e = log.true_nu - log.ref
     return float(np.sum(e * e * np.asarray(Q)) + np.sum(log.tau ** 2 * np.asarray(R)))
@@ -82,12 +120,13 @@ def main(argv=None) -> int:
     from usv_nmpc.plant.heron import HeronPlant
 
     print(f"load average {os.getloadavg()}, cores {os.cpu_count()}, cache {os.environ.get('USV_NMPC_CACHE', '~/.cache/usv-nmpc')}")
-    rows, builds, sqp_rows = [], [], []
+    rows, builds, sqp_rows, parts = [], [], [], []
+    Controller = recording(RtiController)
     ref = yaw_task(args.duration)
     for H in args.horizons:
         for name, (model, source) in get_models(H, args.model_dir).items():
             opts = VelocityOcpOptions(horizon=H)
-            c = RtiController(model, opts)
+            c = Controller(model, opts)
             cold = c.ocp.handle.seconds if c.ocp.handle.built else float("nan")
             warm = RtiController(model, opts).ocp.handle.seconds
             builds.append((name, H, cold, warm, c.ocp.handle.cython))
@@ -99,6 +138,7 @@ def main(argv=None) -> int:
                 gc.enable()
             tot = (log.prep_s + log.solve_s)[1:] * 1e3
             t = log.timing_ms
+            parts.append((name, H, breakdown_ms(c, log)))
             rows.append((name, H, source, t, float(np.median(tot)), float(np.percentile(tot, 99)),
                          sum(log.failures.values())))
             if H == max(args.horizons) and not args.no_sqp:
@@ -120,6 +160,13 @@ def main(argv=None) -> int:
         print(f"{name:8s} {H:3d} {t['mean']:7.3f} {med:7.3f} {p99:7.3f} {t['max']:7.3f} {t['prep_mean']:7.3f} "
               f"{t['solve_mean']:7.3f} {t['max'] / t['mean']:8.1f} {th[0]:11.3f} {th[1]:10.3f} {target:6.2f}{ok:5s}"
               f" {fails:3d}  {source}")
+    print("\nMedian update split [ms]: Python prep | acados lin | condensing | QP | acados rest | Python in solve"
+          " (acados time_tot)")
+    print(f"{'model':8s} {'H':>3s} {'prep':>7s} {'lin':>7s} {'cond':>7s} {'qp':>7s} {'rest':>7s} {'solve_py':>8s}"
+          f" {'acados':>7s}")
+    for name, H, b in parts:
+        print(f"{name:8s} {H:3d} {b['prep']:7.3f} {b['lin']:7.3f} {b['cond']:7.3f} {b['qp']:7.3f} {b['acados_rest']:7.3f}"
+              f" {b['solve_py']:8.3f} {b['acados_tot']:7.3f}")
     print("\nSolver build [s]: cold (generate + compile) / warm (load from the cache)")
     for name, H, cold, warm, cy in builds:
         print(f"{name:8s} H={H:<3d} cold {cold:6.1f}  warm {warm:6.3f}  ({'Cython' if cy else 'ctypes'} wrapper)")

@@ -287,21 +287,26 @@ def _compile_c_function(src: str, name: str, tmp_path):
     return call
 
 
-@pytest.mark.parametrize("source", ["synthetic", "trained"])
+def _small_seq2seq(seed: int = 0):
+    """A 1-layer Seq2Seq with untrained weights (real state-dict names and normalization), no training."""
+    torch = pytest.importorskip("torch")
+    from usv_nmpc.models.seq2seq import Seq2Seq
+
+    torch.manual_seed(seed)
+    m = Seq2Seq(width=8, head_hidden=6, epochs=1)
+    m._set_net(m.build_net(m.architecture()))
+    return m
+
+
+@pytest.mark.parametrize("source", ["synthetic", "seq2seq"])
 def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
     """The hand-written C of the Seq2Seq step (OCP fast path) is the MX transition and its AD Jacobian."""
     import casadi as ca
 
     if source == "synthetic":
-        m = random_seq2seq(seed=4)
-        tr, tr_ad = m.transition(5), random_seq2seq(seed=4, analytic=False).transition(5)
+        tr, tr_ad = random_seq2seq(seed=4).transition(5), random_seq2seq(seed=4, analytic=False).transition(5)
     else:
-        torch = pytest.importorskip("torch")
-        from usv_nmpc.models.seq2seq import Seq2Seq
-
-        torch.manual_seed(0)
-        m = Seq2Seq(width=8, head_hidden=6, epochs=1)
-        m._set_net(m.build_net(m.architecture()))  # untrained weights, real state-dict names and normalization
+        m = _small_seq2seq()
         tr, tr_ad = m.transition(5), m.transition(5, analytic_jacobian=False)
     assert "c_fun_jac" in tr.extra and "c_fun_jac" not in tr_ad.extra
     call = _compile_c_function(tr.extra["c_fun_jac"]("fj"), "fj", tmp_path)
@@ -318,12 +323,21 @@ def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
 
 
 def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
-    """Same thrusts from the C-function / N3-nx2-condensing solver as from plain CasADi AD + acados's condensing."""
+    """The C step/Jacobian + C encoder + N3-nx2 condensing solver gives the thrusts of plain CasADi AD,
+    the NumPy encoder and acados's own condensing."""
+    from usv_nmpc.control.ocp import CInitialState
+
     Hs = 6
-    fast = RtiController(random_seq2seq(seed=5), VelocityOcpOptions(horizon=Hs))
-    plain = RtiController(random_seq2seq(seed=5, analytic=False),
-                          VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0))
+    m = _small_seq2seq(seed=5)
+    fast = RtiController(m, VelocityOcpOptions(horizon=Hs))
+    plain = RtiController(m, VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0),
+                          transition=m.transition(Hs, analytic_jacobian=False))
     assert fast.ocp.handle.meta["key_obj"].get("c_fun_jac") and "c_fun_jac" not in plain.ocp.handle.meta["key_obj"]
+    assert isinstance(fast._init_state, CInitialState) and plain.ocp.initial_state is None
+    rng = np.random.default_rng(2)
+    for _ in range(3):  # the compiled encoder is the model's
+        nu_h, tau_h = rng.normal(scale=0.5, size=(5, 3)), rng.uniform(-19.88, 33.6, size=(5, 2))
+        np.testing.assert_allclose(fast._init_state(nu_h, tau_h), m.initial_state(nu_h, tau_h), rtol=0, atol=1e-12)
     ref = refs.yaw_task(4.0)
     nu = np.array([0.3, 0.0, 0.0])
     for k in range(15):  # both fed the same measurements (the fast controller's own prediction)

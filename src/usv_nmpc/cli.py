@@ -9,12 +9,12 @@ import argparse
 import importlib
 import sys
 
-# Modules that define `register(subparsers)`; a missing one is skipped so partial installs still run.
+# Modules that define `register(subparsers)`.
 COMMAND_MODULES = (
     "usv_nmpc.data.commands",  # collect
     "usv_nmpc.models.commands",  # identify, train, evaluate
     "usv_nmpc.control.commands",  # control velocity / position
-    "usv_nmpc.experiments.commands",  # reproduce, report, sweep
+    "usv_nmpc.experiments.commands",  # reproduce, report
     "usv_nmpc.plant.commands",  # serve-sim
 )
 
@@ -26,13 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"usv-nmpc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        mod.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

@@ -51,7 +51,9 @@ def _add_velocity(sub) -> None:
                     "built-in Heron. Writes DIR/metrics.json (fit eq. 4.8, time per update, QP failures), "
                     "DIR/log.csv and DIR/figure.png.")
     p.add_argument("--task", required=True, choices=("yaw", "surge", "noisy-surge", "noisy-yaw"))
-    p.add_argument("--model", required=True, choices=("fossen", "msmlp", "seq2seq"))
+    from ..models import available_models
+
+    p.add_argument("--model", required=True, choices=available_models())
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon H in steps of 0.1 s (default 20)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--model-dir", type=Path, default=None,

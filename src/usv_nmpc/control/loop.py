@@ -57,7 +57,8 @@ class RtiController:
         self.horizon = H
         self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
         self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
-        self._init_state = self.transition.initial_state
+        # a compiled x0 map offered by the OCP (e.g. the Seq2Seq encoder in C), else the model's own
+        self._init_state = getattr(self.ocp, "initial_state", None) or self.transition.initial_state
         self._ok_status = (0, 2) if sqp else (0,)  # a full SQP may stop at its iteration limit (2) usefully
         self.reset()
 

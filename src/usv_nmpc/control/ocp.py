@@ -12,9 +12,11 @@ One builder per predictor structure, chosen by `Transition.structure`:
   so acados differentiates only with respect to the plan; the state is a 1-D dummy.
   The last predicted step nu_{k+H} is weighted by Q_f (= Q by default, so eq. 3.20 exactly).
 
-Cost scaling: acados multiplies each stage cost by its time step and the terminal cost by 1. The
-time steps are set to 1 (tf = N), which makes the cost exactly eq. (3.5); the sample time Ts lives in
-the discrete models.
+Cost scaling: acados multiplies each stage cost by its time step and the terminal cost by 1, so
+with the usual tf = H Ts the stages weigh Ts against the terminal cost. We set unit time steps
+(tf = N; Ts lives in the discrete models) and put that factor into W explicitly as
+`stage_cost_scale` (default Ts, what the thesis's acados set-up computed; 1.0 is eq. 3.5 literally),
+which also covers the one-stage condensed form.
 
 Derivatives: with GAUSS_NEWTON the dynamics/cost Hessians are never evaluated, so we generate
 them as structural zeros (less code to compile). If `Transition.extra["jacobian"]` holds an MX
@@ -39,7 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..config import THRUST_MAX, THRUST_MIN
+from ..config import THRUST_MAX, THRUST_MIN, TS
 from ..models.base import Transition
 from . import acados_env
 
@@ -52,6 +54,10 @@ class VelocityOcpOptions:
     Q: Sequence[float] = (1e4, 1e4, 1e4)  # (u, v, r) tracking weights, Section 4.5
     R: Sequence[float] = (0.5, 0.5)  # (F_left, F_right) effort weights, Section 4.5
     Qf: Sequence[float] | None = None  # terminal weight; None -> Q (eq. 3.5 leaves it to tuning)
+    # Stage costs weigh Ts against the terminal cost, as acados does with the usual tf = H Ts (its
+    # Lagrange term is integrated over each time step); 1.0 gives eq. (3.5) literally. The thesis ran
+    # acados, so this is what its numbers came from; the position NMPC does the same.
+    stage_cost_scale: float = TS
     thrust_min: float = THRUST_MIN  # -19.88 N, Table 4.1 (both thrusters, eq. 3.8)
     thrust_max: float = THRUST_MAX  # 33.6 N, Table 4.1
     nlp_solver_type: str = "SQP_RTI"  # one SQP step per update (2.2.5, Appendix A)
@@ -79,6 +85,8 @@ class VelocityOcpOptions:
             if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ValueError(f"{name} must be {n} finite weights >= 0 (a diagonal), got {v!r}")
             setattr(self, name, tuple(float(x) for x in arr))
+        if not self.stage_cost_scale > 0:
+            raise ValueError(f"stage_cost_scale must be > 0, got {self.stage_cost_scale!r}")
         if self.hpipm_cond_alg not in (0, 1):
             raise ValueError(f"hpipm_cond_alg must be 0 (N2-nx3) or 1 (N3-nx2), got {self.hpipm_cond_alg!r}")
         if self.hpipm_mode not in ("SPEED_ABS", "SPEED", "BALANCE", "ROBUST"):
@@ -102,11 +110,14 @@ class VelocityOcpOptions:
 # code generation with our derivative functions
 
 
-def _gen_discrete_dynamics(jac_xu, c_fun_jac=None):
+def _gen_discrete_dynamics(jac_xu, c_fun_jac=None, c_initial_state=None):
     """Replacement for acados_template's discrete-dynamics code generation (same function names).
 
     c_fun_jac: optional callable (function_name) -> C source of `<name>_dyn_disc_phi_fun_jac`
     (CasADi ABI, see the module docstring) written instead of CasADi's code for that function.
+    c_initial_state: optional callable (function_name) -> C source of `<name>_initial_state`, appended
+    to that file (the template's Makefile compiles a fixed list of sources) and called by
+    `CInitialState` in the preparation.
     """
     import casadi as ca
 
@@ -134,6 +145,9 @@ def _gen_discrete_dynamics(jac_xu, c_fun_jac=None):
             else:
                 with open(f"{n}_dyn_disc_phi_fun_jac.c", "w") as fh:
                     fh.write(c_fun_jac(f"{n}_dyn_disc_phi_fun_jac"))
+            if c_initial_state is not None:
+                with open(f"{n}_dyn_disc_phi_fun_jac.c", "a") as fh:
+                    fh.write(c_initial_state(f"{n}_initial_state"))
             ca.Function(f"{n}_dyn_disc_phi_fun_jac_hess", [x, u, lam, p], [phi, jac_ux_T, hess]).generate(
                 f"{n}_dyn_disc_phi_fun_jac_hess", co)
         finally:
@@ -203,7 +217,7 @@ def _patch_cond_alg(code_dir: str, model_name: str, cond_alg: int) -> None:
         fh.write(src)
 
 
-def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | None = None):
+def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | None = None, c_initial_state=None):
     """Generation with our derivative code (GN), an optional C dynamics function and condensing algorithm."""
 
     def hook(ocp, json_file):
@@ -213,7 +227,7 @@ def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | N
         saved = aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version
         aos.check_casadi_version = lambda: None  # the wheel pins CasADi 3.6.7 itself; its warning is noise
         if gauss_newton:
-            aos.generate_c_code_discrete_dynamics = _gen_discrete_dynamics(jac_xu, c_fun_jac)
+            aos.generate_c_code_discrete_dynamics = _gen_discrete_dynamics(jac_xu, c_fun_jac, c_initial_state)
             aos.generate_c_code_nls_cost = _gen_nls_cost
         try:
             at.AcadosOcpSolver.generate(ocp, json_file=json_file)
@@ -242,6 +256,7 @@ class VelocityOcp:
     sqp: bool = False  # a full SQP solve (for the converged reference), not RTI
     _u_guess: np.ndarray | None = field(default=None, repr=False)
     _x_guess: np.ndarray | None = field(default=None, repr=False)
+    initial_state: object | None = field(default=None, repr=False)  # compiled x0(nu_hist, tau_hist), if any
 
     @property
     def solver(self):
@@ -304,6 +319,39 @@ class VelocityOcp:
         self._x_guess = None
 
 
+class CInitialState:
+    """x0 = initial_state(nu_hist, tau_hist) through a C function compiled into the solver library.
+
+    Used by the loop instead of `Transition.initial_state` when the Transition offers
+    extra["c_initial_state"] = {"source": (function_name) -> C source of
+    `int f(const double* nu_hist, const double* tau_hist, double* x0)`, "vel_history": n_v,
+    "thrust_history": n_t} (e.g. the Seq2Seq encoder pass: ~5 us instead of ~30-70 us of NumPy).
+    Histories of other shapes go to the Python fallback.
+    """
+
+    def __init__(self, library: str, symbol: str, nx: int, vel_history: int, thrust_history: int, fallback):
+        import ctypes
+
+        self._fun = getattr(ctypes.CDLL(library, mode=ctypes.RTLD_GLOBAL), symbol)
+        self._fun.argtypes = [ctypes.c_void_p] * 3
+        self._fun.restype = ctypes.c_int
+        self._nu = np.zeros((vel_history, 3))
+        self._tau = np.zeros((max(thrust_history, 1), 2))
+        self._x0 = np.zeros(nx)
+        self._ptrs = (self._nu.ctypes.data, self._tau.ctypes.data, self._x0.ctypes.data)
+        self._shapes = ((vel_history, 3), (thrust_history, 2))
+        self.fallback = fallback
+
+    def __call__(self, nu_hist, tau_hist) -> np.ndarray:
+        nu, tau = np.asarray(nu_hist, dtype=float), np.asarray(tau_hist, dtype=float)
+        if nu.shape != self._shapes[0] or tau.shape != self._shapes[1]:
+            return self.fallback(nu_hist, tau_hist)
+        self._nu[...] = nu
+        self._tau[:len(tau)] = tau
+        self._fun(*self._ptrs)
+        return self._x0.copy()
+
+
 def _linear_output(nu_expr, x, u):
     """If nu(x) is linear in x, the constant matrix d nu / d x; else None."""
     import casadi as ca
@@ -362,10 +410,14 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     key = {"model": model_hash, "structure": "recursive", "name": tr.name, "nx": nx, "options": options.solver_key(),
            "sqp": sqp, "custom_jacobian": jac is not None, "cost": "LINEAR_LS" if Vnu is not None else "NONLINEAR_LS",
            "codegen": 2}
+    c_init = tr.extra.get("c_initial_state") if isinstance(tr.extra, dict) and c_fun_jac is not None else None
     if c_fun_jac is not None:
         from ..utils.io import sha256_json
 
         key["c_fun_jac"] = sha256_json({"src": c_fun_jac("f")})[:20]  # a fixed name: the code itself
+        if c_init is not None:
+            key["c_initial_state"] = sha256_json({"src": c_init["source"]("f0"), "nv": c_init["vel_history"],
+                                                  "nt": c_init["thrust_history"]})[:20]
 
     def make_ocp(model_name):
         at = acados_env.template()
@@ -375,7 +427,7 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         m.x, m.u = x, u
         m.disc_dyn_expr = tr.x_next
         ocp.model = m
-        W = np.diag(np.concatenate([options.Q, options.R]))
+        W = options.stage_cost_scale * np.diag(np.concatenate([options.Q, options.R]))
         We = np.diag(options.terminal_weight)
         if Vnu is not None:
             ocp.cost.cost_type = ocp.cost.cost_type_e = "LINEAR_LS"
@@ -398,8 +450,15 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         return ocp
 
     handle = acados_env.get_solver(key, make_ocp, options.use_cython,
-                                   _generate_hook(jac, gn, c_fun_jac, options.hpipm_cond_alg))
-    return VelocityOcp("recursive", H, nx, 0, handle, options, sqp)
+                                   _generate_hook(jac, gn, c_fun_jac, options.hpipm_cond_alg,
+                                                  None if c_init is None else c_init["source"]))
+    ocp = VelocityOcp("recursive", H, nx, 0, handle, options, sqp)
+    if c_init is not None:
+        name = handle.meta["model_name"]
+        ocp.initial_state = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"),
+                                          f"{name}_initial_state", nx, int(c_init["vel_history"]),
+                                          int(c_init["thrust_history"]), tr.initial_state)
+    return ocp
 
 
 def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: str, sqp: bool) -> VelocityOcp:
@@ -427,10 +486,10 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
         m.disc_dyn_expr = dummy  # the histories are constant over the one stage
         m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
         ocp.model = m
-        q = np.tile(options.Q, H)
-        q[-3:] = options.terminal_weight
+        q = options.stage_cost_scale * np.tile(np.asarray(options.Q, float), H)
+        q[-3:] = options.terminal_weight  # nu_{k+H} is the terminal output of eq. (3.5)
         ocp.cost.cost_type = "NONLINEAR_LS"
-        ocp.cost.W = np.diag(np.concatenate([q, np.tile(options.R, H)]))
+        ocp.cost.W = np.diag(np.concatenate([q, options.stage_cost_scale * np.tile(np.asarray(options.R, float), H)]))
         ocp.cost.yref = np.zeros(5 * H)
         ocp.cost.cost_type_e = "LINEAR_LS"  # nothing left at the terminal node: a zero-weight dummy
         ocp.cost.Vx_e = np.ones((1, 1))

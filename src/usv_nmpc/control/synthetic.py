@@ -2,7 +2,8 @@
 
 They produce `Transition`s exactly as trained models would (the OCP code sees nothing else):
 - `random_seq2seq(H)`: encoder/decoder LSTM, hidden 32, 1 layer, MLP head 32 (3.2.4, 4.4.3);
-  recursive, x = [nu, h, c], analytic Jacobian in extra["jacobian"] (analytic=False: plain AD).
+  recursive, x = [nu, h, c], analytic Jacobian in extra["jacobian"] and its C twin in
+  extra["c_fun_jac"] (analytic=False: plain AD; c_code=False: the MX Jacobian only).
 - `random_msmlp(H)`: 2 x 64 tanh MLP on [nu_hist (5x3), tau_hist (4x2), plan (2H)] -> 3H with the
   residual on nu_k (3.2.2); condensed.
 Weights are drawn with a seed; they are scaled to keep rollouts bounded, not to be accurate.

@@ -465,7 +465,9 @@ def add_position_parser(sub) -> None:
     """`usv-nmpc control position ...` (registered by control/commands.py)."""
     p = sub.add_parser("position", help="position NMPC on a map (thesis 4.6): star, s, or a mission JSON file")
     p.add_argument("--map", default="star", help="'star', 's' or a mission JSON file (see control/missions.py)")
-    p.add_argument("--model", default=None, choices=MODELS, action="append", dest="models",
+    from ..models import available_models
+
+    p.add_argument("--model", default=None, choices=available_models(), action="append", dest="models",
                    help="model to fly; repeat to compare several on the same map (default fossen)")
     p.add_argument("--model-dir", type=Path, default=None,
                    help="a saved model folder, or a folder holding <model>/ or <model>_H<H>[_noisy]/ folders; "

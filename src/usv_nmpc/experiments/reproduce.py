@@ -124,14 +124,7 @@ STAGE_MODULES = (
 def stages() -> list[Stage]:
     out = base_stages()
     for name in STAGE_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        if hasattr(mod, "stages"):
-            out.extend(mod.stages())
+        out.extend(importlib.import_module(name).stages())
     return out
 
 

@@ -258,7 +258,8 @@ class Seq2Seq(NeuralPredictor):
         closed form (control/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
         instead of CasADi's AD (cheaper per RTI step). Deeper decoders are left to AD.
         With `c_code` too, extra["c_fun_jac"] writes the same step + Jacobian as hand-written C
-        (lstm_jacobian.decoder_c_source), which the OCP compiles for the hot per-stage call.
+        (lstm_jacobian.decoder_c_source), which the OCP compiles for the hot per-stage call, and
+        extra["c_initial_state"] the encoder pass in C (lstm_jacobian.encoder_c_source) for x0.
         """
         import casadi as ca
 
@@ -278,6 +279,8 @@ class Seq2Seq(NeuralPredictor):
             extra["jacobian"] = self._analytic_jacobian(x, u)
             if c_code:
                 extra["c_fun_jac"] = self._decoder_c_source
+                extra["c_initial_state"] = {"source": self._encoder_c_source, "vel_history": self.vel_history,
+                                            "thrust_history": self.thrust_history}
         return Transition(structure="recursive", x=x, u=u, x_next=x_next, nu=x[:3],
                           initial_state=self.initial_state, name=self.name, extra=extra)
 
@@ -290,6 +293,16 @@ class Seq2Seq(NeuralPredictor):
             function_name, w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
             w["decoder.bias_hh_l0"], [(w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])],
             "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
+
+    def _encoder_c_source(self, function_name: str) -> str:
+        """C source of x0 = [nu_k; h; c] (the single-layer encoder pass) for the preparation step."""
+        from ..control.lstm_jacobian import encoder_c_source
+
+        w, nm = self.numpy_weights(), self.normalization
+        mu = np.concatenate([nm.nu.mu, nm.tau.mu]).astype(float)
+        sg = np.concatenate([nm.nu.sigma, nm.tau.sigma]).astype(float)
+        return encoder_c_source(function_name, w["encoder.weight_ih_l0"], w["encoder.weight_hh_l0"],
+                                w["encoder.bias_ih_l0"], w["encoder.bias_hh_l0"], mu, sg, self.config.history)
 
     def _analytic_jacobian(self, x, u):
         """d x_next / d [x; u] of the single-layer decoder step + head, as an MX expression in x, u."""
