@@ -101,6 +101,107 @@ def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
     np.testing.assert_allclose(y[NY * H:], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu], atol=1e-10)
 
 
+def _small_seq2seq(seed: int = 0):
+    """A 1-layer Seq2Seq with untrained weights (real state-dict names, normalization, C encoder), no training."""
+    torch = pytest.importorskip("torch")
+    from usv_nmpc.models.seq2seq import Seq2Seq
+
+    torch.manual_seed(seed)
+    m = Seq2Seq(width=8, head_hidden=6, epochs=1)
+    m._set_net(m.build_net(m.architecture()))
+    return m
+
+
+def _compiled_step(src: str, name: str, tmp_path):
+    """Build a CasADi-ABI function (x, u, p) -> (x_next, J^T) with its workspace; caller -> (x_next, d x_next / d [u; x])."""
+    import ctypes
+    import subprocess
+
+    c_file, so = tmp_path / f"{name}.c", tmp_path / f"{name}.so"
+    c_file.write_text(src)
+    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(so), str(c_file), "-lm"], check=True)
+    lib = ctypes.CDLL(str(so))
+    sz = [ctypes.c_int(0) for _ in range(4)]
+    getattr(lib, f"{name}_work")(*[ctypes.byref(v) for v in sz])
+    assert sz[0].value == 3 and sz[1].value == 2
+    iw, w = np.zeros(max(sz[2].value, 1), dtype=np.intc), np.zeros(max(sz[3].value, 1))
+    fun, P = getattr(lib, name), ctypes.POINTER(ctypes.c_double)
+
+    def call(x, u):
+        x, u = np.ascontiguousarray(x, float), np.ascontiguousarray(u, float)
+        xn, jac = np.zeros(x.size), np.zeros((x.size, x.size + u.size))  # row i = column i of J^T
+        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), None),
+                   (P * 2)(xn.ctypes.data_as(P), jac.ctypes.data_as(P)),
+                   iw.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), w.ctypes.data_as(P), 0) == 0
+        return xn, jac
+
+    return call
+
+
+@pytest.mark.parametrize("source", ["synthetic", "seq2seq"])
+def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
+    """The one C function of the recursive position stage (model C step + pose update + chain rule) is the
+    MX step x_pos+ and both its MX Jacobians (the chained model Jacobian and CasADi's AD)."""
+    import casadi as ca
+
+    from usv_nmpc.control.position_ocp import NP, pose_model
+    from usv_nmpc.control.synthetic import random_seq2seq
+
+    tr = random_seq2seq(seed=3).transition(5) if source == "synthetic" else _small_seq2seq(1).transition(5)
+    pm = pose_model(tr, 5, TS)
+    assert pm.c_fun_jac is not None and pm.jac_xu is not None
+    call = _compiled_step(pm.c_fun_jac("pstep"), "pstep", tmp_path)
+    n = pm.x.shape[0]
+    ux = ca.vertcat(pm.u, pm.x)
+    f = ca.Function("f", [pm.x, pm.u], [pm.x_next, ca.horzcat(pm.jac_xu[:, n:], pm.jac_xu[:, :n]),
+                                        ca.jacobian(pm.x_next, ux)])
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        x = rng.normal(size=n)
+        psi = rng.uniform(-math.pi, math.pi)
+        x[:NP] = rng.normal(0, 20), rng.normal(0, 20), math.cos(psi), math.sin(psi)
+        x[NP:NP + 3] = rng.normal(0, 0.8, 3)  # surge, sway, yaw rate
+        u = rng.uniform(-19.88, 33.6, size=2)
+        xn, J = call(x, u)
+        xn_mx, J_chain, J_ad = (np.asarray(v) for v in f(x, u))
+        np.testing.assert_allclose(xn, xn_mx.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, J_chain, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, J_ad, rtol=0, atol=1e-12)
+
+
+def test_models_without_a_c_step_keep_the_mx_path(fossen):
+    from usv_nmpc.control.position_ocp import pose_model
+
+    assert pose_model(fossen.transition(5), 5, TS).c_fun_jac is None
+
+
+def test_c_position_solver_gives_the_mx_closed_loop():
+    """Seq2Seq position NMPC with the C stage function, C encoder and N3-nx2 condensing gives the thrusts
+    of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's own condensing."""
+    from usv_nmpc.control.ocp import CInitialState
+    from usv_nmpc.control.position_ocp import NP, PositionController, PositionOcpOptions
+
+    H = 6
+    m = _small_seq2seq(seed=5)
+    fast = PositionController(m, PositionOcpOptions(horizon=H))
+    plain = PositionController(m, PositionOcpOptions(horizon=H, acados_extra={"hpipm_cond_alg": 0}),
+                               transition=m.transition(H, c_code=False))
+    key_fast, key_plain = fast.ocp.handle.meta["key_obj"], plain.ocp.handle.meta["key_obj"]
+    assert key_fast.get("c_fun_jac") and key_fast.get("c_initial_state") and "c_fun_jac" not in key_plain
+    assert isinstance(fast.ocp.c_initial_state, CInitialState) and plain.ocp.c_initial_state is None
+    fast.reset()
+    plain.reset()
+    ref = np.tile([6.0, 3.0, math.cos(0.8), math.sin(0.8), 1.0, 0.0, 0.0], (H + 1, 1))
+    nu, eta = np.array([0.3, 0.0, 0.0]), np.zeros(3)
+    for k in range(15):  # both fed the same measurements (the fast controller's own prediction)
+        tau_fast, tau_plain = fast(nu, eta, ref), plain(nu, eta, ref)
+        np.testing.assert_allclose(tau_fast, tau_plain, rtol=0, atol=1e-8)
+        assert fast.statuses[-1] == 0 and plain.statuses[-1] == 0
+        x1 = fast.ocp._x_guess[1]
+        eta, nu = np.array([x1[0], x1[1], math.atan2(x1[3], x1[2])]), x1[NP:NP + 3]
+    assert np.abs(fast.plan).max() > 1.0  # the loop did steer
+
+
 # ------------------------------------------------------------------ missions and metrics
 
 def test_star_has_ten_alternating_points():

@@ -155,13 +155,24 @@ def _c_sparsity(name: str, rows: int, cols: int) -> str:
     return f"static const int {name}[{len(vals)}] = {{{','.join(map(str, vals))}}};\n"
 
 
-def casadi_abi_source(fun_name: str, body: str, in_shapes, out_shapes, statics: str = "") -> str:
+def casadi_abi_source(fun_name: str, body: str, in_shapes, out_shapes, statics: str = "",
+                      work: tuple[str, tuple] | None = None) -> str:
     """C source of a function with CasADi's generated-code ABI (what acados's casadi wrappers call):
     `fun_name(const double** arg, double** res, int* iw, double* w, int mem)` plus the _work,
     _n_in/_n_out, _sparsity_in/_out, memory and reference-counting helpers. Every argument is dense
     column-major with the (rows, cols) of in_shapes / out_shapes; `body` is the function body
-    (it reads arg[i], writes res[j] when res[j] is not NULL, and returns 0)."""
+    (it reads arg[i], writes res[j] when res[j] is not NULL, and returns 0).
+    work: optional (prologue, sizes): C statements run first in the _work functions and four C
+    expressions (sz_arg, sz_res, sz_iw, sz_w) of the workspace the body uses (default none: n_in,
+    n_out, 0, 0), e.g. for a body that calls another CasADi-ABI function."""
     f = fun_name
+    if work is None:  # the text as before (it is part of solver cache keys)
+        prologue, sizes = "", (len(in_shapes), len(out_shapes), 0, 0)
+        wb = (f"{len(in_shapes)} * sizeof(const double*)", f"{len(out_shapes)} * sizeof(double*)", "0", "0")
+    else:
+        prologue, sizes = work
+        wb = tuple(f"({e}) * sizeof({t})" for e, t in zip(sizes, ("const double*", "double*", "int", "double")))
+    w_arg, w_res, w_iw, w_w = sizes
     sp = "".join(_c_sparsity(f"{f}_sp_in{i}", r, c) for i, (r, c) in enumerate(in_shapes))
     sp += "".join(_c_sparsity(f"{f}_sp_out{i}", r, c) for i, (r, c) in enumerate(out_shapes))
     cases_in = "".join(f"    case {i}: return {f}_sp_in{i};\n" for i in range(len(in_shapes)))
@@ -199,17 +210,17 @@ const int* {f}_sparsity_out(int i) {{
   }}
 }}
 int {f}_work(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w) {{
-  if (sz_arg) *sz_arg = {len(in_shapes)};
-  if (sz_res) *sz_res = {len(out_shapes)};
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 0;
+{prologue}  if (sz_arg) *sz_arg = {w_arg};
+  if (sz_res) *sz_res = {w_res};
+  if (sz_iw) *sz_iw = {w_iw};
+  if (sz_w) *sz_w = {w_w};
   return 0;
 }}
 int {f}_work_bytes(int* sz_arg, int* sz_res, int* sz_iw, int* sz_w) {{
-  if (sz_arg) *sz_arg = {len(in_shapes)} * sizeof(const double*);
-  if (sz_res) *sz_res = {len(out_shapes)} * sizeof(double*);
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 0;
+{prologue}  if (sz_arg) *sz_arg = {wb[0]};
+  if (sz_res) *sz_res = {wb[1]};
+  if (sz_iw) *sz_iw = {wb[2]};
+  if (sz_w) *sz_w = {wb[3]};
   return 0;
 }}
 """

@@ -243,6 +243,20 @@ def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | N
 # the solver wrapper used by the controller
 
 
+def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.ndarray, np.ndarray | None]:
+    """One solver call; returns (status, plan (H, 2), state trajectory (H+1, nx) or None if condensed)."""
+    status = int(solver.solve())
+    if structure != "recursive":
+        return status, solver.get(0, "u").reshape(H, 2), None
+    plan = np.empty((H, 2))
+    for i in range(H):
+        plan[i] = solver.get(i, "u")
+    xg = np.empty((H + 1, nx))
+    for i in range(H + 1):
+        xg[i] = solver.get(i, "x")
+    return status, plan, xg
+
+
 @dataclass
 class VelocityOcp:
     """A compiled velocity OCP and the few calls the closed loop makes on it."""
@@ -296,19 +310,9 @@ class VelocityOcp:
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step (or full SQP); returns (status, plan (H, 2))."""
-        s = self.solver
-        status = int(s.solve())
-        H = self.horizon
-        if self.structure == "recursive":
-            plan = np.empty((H, 2))
-            for i in range(H):
-                plan[i] = s.get(i, "u")
-            xg = np.empty((H + 1, self.nx))
-            for i in range(H + 1):
-                xg[i] = s.get(i, "x")
+        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
+        if xg is not None:
             self._x_guess = xg
-        else:
-            plan = s.get(0, "u").reshape(H, 2)
         return status, plan
 
     def predicted_nu(self) -> np.ndarray | None:

@@ -12,7 +12,11 @@ it is (only `Transition.structure` is read):
   linear (Fossen, Seq2Seq), the cost is LINEAR_LS, whose Gauss-Newton Hessian acados forms once
   instead of at every stage and update (about 0.4 ms less per Seq2Seq update at H = 20).
   A custom model Jacobian (Transition.extra["jacobian"], d x_next / d [x; u]) is composed with
-  the pose kinematics by the chain rule, so e.g. the analytic LSTM Jacobian is kept.
+  the pose kinematics by the chain rule, so e.g. the analytic LSTM Jacobian is kept. When the
+  Transition offers its C step (extra["c_fun_jac"]) and nu(x) = V x is linear, the whole stage
+  (model step, pose update, chained Jacobian) is one C function (`pose_step_c_source`), and a C
+  x0 map (extra["c_initial_state"]) is compiled in too; otherwise the MX path above is used.
+  HPIPM's condensing algorithm follows `hpipm_cond_alg` (control/ocp.py; N3-nx2 by default).
 - "condensed" (MS-MLP): one stage whose u is the whole thrust plan in R^{2H}; the pose is rolled
   out over nu_horizon(x, plan) with (3.24) and the stage output stacks y[k .. k+H-1] (3.29) and
   the terminal output h_x(eta_{k+H}, nu_{k+H}) (3.31), weighted by blkdiag(I_H (x) diag(Q, R), Q_f)
@@ -26,6 +30,7 @@ builds go through the shared cache of `acados_env` keyed by (model artifact hash
 """
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import asdict, dataclass, field, fields
 from typing import Sequence
@@ -37,7 +42,8 @@ from ..models.base import Transition
 from . import acados_env
 from .missions import STAR_Q, STAR_R
 from .loop import RtiController
-from .ocp import VelocityOcpOptions, _common_options, _generate_hook, _linear_output
+from .ocp import (CInitialState, VelocityOcpOptions, _common_options, _generate_hook, _linear_output,
+                  solve_and_read)
 
 NY_X = 7  # h_x: x, y, cos psi, sin psi, u, v, r (eq. 3.21)
 NY = 9  # h: h_x plus F1, F2 (eq. 3.22)
@@ -171,6 +177,91 @@ def _hx(eta, nu):
     return ca.vertcat(eta[0], eta[1], ca.cos(eta[2]), ca.sin(eta[2]), nu)
 
 
+def pose_step_c_source(fun_name: str, model_c_fun_jac, V, ts: float) -> str:
+    """The recursive position step x_pos+ = [pose+; x_next] and its Jacobian as ONE C function
+    (CasADi ABI, dense: (x_pos, tau, p) -> (x_pos+, (d x_pos+ / d [tau; x_pos])^T), the layout of
+    acados's discrete dynamics `phi_fun_jac_ut_xt`), built around a Transition's C model step.
+
+    model_c_fun_jac: Transition.extra["c_fun_jac"], (name) -> C source of the model step
+    (x, tau, p) -> (x_next, (d x_next / d [tau; x])^T), dense; it is called with its own workspace.
+    V (3, nx): the linear output nu(x) = V x (control.ocp._linear_output), read as its nonzeros.
+    The pose update is `midpoint_pose_cs` (3.23-3.24) written out with its partial derivatives,
+    composed by the chain rule: d pose+ / d x = D0 V + D1 V dx_next/dx, d pose+ / d tau = D1 V dx_next/dtau.
+    """
+    from .lstm_jacobian import casadi_abi_source
+
+    V = np.asarray(V, dtype=float)
+    if V.ndim != 2 or V.shape[0] != 3:
+        raise ValueError(f"V must be the (3, nx) matrix of nu(x) = V x, got shape {V.shape}")
+    nx = V.shape[1]
+    ld_in, ld = nx + 2, nx + 2 + NP  # column lengths of the model's and our transposed Jacobians
+    inner = f"{fun_name}_model"
+    nz = [[(int(j), repr(float(V[r, j]))) for j in np.flatnonzero(V[r])] for r in range(3)]
+
+    def lin(r, vec, off=""):  # sum_j V[r, j] vec[j (+ off)]
+        return " + ".join(f"{v} * {vec}[{j}{off}]" for j, v in nz[r]) or "0.0"
+
+    T = repr(float(ts))
+    dn1 = "\n".join(f"  for (int k = 0; k < {ld_in}; ++k) dn1[{r}][k] = "
+                    + (" + ".join(f"{v} * Ji[{j * ld_in} + k]" for j, v in nz[r]) or "0.0") + ";"
+                    for r in range(3))
+    vx = "\n".join(f"      col[{2 + NP + j}] += h[{r}] * {v};" for r in range(3) for j, v in nz[r])
+    body = f"""  const double* X = arg[0]; const double* U = arg[1]; const double* x = X + {NP};
+  int sa = 0, sr = 0, si = 0, sw = 0;
+  {inner}_work(&sa, &sr, &si, &sw);
+  const double* ia[sa > 3 ? sa : 3]; double* ir[sr > 2 ? sr : 2];
+  double* x1 = w; double* Ji = w + {nx};  /* model step; column j of Ji = d x1_j / d [tau; x] */
+  ia[0] = x; ia[1] = U; ia[2] = arg[2]; ir[0] = x1; ir[1] = Ji;
+  if ({inner}(ia, ir, iw, Ji + {ld_in * nx}, 0)) return 1;
+  /* nu_k = V x, nu_k+1 = V x1 and d nu_k+1 / d [tau; x] */
+  const double n0[3] = {{{lin(0, "x")}, {lin(1, "x")}, {lin(2, "x")}}};
+  const double n1[3] = {{{lin(0, "x1")}, {lin(1, "x1")}, {lin(2, "x1")}}};
+  double dn1[3][{ld_in}];
+{dn1}
+  /* midpoint pose update (3.23-3.24) on (x, y, cos psi, sin psi) and its partials */
+  const double ua = 0.5 * (n0[0] + n1[0]), va = 0.5 * (n0[1] + n1[1]), ra = 0.5 * (n0[2] + n1[2]);
+  const double a = 0.5 * {T} * ra, ca = cos(a), sa_ = sin(a), c2 = cos(2.0 * a), s2 = sin(2.0 * a);
+  const double c = X[2], s = X[3], cm = c * ca - s * sa_, sm = s * ca + c * sa_;
+  const double q[4] = {{X[0] + {T} * (cm * ua - sm * va), X[1] + {T} * (sm * ua + cm * va), c * c2 - s * s2, s * c2 + c * s2}};
+  /* Pa: d pose+ / d (u, v, r)_avg; the averages weigh nu_k and nu_k+1 by 1/2 each */
+  const double hts2 = 0.5 * {T} * {T};
+  const double Pa[4][3] = {{{{{T} * cm, -{T} * sm, -hts2 * (sm * ua + cm * va)}},
+                           {{{T} * sm, {T} * cm, hts2 * (cm * ua - sm * va)}},
+                           {{0.0, 0.0, -{T} * q[3]}}, {{0.0, 0.0, {T} * q[2]}}}};
+  const double De[4][4] = {{{{1.0, 0.0, {T} * (ca * ua - sa_ * va), -{T} * (sa_ * ua + ca * va)}},
+                           {{0.0, 1.0, {T} * (sa_ * ua + ca * va), {T} * (ca * ua - sa_ * va)}},
+                           {{0.0, 0.0, c2, -s2}}, {{0.0, 0.0, s2, c2}}}};
+  if (res[0]) {{
+    double* xn = res[0];
+    for (int i = 0; i < {NP}; ++i) xn[i] = q[i];
+    memcpy(xn + {NP}, x1, {nx} * sizeof(double));
+  }}
+  if (res[1]) {{
+    double* J = res[1];  /* column i (length {ld}) = d x_pos+_i / d [tau; pose; x] */
+    for (int i = 0; i < {NP}; ++i) {{
+      double* col = J + i * {ld};
+      const double h[3] = {{0.5 * Pa[i][0], 0.5 * Pa[i][1], 0.5 * Pa[i][2]}};
+      col[0] = h[0] * dn1[0][0] + h[1] * dn1[1][0] + h[2] * dn1[2][0];
+      col[1] = h[0] * dn1[0][1] + h[1] * dn1[1][1] + h[2] * dn1[2][1];
+      for (int l = 0; l < {NP}; ++l) col[2 + l] = De[i][l];
+      for (int j = 0; j < {nx}; ++j) col[{2 + NP} + j] = h[0] * dn1[0][2 + j] + h[1] * dn1[1][2 + j] + h[2] * dn1[2][2 + j];
+{vx}
+    }}
+    for (int j = 0; j < {nx}; ++j) {{
+      double* col = J + ({NP} + j) * {ld}; const double* ji = Ji + j * {ld_in};
+      col[0] = ji[0]; col[1] = ji[1];
+      for (int l = 0; l < {NP}; ++l) col[2 + l] = 0.0;
+      memcpy(col + {2 + NP}, ji + 2, {nx} * sizeof(double));
+    }}
+  }}
+  return 0;"""
+    work = (f"  int sa = 0, sr = 0, si = 0, sw = 0;\n  {inner}_work(&sa, &sr, &si, &sw);\n",
+            ("3", "2", "si", f"sw + {nx + ld_in * nx}"))
+    wrapper = casadi_abi_source(fun_name, body, [(NP + nx, 1), (2, 1), (0, 0)], [(NP + nx, 1), (ld, NP + nx)],
+                                work=work)
+    return model_c_fun_jac(inner) + "\n" + wrapper
+
+
 @dataclass
 class PoseModel:
     """The Transition with the pose added: CasADi pieces of the position OCP."""
@@ -186,6 +277,9 @@ class PoseModel:
     n_inner: int  # size of the model's own x
     rollout: object  # casadi Function: (x0 or p, plan (2H,)) -> predicted poses and velocities (H+1, 6)
     linear: tuple | None = None  # (Vx, Vu, Vx_e) when the outputs are linear in the state (LINEAR_LS)
+    # (function_name) -> C source of the whole step + Jacobian (`pose_step_c_source`), when the
+    # Transition offers its C step (extra["c_fun_jac"]) and nu(x) is linear; else None (MX path)
+    c_fun_jac: object | None = None
 
 
 def pose_model(tr: Transition, horizon: int, ts: float = TS) -> PoseModel:
@@ -239,7 +333,12 @@ def pose_model(tr: Transition, horizon: int, ts: float = TS) -> PoseModel:
             Vu = np.zeros((NY, 2))
             Vu[NY_X:] = np.eye(2)
             lin = (Vx, Vu, Vx[:NY_X].copy())
-        return PoseModel("recursive", X, U, None, x_next, ca.vertcat(hx, U), hx, jac_xu, nx, rollout, lin)
+        model_c = tr.extra.get("c_fun_jac") if isinstance(tr.extra, dict) else None
+        c_step = None
+        if model_c is not None and Vnu is not None:
+            def c_step(name, _model_c=model_c, _V=Vnu.copy(), _ts=float(ts)):
+                return pose_step_c_source(name, _model_c, _V, _ts)
+        return PoseModel("recursive", X, U, None, x_next, ca.vertcat(hx, U), hx, jac_xu, nx, rollout, lin, c_step)
 
     if tr.structure == "condensed":
         H = horizon
@@ -282,6 +381,7 @@ class PositionOcp:
     handle: acados_env.SolverHandle
     options: PositionOcpOptions
     pose: PoseModel
+    c_initial_state: object | None = None  # compiled model x0 (ocp.CInitialState), if the Transition offers one
     _weights: tuple | None = field(default=None, repr=False)
     _x_guess: np.ndarray | None = field(default=None, repr=False)
     _x0: np.ndarray | None = field(default=None, repr=False)
@@ -356,18 +456,9 @@ class PositionOcp:
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step; returns (status, plan (H, 2))."""
-        s, H = self.solver, self.horizon
-        status = int(s.solve())
-        if self.structure == "recursive":
-            plan = np.empty((H, 2))
-            for i in range(H):
-                plan[i] = s.get(i, "u")
-            xg = np.empty((H + 1, self.nx))
-            for i in range(H + 1):
-                xg[i] = s.get(i, "x")
+        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
+        if xg is not None:
             self._x_guess = xg
-        else:
-            plan = s.get(0, "u").reshape(H, 2)
         return status, plan
 
     def forget_states(self) -> None:
@@ -384,9 +475,23 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     """Compile (or load from the shared cache) the position OCP for this model and these options."""
     H = options.horizon
     pm = pose_model(transition, H, options.ts)
+    acados_opts = options.acados_options()
+    gn = options.hessian_approx == "GAUSS_NEWTON"
+    # the C fast paths replace generated derivative code, so they need our Gauss-Newton generation
+    c_fun_jac = pm.c_fun_jac if gn else None
+    extra = transition.extra if isinstance(transition.extra, dict) else {}
+    c_init = extra.get("c_initial_state") if gn and pm.structure == "recursive" else None
     key = {"model": model_hash, "ocp": "position", "structure": pm.structure, "name": transition.name,
            "n_inner": pm.n_inner, "options": options.solver_key(), "custom_jacobian": pm.jac_xu is not None,
-           "codegen": 2}
+           "codegen": 3}  # 3: HPIPM condensing algorithm applied (hpipm_cond_alg), C step / x0
+    if c_fun_jac is not None or c_init is not None:
+        from ..utils.io import sha256_json
+
+        if c_fun_jac is not None:
+            key["c_fun_jac"] = sha256_json({"src": c_fun_jac("f")})[:20]  # a fixed name: the code itself
+        if c_init is not None:
+            key["c_initial_state"] = sha256_json({"src": c_init["source"]("f0"), "nv": c_init["vel_history"],
+                                                  "nt": c_init["thrust_history"]})[:20]
     Q, R = np.asarray(options.Q), np.asarray(options.R)
     Qf = np.asarray(options.terminal_weight)
 
@@ -428,13 +533,19 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
         ocp.constraints.lbu = np.full(nu, options.thrust_min)
         ocp.constraints.ubu = np.full(nu, options.thrust_max)
         ocp.constraints.idxbu = np.arange(nu)
-        _common_options(ocp, options.acados_options(), H if pm.structure == "recursive" else 1, False)
+        _common_options(ocp, acados_opts, H if pm.structure == "recursive" else 1, False)
         return ocp
 
     handle = acados_env.get_solver(key, make_ocp, options.use_cython,
-                                   _generate_hook(pm.jac_xu, options.hessian_approx == "GAUSS_NEWTON"))
+                                   _generate_hook(pm.jac_xu, gn, c_fun_jac, acados_opts.hpipm_cond_alg,
+                                                  None if c_init is None else c_init["source"]))
     ocp = PositionOcp(pm.structure, H, int(pm.x.shape[0]), 0 if pm.p is None else int(pm.p.shape[0]),
                       handle, options, pm)
+    if c_init is not None:
+        name = handle.meta["model_name"]
+        ocp.c_initial_state = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"),
+                                            f"{name}_initial_state", pm.n_inner, int(c_init["vel_history"]),
+                                            int(c_init["thrust_history"]), transition.initial_state)
     ocp.set_weights(options.Q, options.R, options.Qf)
     return ocp
 
@@ -460,7 +571,7 @@ class PositionController(RtiController):
     def __init__(self, model, options: PositionOcpOptions | None = None, transition: Transition | None = None):
         self._pose = np.zeros(3)
         super().__init__(model, options or PositionOcpOptions(), transition=transition)
-        inner = self.transition.initial_state
+        inner = self.ocp.c_initial_state or self.transition.initial_state  # the compiled x0 map, if any
         self._init_state = lambda nu_hist, tau_hist: np.concatenate(
             [self.ocp.pose_state(self._pose), np.asarray(inner(nu_hist, tau_hist), dtype=float).ravel()])
 
@@ -568,41 +679,47 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
         if sys.stderr.isatty():
             bar = tqdm(total=n_max, desc=f"{mission.name} / {controller.model.name}", unit="step", leave=False)
     k0 = len(controller.timing.prep)
-    while True:
-        t, eta = float(obs.t), np.asarray(obs.eta, dtype=float)
-        state = np.concatenate([eta, np.asarray(obs.nu, dtype=float), np.asarray(obs.true_eta, dtype=float)])
-        if not np.all(np.isfinite(state)) or np.any(eta[:2] < lo) or np.any(eta[:2] > hi):
-            status, message = "diverged", f"state {np.round(eta, 2).tolist()} non-finite or outside the map"
-            break
-        tracker.update(t, eta)
-        if tracker.done:
-            status, completion = "completed", t
-            break
-        if t >= lim.time_limit_s - 1e-9:
-            status, message = "timeout", f"not completed within {lim.time_limit_s:g} s"
-            break
-        prog = tracker.progress(eta)
-        if prog > best + lim.stuck_progress_m:
-            best, best_t = prog, t
-        elif t - best_t > lim.stuck_time_s:
-            status, message = "stuck", f"no progress for {lim.stuck_time_s:g} s"
-            break
-        ref = tracker.reference(eta)
-        tau = controller(obs.nu, eta, ref)
-        rows["t"].append(t)
-        rows["eta"].append(eta)
-        rows["true_eta"].append(np.asarray(obs.true_eta, dtype=float))
-        rows["nu"].append(np.asarray(obs.nu, dtype=float))
-        rows["true_nu"].append(np.asarray(obs.true_nu, dtype=float))
-        rows["tau"].append(tau)
-        rows["ref"].append(ref[0])
-        rows["target"].append(float(tracker.active if hasattr(tracker, "active") else tracker.s))
-        if record_predictions:  # outside the timed update
-            p = controller.predicted()
-            rows["pred"].append(np.full((H + 1, 2), np.nan) if p is None else p[:, :2])
-        obs = plant.step(tau)
-        if bar is not None:
-            bar.update(1)
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # real-time loop, as control.loop.run_closed_loop: no collector pauses inside timed updates
+    try:
+        while True:
+            t, eta = float(obs.t), np.asarray(obs.eta, dtype=float)
+            state = np.concatenate([eta, np.asarray(obs.nu, dtype=float), np.asarray(obs.true_eta, dtype=float)])
+            if not np.all(np.isfinite(state)) or np.any(eta[:2] < lo) or np.any(eta[:2] > hi):
+                status, message = "diverged", f"state {np.round(eta, 2).tolist()} non-finite or outside the map"
+                break
+            tracker.update(t, eta)
+            if tracker.done:
+                status, completion = "completed", t
+                break
+            if t >= lim.time_limit_s - 1e-9:
+                status, message = "timeout", f"not completed within {lim.time_limit_s:g} s"
+                break
+            prog = tracker.progress(eta)
+            if prog > best + lim.stuck_progress_m:
+                best, best_t = prog, t
+            elif t - best_t > lim.stuck_time_s:
+                status, message = "stuck", f"no progress for {lim.stuck_time_s:g} s"
+                break
+            ref = tracker.reference(eta)
+            tau = controller(obs.nu, eta, ref)
+            rows["t"].append(t)
+            rows["eta"].append(eta)
+            rows["true_eta"].append(np.asarray(obs.true_eta, dtype=float))
+            rows["nu"].append(np.asarray(obs.nu, dtype=float))
+            rows["true_nu"].append(np.asarray(obs.true_nu, dtype=float))
+            rows["tau"].append(tau)
+            rows["ref"].append(ref[0])
+            rows["target"].append(float(tracker.active if hasattr(tracker, "active") else tracker.s))
+            if record_predictions:  # outside the timed update
+                p = controller.predicted()
+                rows["pred"].append(np.full((H + 1, 2), np.nan) if p is None else p[:, :2])
+            obs = plant.step(tau)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
     if bar is not None:
         bar.close()
     # the final sample (where the mission ended) is kept for the trajectory, without a new input

@@ -16,9 +16,11 @@ Noise-trained models (thesis 4.5.3): the thesis retrains the selected networks o
 data "augmented with the same type of noise" (zero-mean Gaussian, sigma = 0.1, on the measured
 velocities). We collect that training set from the plant with measurement noise, with the same
 seed as the clean one (so the excitation is identical and only the measurements differ), and
-select the checkpoint on a validation set measured with the same noise: a deployed boat has
-only noisy measurements to select with. Their MSE is reported on the clean validation set (and
-on the noisy one). The thesis only uses them at H = 20 (4.5.3), so they are trained only for
+select the checkpoint on the clean validation set of section 4.2, as the thesis does: it
+augments the training data only. (Selecting on a noisy validation set was tried first: its
+noise floor of 3 sigma^2 = 0.03 swamps model errors of ~1e-3, so the "best" checkpoint was
+nearly arbitrary (Seq2Seq: epoch 31 of 250) and that model missed the S map by 0.68 m on
+average.) Their MSE is reported on the clean validation set and on the noisy one. The thesis only uses them at H = 20 (4.5.3), so they are trained only for
 the longest horizon of the run.
 """
 from __future__ import annotations
@@ -777,7 +779,7 @@ def neural_settings(ctx) -> dict:
     - Seq2Seq at 500 epochs with the learning-rate schedule compressed to the same number of
       halvings (`schedule_for`): measured at H = 20, 250 -> 500 epochs took the validation
       MSE from 2.8e-4 to 1.7e-4, already well below the thesis's 8.3e-4 (Table 4.5);
-    - noise-trained models (H = 20 only, thesis 4.5.3): MS-MLP 1000, Seq2Seq 250 epochs.
+    - noise-trained models (H = 20 only, thesis 4.5.3): MS-MLP 1000, Seq2Seq 500 epochs.
     About 850 core-seconds: ~7 min on 2 workers. options["thesis_epochs"] trains the clean
     models at 1000 / 2000 epochs (~20 min more); options["epochs_scale"] scales every count.
     """
@@ -788,7 +790,7 @@ def neural_settings(ctx) -> dict:
         noisy_epochs = {"msmlp": 200, "seq2seq": 100}
     else:
         epochs = dict(THESIS_EPOCHS) if ctx.options.get("thesis_epochs") else {"msmlp": 1000, "seq2seq": 500}
-        noisy_epochs = {"msmlp": 1000, "seq2seq": 250}
+        noisy_epochs = {"msmlp": 1000, "seq2seq": 500}
     return {
         "quick": bool(ctx.quick),
         "horizons": _horizons(ctx),
@@ -798,6 +800,7 @@ def neural_settings(ctx) -> dict:
         "noisy_epochs": {m: _scale(ctx, e) for m, e in noisy_epochs.items()},
         "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}",
         "noise_std": NOISE_STD,
+        "noisy_checkpoint_on": "clean validation set",  # thesis 4.5.3 augments the training data only
         "seed": int(ctx.options.get("seed", 0)),
     }
 
@@ -821,7 +824,7 @@ def _run_neural(ctx, folder: Path) -> dict:
                 cfg = dict(SELECTED[m], epochs=ep, seed=s["seed"])
                 ev = {"val": val, "val_noisy": val_n} if noisy else {"val": val}
                 jobs.append({"key": key, "model": m, "horizon": H, "config": cfg,
-                             "train": train_n if noisy else train, "val": val_n if noisy else val, "eval": ev,
+                             "train": train_n if noisy else train, "val": val, "eval": ev,
                              "save_to": str(folder / key)})
     res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models")
     out: dict = {"models": {}, "noisy_models": {}, "training": {}}
@@ -900,8 +903,9 @@ def _report_identification(ctx, result: dict) -> str:
              f"({', '.join(f'H = {h}: {n}' for h, n in result['windows'].items())}); Fossen rolled out recursively.",
              "", format_mse_table(result["identification_mse"])]
     if result.get("noisy_models_clean_val_mse"):
-        lines += ["Noise-trained networks (thesis 4.5.3: training and checkpoint-selection data measured with "
-                  f"sigma = {NOISE_STD} velocity noise), MSE(H) on the clean and on the noisy validation set, "
+        lines += ["Noise-trained networks (thesis 4.5.3: training data measured with "
+                  f"sigma = {NOISE_STD} velocity noise, checkpoint chosen on the clean validation set), MSE(H) on "
+                  "the clean and on the noisy validation set, "
                   "beside the clean-trained network on the clean set. On the noisy set the targets carry the "
                   f"noise too, so even a perfect model scores about 3 sigma^2 = {3 * NOISE_STD ** 2:.2f}.", "",
                   "| Horizon | model | noise-trained, clean validation | noise-trained, noisy validation "

@@ -119,52 +119,30 @@ def _make_rk4(p: HeronParams, h_grid: float):
         f = offset[i] + slope[i] * c
         return fclamp if f > fclamp else (-fclamp if f < -fclamp else f)
 
-    def rk4(st, ql, qr, h, al, sl, ar, sr):
-        # Thrusts are al + sl * cL and ar + sr * cR over this step (one linear piece of Table 4.1).
-        u, v, r, x, y, psi, cl, cr = st
-        h2 = 0.5 * h
-        # stage 1
+    def deriv(u, v, r, psi, cl, cr, ql, qr, al, sl, ar, sr):
+        # heron.md's equations; thrusts are al + sl * cL and ar + sr * cR (one linear piece of Table 4.1).
         fl = al + sl * cl
         fr = ar + sr * cr
         cs, sn = math.cos(psi), math.sin(psi)
-        du1 = (m * v * r + xu * u + xuu * abs(u) * u + fl + fr) * inv_m
-        dv1 = (-m * u * r + yv * v + yvv * abs(v) * v) * inv_m
-        dr1 = (nr * r + nrr * abs(r) * r + lb * (fr - fl)) * inv_iz
-        dx1, dy1 = cs * u - sn * v, sn * u + cs * v
-        dl1, dq1 = (ql - cl) * inv_tau, (qr - cr) * inv_tau
-        # stage 2
+        return ((m * v * r + xu * u + xuu * abs(u) * u + fl + fr) * inv_m,
+                (-m * u * r + yv * v + yvv * abs(v) * v) * inv_m,
+                (nr * r + nrr * abs(r) * r + lb * (fr - fl)) * inv_iz,
+                cs * u - sn * v, sn * u + cs * v,
+                (ql - cl) * inv_tau, (qr - cr) * inv_tau)
+
+    def rk4(st, ql, qr, h, al, sl, ar, sr):
+        u, v, r, x, y, psi, cl, cr = st
+        h2 = 0.5 * h
+        du1, dv1, dr1, dx1, dy1, dl1, dq1 = deriv(u, v, r, psi, cl, cr, ql, qr, al, sl, ar, sr)
         u2, v2, r2 = u + h2 * du1, v + h2 * dv1, r + h2 * dr1
-        p2, l2, q2 = psi + h2 * r, cl + h2 * dl1, cr + h2 * dq1
-        fl = al + sl * l2
-        fr = ar + sr * q2
-        cs, sn = math.cos(p2), math.sin(p2)
-        du2 = (m * v2 * r2 + xu * u2 + xuu * abs(u2) * u2 + fl + fr) * inv_m
-        dv2 = (-m * u2 * r2 + yv * v2 + yvv * abs(v2) * v2) * inv_m
-        dr2 = (nr * r2 + nrr * abs(r2) * r2 + lb * (fr - fl)) * inv_iz
-        dx2, dy2 = cs * u2 - sn * v2, sn * u2 + cs * v2
-        dl2, dq2 = (ql - l2) * inv_tau, (qr - q2) * inv_tau
-        # stage 3
+        du2, dv2, dr2, dx2, dy2, dl2, dq2 = deriv(u2, v2, r2, psi + h2 * r, cl + h2 * dl1, cr + h2 * dq1,
+                                                  ql, qr, al, sl, ar, sr)
         u3, v3, r3 = u + h2 * du2, v + h2 * dv2, r + h2 * dr2
-        p3, l3, q3 = psi + h2 * r2, cl + h2 * dl2, cr + h2 * dq2
-        fl = al + sl * l3
-        fr = ar + sr * q3
-        cs, sn = math.cos(p3), math.sin(p3)
-        du3 = (m * v3 * r3 + xu * u3 + xuu * abs(u3) * u3 + fl + fr) * inv_m
-        dv3 = (-m * u3 * r3 + yv * v3 + yvv * abs(v3) * v3) * inv_m
-        dr3 = (nr * r3 + nrr * abs(r3) * r3 + lb * (fr - fl)) * inv_iz
-        dx3, dy3 = cs * u3 - sn * v3, sn * u3 + cs * v3
-        dl3, dq3 = (ql - l3) * inv_tau, (qr - q3) * inv_tau
-        # stage 4
+        du3, dv3, dr3, dx3, dy3, dl3, dq3 = deriv(u3, v3, r3, psi + h2 * r2, cl + h2 * dl2, cr + h2 * dq2,
+                                                  ql, qr, al, sl, ar, sr)
         u4, v4, r4 = u + h * du3, v + h * dv3, r + h * dr3
-        p4, l4, q4 = psi + h * r3, cl + h * dl3, cr + h * dq3
-        fl = al + sl * l4
-        fr = ar + sr * q4
-        cs, sn = math.cos(p4), math.sin(p4)
-        du4 = (m * v4 * r4 + xu * u4 + xuu * abs(u4) * u4 + fl + fr) * inv_m
-        dv4 = (-m * u4 * r4 + yv * v4 + yvv * abs(v4) * v4) * inv_m
-        dr4 = (nr * r4 + nrr * abs(r4) * r4 + lb * (fr - fl)) * inv_iz
-        dx4, dy4 = cs * u4 - sn * v4, sn * u4 + cs * v4
-        dl4, dq4 = (ql - l4) * inv_tau, (qr - q4) * inv_tau
+        du4, dv4, dr4, dx4, dy4, dl4, dq4 = deriv(u4, v4, r4, psi + h * r3, cl + h * dl3, cr + h * dq3,
+                                                  ql, qr, al, sl, ar, sr)
         h6 = h / 6.0
         return (
             u + h6 * (du1 + 2.0 * (du2 + du3) + du4),
