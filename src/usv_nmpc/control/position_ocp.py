@@ -650,6 +650,12 @@ class MissionRun:
         return ",".join(cols) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n"
 
 
+def _truth(true, measured) -> np.ndarray:
+    """The plant's ground truth, or the measurement where it has none (a real boat reports NaN)."""
+    true = np.asarray(true, dtype=float)
+    return true if np.all(np.isfinite(true)) else np.asarray(measured, dtype=float)
+
+
 def run_mission(plant, controller: PositionController, mission, *, record_predictions: bool = True,
                 progress: bool = False) -> MissionRun:
     """Fly `mission` (missions.WaypointMission / PathMission) with `controller` on `plant` until it is
@@ -666,9 +672,11 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
     lo, hi = mission.bounds()
     lo, hi = lo - lim.diverge_margin_m, hi + lim.diverge_margin_m
     obs = plant.reset()
+    t_start = float(obs.t)  # a remote boat's clock does not start at 0
     rows: dict[str, list] = {k: [] for k in ("t", "eta", "true_eta", "nu", "true_nu", "tau", "ref", "target", "pred")}
+    stale_s = 0.0
     status, completion, message = None, None, ""
-    best, best_t = -np.inf, float(obs.t)
+    best, best_t = -np.inf, 0.0
     n_max = int(np.ceil(lim.time_limit_s / ts)) + 1
     bar = None
     if progress:
@@ -683,8 +691,15 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
     gc.disable()  # real-time loop, as control.loop.run_closed_loop: no collector pauses inside timed updates
     try:
         while True:
-            t, eta = float(obs.t), np.asarray(obs.eta, dtype=float)
-            state = np.concatenate([eta, np.asarray(obs.nu, dtype=float), np.asarray(obs.true_eta, dtype=float)])
+            t, eta = float(obs.t) - t_start, np.asarray(obs.eta, dtype=float)
+            if obs.info.get("stale"):  # never act on stale state: zero thrust until fresh data returns
+                stale_s += ts
+                if stale_s > lim.stuck_time_s:
+                    status, message = "timeout", f"no fresh odometry for {stale_s:.1f} s ({obs.info.get('stale_reason')})"
+                    break
+                obs = plant.step(np.zeros(2))
+                continue
+            state = np.concatenate([eta, np.asarray(obs.nu, dtype=float), _truth(obs.true_eta, eta)])
             if not np.all(np.isfinite(state)) or np.any(eta[:2] < lo) or np.any(eta[:2] > hi):
                 status, message = "diverged", f"state {np.round(eta, 2).tolist()} non-finite or outside the map"
                 break
@@ -705,9 +720,9 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
             tau = controller(obs.nu, eta, ref)
             rows["t"].append(t)
             rows["eta"].append(eta)
-            rows["true_eta"].append(np.asarray(obs.true_eta, dtype=float))
+            rows["true_eta"].append(_truth(obs.true_eta, eta))
             rows["nu"].append(np.asarray(obs.nu, dtype=float))
-            rows["true_nu"].append(np.asarray(obs.true_nu, dtype=float))
+            rows["true_nu"].append(_truth(obs.true_nu, obs.nu))
             rows["tau"].append(tau)
             rows["ref"].append(ref[0])
             rows["target"].append(float(tracker.active if hasattr(tracker, "active") else tracker.s))
@@ -723,11 +738,11 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
     if bar is not None:
         bar.close()
     # the final sample (where the mission ended) is kept for the trajectory, without a new input
-    rows["t"].append(float(obs.t))
+    rows["t"].append(float(obs.t) - t_start)
     rows["eta"].append(np.asarray(obs.eta, dtype=float))
-    rows["true_eta"].append(np.asarray(obs.true_eta, dtype=float))
+    rows["true_eta"].append(_truth(obs.true_eta, obs.eta))
     rows["nu"].append(np.asarray(obs.nu, dtype=float))
-    rows["true_nu"].append(np.asarray(obs.true_nu, dtype=float))
+    rows["true_nu"].append(_truth(obs.true_nu, obs.nu))
     rows["tau"].append(rows["tau"][-1] if rows["tau"] else np.zeros(2))
     rows["ref"].append(rows["ref"][-1] if rows["ref"] else np.full(NY_X, np.nan))
     rows["target"].append(rows["target"][-1] if rows["target"] else 0.0)
@@ -747,5 +762,6 @@ def run_mission(plant, controller: PositionController, mission, *, record_predic
                       t=np.asarray(rows["t"]), eta=np.asarray(rows["eta"]), true_eta=np.asarray(rows["true_eta"]),
                       nu=np.asarray(rows["nu"]), true_nu=np.asarray(rows["true_nu"]), tau=np.asarray(rows["tau"]),
                       ref=np.asarray(rows["ref"]), target=np.asarray(rows["target"]), prep_s=prep, solve_s=solve,
-                      qp_status=qp, failures=dict(controller.failures), timing_ms=timing, predictions=pred,
+                      qp_status=qp, failures=dict(controller.failures) | ({"stale_s": stale_s} if stale_s else {}),
+                      timing_ms=timing, predictions=pred,
                       message=message)

@@ -14,13 +14,14 @@
 
 Noise-trained models (thesis 4.5.3): the thesis retrains the selected networks on training
 data "augmented with the same type of noise" (zero-mean Gaussian, sigma = 0.1, on the measured
-velocities). We collect that training set from the plant with measurement noise, with the same
-seed as the clean one (so the excitation is identical and only the measurements differ), and
-select the checkpoint on the clean validation set of section 4.2, as the thesis does: it
-augments the training data only. (Selecting on a noisy validation set was tried first: its
-noise floor of 3 sigma^2 = 0.03 swamps model errors of ~1e-3, so the "best" checkpoint was
-nearly arbitrary (Seq2Seq: epoch 31 of 250) and that model missed the S map by 0.68 m on
-average.) Their MSE is reported on the clean validation set and on the noisy one. The thesis only uses them at H = 20 (4.5.3), so they are trained only for
+velocities). We augment the clean training set: every training window's velocity history gets
+Gaussian noise, its targets stay clean (models/neural.py), and the checkpoint is chosen on the
+clean validation set of section 4.2. Two variants were tried first and are kept here as
+measurements: training on data measured with noise (noisy inputs and targets) with the checkpoint
+chosen on a noisy validation set (its floor of 3 sigma^2 = 0.03 swamps model errors of ~1e-3,
+so the "best" epoch was nearly arbitrary: 31 of 250) gave a Seq2Seq with clean MSE(20) 2.4e-3
+and 0.68 m mean distance on the S map; the same data with a clean-validation checkpoint gave
+2.9e-3 and 0.92 m. Their MSE is reported on the clean validation set and on the noisy one. The thesis only uses them at H = 20 (4.5.3), so they are trained only for
 the longest horizon of the run.
 """
 from __future__ import annotations
@@ -800,7 +801,7 @@ def neural_settings(ctx) -> dict:
         "noisy_epochs": {m: _scale(ctx, e) for m, e in noisy_epochs.items()},
         "lr_schedule": f"compressed to the epochs, halving period >= {MIN_LR_STEP}",
         "noise_std": NOISE_STD,
-        "noisy_checkpoint_on": "clean validation set",  # thesis 4.5.3 augments the training data only
+        "noisy_training": "input augmentation, clean targets, clean-validation checkpoint",  # 4.5.3
         "seed": int(ctx.options.get("seed", 0)),
     }
 
@@ -814,7 +815,7 @@ def _run_neural(ctx, folder: Path) -> dict:
 
     s = neural_settings(ctx)
     train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
-    train_n, val_n = read_dataset(ctx.path("data", "train_noisy")), read_dataset(ctx.path("data", "val_noisy"))
+    val_n = read_dataset(ctx.path("data", "val_noisy"))
     jobs = []
     for noisy in (False, True):
         for m in NEURAL_MODELS:
@@ -822,9 +823,11 @@ def _run_neural(ctx, folder: Path) -> dict:
                 key = _model_key(m, H, noisy)
                 ep = (s["noisy_epochs"] if noisy else s["epochs"])[m]
                 cfg = dict(SELECTED[m], epochs=ep, seed=s["seed"])
+                if noisy:
+                    cfg["noise_std"] = s["noise_std"]  # augmented inputs, clean targets (module docstring)
                 ev = {"val": val, "val_noisy": val_n} if noisy else {"val": val}
                 jobs.append({"key": key, "model": m, "horizon": H, "config": cfg,
-                             "train": train_n if noisy else train, "val": val, "eval": ev,
+                             "train": train, "val": val, "eval": ev,
                              "save_to": str(folder / key)})
     res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models")
     out: dict = {"models": {}, "noisy_models": {}, "training": {}}
@@ -903,8 +906,9 @@ def _report_identification(ctx, result: dict) -> str:
              f"({', '.join(f'H = {h}: {n}' for h, n in result['windows'].items())}); Fossen rolled out recursively.",
              "", format_mse_table(result["identification_mse"])]
     if result.get("noisy_models_clean_val_mse"):
-        lines += ["Noise-trained networks (thesis 4.5.3: training data measured with "
-                  f"sigma = {NOISE_STD} velocity noise, checkpoint chosen on the clean validation set), MSE(H) on "
+        lines += ["Noise-trained networks (thesis 4.5.3: velocity inputs of the training windows augmented with "
+                  f"sigma = {NOISE_STD} Gaussian noise, clean targets, checkpoint chosen on the clean validation "
+                  "set), MSE(H) on "
                   "the clean and on the noisy validation set, "
                   "beside the clean-trained network on the clean set. On the noisy set the targets carry the "
                   f"noise too, so even a perfect model scores about 3 sigma^2 = {3 * NOISE_STD ** 2:.2f}.", "",

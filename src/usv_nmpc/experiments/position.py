@@ -92,18 +92,23 @@ def controller_for(model, horizon: int, options=None):
 
 
 def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float = 0.1, seed: int = 0,
-        progress: bool = False, controllers: dict | None = None) -> dict:
-    """Run the mission with each model on a fresh built-in Heron; returns {name: MissionRun}."""
+        progress: bool = False, controllers: dict | None = None, plant: str = "builtin") -> dict:
+    """Run the mission with each model on a fresh built-in Heron (or the boat behind a ws:// plant
+    address, which must be placed at the mission's start by the user); returns {name: MissionRun}."""
     from ..control.position_ocp import run_mission
-    from ..plant.heron import HeronPlant
+    from ..plant.factory import make_plant
 
     runs = {}
     for name, model in models.items():
         ctrl = (controllers or {}).get(name) or controller_for(model, horizon)
         if controllers is not None:
             controllers[name] = ctrl
-        plant = HeronPlant(seed=seed, noise_std=noise_std, initial_eta=mission.start)
-        runs[name] = run_mission(plant, ctrl, mission, progress=progress)
+        boat = (make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start)
+                if plant == "builtin" else make_plant(plant))
+        try:
+            runs[name] = run_mission(boat, ctrl, mission, progress=progress)
+        finally:
+            getattr(boat, "close", lambda: None)()
         if progress:
             r = runs[name]
             print(f"  {mission.name} / {name}: {r.status} at t = {r.t[-1]:.1f} s, "
@@ -295,12 +300,13 @@ def animate(mission: Mission, runs: dict, path: Path, every: int = 5, fps: int =
 # ------------------------------------------------------------------------------- one scenario
 
 def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20, noise_std: float = 0.1,
-                 seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None) -> dict:
+                 seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None,
+                 plant: str = "builtin") -> dict:
     """Fly, write per-model CSV logs, figures (and a GIF), return {"metrics": {...}, "figures": [...]}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = fly(mission, models, horizon=horizon, noise_std=noise_std, seed=seed, progress=progress,
-               controllers=controllers)
+               controllers=controllers, plant=plant)
     tag = mission.name
     metrics = {name: run_metrics(mission, run) for name, run in runs.items()}
     files = {}
@@ -475,6 +481,9 @@ def add_position_parser(sub) -> None:
     p.add_argument("--horizon", type=int, default=20, help="prediction horizon H (default 20, thesis 4.6)")
     p.add_argument("--noise-std", type=float, default=0.1, help="velocity measurement noise sigma (default 0.1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plant", default="builtin", metavar="PLANT",
+                   help="'builtin' (default) or ws://HOST:PORT for a boat behind rosbridge (Gazebo, a real Heron, "
+                        "`usv-nmpc serve-sim`); the boat must start at the mission's start pose")
     p.add_argument("--gif", action="store_true", help="also write an animation (GIF)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true")
@@ -508,7 +517,7 @@ def position_command(args) -> int:
         models[n], source = _find_model(n, args.model_dir, args.horizon, noisy=args.noise_std > 0)
         print(f"{n}: {source}")
     doc = run_scenario(mission, models, args.out, horizon=args.horizon, noise_std=args.noise_std, seed=args.seed,
-                       gif=args.gif, progress=not args.no_progress)
+                       gif=args.gif, progress=not args.no_progress, plant=args.plant)
     for name, m in doc["metrics"].items():
         extra = (f", mean dist {m['mean_dist']:.3f} m, max {m['max_dist']:.3f} m, fit {m['fit']:.2f} %"
                  if "mean_dist" in m else "")

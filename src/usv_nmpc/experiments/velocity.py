@@ -62,8 +62,12 @@ def get_task(name: str) -> VelocityTask:
 
 
 def task_fit(log: ClosedLoopLog, task: VelocityTask) -> float:
+    """Eq. (4.8) on the true response; on a boat that reports no ground truth, on the measured one."""
     m = log.t >= task.fit_from - 1e-9
-    return float(fit_percent(log.ref[m, task.axis], log.true_nu[m, task.axis]))
+    y = log.true_nu[m, task.axis]
+    if not np.all(np.isfinite(y)):
+        y = log.nu[m, task.axis]
+    return float(fit_percent(log.ref[m, task.axis], y))
 
 
 def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: int = 0,
