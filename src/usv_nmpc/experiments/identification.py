@@ -1047,15 +1047,15 @@ def stages() -> list:
 
     return [
         Stage("neural", "Train the selected MS-MLP and Seq2Seq models (clean and noise-trained)", _run_neural,
-              settings=neural_settings, requires=("data",), summary=_summary_neural, weight=8.0),
+              settings=neural_settings, requires=("data",), summary=_summary_neural, weight=300.0),
         Stage("identification", "Evaluate the models (Table 4.5, Figs. 4.8-4.13)", _run_identification,
               settings=identification_settings, requires=("data", "fossen", "neural"),
               publish=_publish_identification, report=_report_identification, summary=_summary_identification,
-              weight=0.3),
+              weight=10.0),
         Stage("sweep", "Architecture sweeps (Figs. 4.5-4.7)", _run_sweep, settings=sweep_settings,
-              requires=("data",), publish=_publish_sweep, report=_report_sweep, summary=_summary_sweep, weight=3.0),
+              requires=("data",), publish=_publish_sweep, report=_report_sweep, summary=_summary_sweep, weight=350.0),
         Stage("latency", "Prediction error against actuation latency", _run_latency, settings=latency_settings,
-              publish=_publish_latency, report=_report_latency, summary=_summary_latency, weight=2.0),
+              publish=_publish_latency, report=_report_latency, summary=_summary_latency, weight=200.0),
     ]
 
 

@@ -59,7 +59,7 @@ class Stage:
     publish: Callable[[dict, dict], None] | None = None  # (results_json, result) -> None, in place
     report: Callable[[RunContext, dict], str] | None = None  # markdown section for report.md
     summary: Callable[[dict], str] | None = None  # one line for the terminal at the end
-    weight: float = 1.0  # rough relative cost, for the overall time-left estimate
+    weight: float = 1.0  # rough cost: seconds of a full run on 2 cores, for the overall time-left estimate
 
 
 class StageError(RuntimeError):
@@ -80,8 +80,7 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
     root = ctx.out / "stages"
     root.mkdir(parents=True, exist_ok=True)
     total_w = sum(s.weight for s in stages)
-    done_w = 0.0
-    t_start = time.perf_counter()
+    done_w = ran_w = ran_s = 0.0  # the rate comes from the stages that ran, not the cached ones
     for i, stage in enumerate(stages, 1):
         missing = [r for r in stage.requires if r not in ctx._results]
         if missing:
@@ -110,12 +109,13 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
             finally:
                 ctx._dirs[stage.name] = folder
             ctx._results[stage.name] = result
+            ran_s += time.perf_counter() - t0
+            ran_w += stage.weight
             _log(f"{head}: done in {time.perf_counter() - t0:.1f} s")
         done_w += stage.weight
-        elapsed = time.perf_counter() - t_start
-        if done_w < total_w and elapsed > 1.0:
-            left = elapsed / done_w * (total_w - done_w)
-            _log(f"    overall {100 * done_w / total_w:.0f} %, elapsed {elapsed:.0f} s, about {left:.0f} s left")
+        if done_w < total_w and ran_w > 0:
+            left = ran_s / ran_w * (total_w - done_w)
+            _log(f"    overall {100 * done_w / total_w:.0f} % of the study, about {left / 60:.1f} min left")
     return dict(ctx._results)
 
 

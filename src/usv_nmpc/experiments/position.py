@@ -462,7 +462,7 @@ def stages() -> list:
 
     return [Stage("position", "Position NMPC on the star and S maps (Tables 4.9-4.11)", _run,
                   settings=position_settings, requires=("fossen", "neural"), publish=_publish, report=_report,
-                  weight=1.0)]
+                  weight=100.0)]
 
 
 # ------------------------------------------------------------------------------- CLI

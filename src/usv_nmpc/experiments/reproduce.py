@@ -104,10 +104,10 @@ def base_stages() -> list[Stage]:
     return [
         Stage("data", "collect identification data from the built-in Heron", _data_run,
               settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__}, report=_data_report,
-              summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=1.0),
+              summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=4.0),
         Stage("fossen", "identify the discrete Fossen model (eq. 3.1)", _fossen_run, requires=("data",),
               publish=lambda results, res: results.__setitem__("fossen", res["fossen"]),
-              report=_fossen_report, weight=0.5,
+              report=_fossen_report, weight=1.0,
               summary=lambda r: "fit train u/v/r = " + " / ".join(f"{r['fossen']['fit_train'][k]:.1f} %" for k in "uvr")
               + f" (thesis {THESIS_FOSSEN_FIT['u']} / {THESIS_FOSSEN_FIT['v']} / {THESIS_FOSSEN_FIT['r']} %)"),
     ]

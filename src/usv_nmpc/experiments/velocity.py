@@ -294,4 +294,4 @@ def stages() -> list:
                   settings=velocity_settings, requires=("fossen", "neural"),
                   publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
                       "timing_ms", "fit", "noisy_fit", "qp_failures")}),
-                  report=_report_velocity, summary=_summary_velocity, weight=3.0)]
+                  report=_report_velocity, summary=_summary_velocity, weight=100.0)]
