@@ -31,10 +31,12 @@ class UpdateTiming:
         p = np.asarray(self.prep[skip:] or self.prep) * 1e3
         s = np.asarray(self.solve[skip:] or self.solve) * 1e3
         if p.size == 0:
-            return {"mean": float("nan"), "max": float("nan"), "prep_mean": float("nan"),
+            return {"mean": float("nan"), "median": float("nan"), "max": float("nan"), "prep_mean": float("nan"),
                     "prep_max": float("nan"), "solve_mean": float("nan"), "solve_max": float("nan"), "n": 0}
         tot = p + s
-        return {"mean": float(tot.mean()), "max": float(tot.max()), "prep_mean": float(p.mean()),
+        # The median shows the solver without the 10-100 ms preemptions a shared machine adds to mean and max.
+        return {"mean": float(tot.mean()), "median": float(np.median(tot)), "max": float(tot.max()),
+                "prep_mean": float(p.mean()),
                 "prep_max": float(p.max()), "solve_mean": float(s.mean()), "solve_max": float(s.max()),
                 "n": int(tot.size)}
 

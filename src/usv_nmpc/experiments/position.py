@@ -333,7 +333,7 @@ def summarize(docs: dict) -> dict:
     for tag, doc in docs.items():
         m = doc["metrics"]
         block = {"status": {k: v["status"] for k, v in m.items()},
-                 "timing_ms": {k: {x: v["timing_ms"].get(x) for x in ("mean", "max", "cpu_mean", "cpu_max")}
+                 "timing_ms": {k: {x: v["timing_ms"].get(x) for x in ("mean", "median", "max", "cpu_mean", "cpu_max")}
                                for k, v in m.items()},
                  "horizon": doc["horizon"]}
         block["completion_s"] = {k: v["completion_s"] for k, v in m.items()}
@@ -362,12 +362,13 @@ def format_tables(pos: dict) -> str:
                              f"{THESIS_STAR_COMPLETION_S[m]} |")
         lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
                   "SQP_RTI solve; wall clock, and CPU time of the update).", "",
-                  "| Model | mean | max | CPU mean | CPU max | thesis mean | thesis max |",
-                  "|---|---:|---:|---:|---:|---:|---:|"]
+                  "| Model | mean | median | max | CPU mean | CPU max | thesis mean | thesis max |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for m in MODELS:
             t = star["timing_ms"].get(m)
             if t:
-                lines.append(f"| {LABELS[m]} | {_f(t['mean'], '.3f')} | {_f(t['max'], '.3f')} | "
+                lines.append(f"| {LABELS[m]} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
+                             f"{_f(t['max'], '.3f')} | "
                              f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
                              f"{THESIS_STAR_TIMING_MS[m][0]} | {THESIS_STAR_TIMING_MS[m][1]} |")
         lines.append("")

@@ -25,12 +25,7 @@ from ..control.loop import ClosedLoopLog, RtiController, run_closed_loop
 from ..control.ocp import VelocityOcpOptions
 from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
-try:
-    from ..models.metrics import fit_percent
-except ImportError:  # pragma: no cover - shared helper missing
-    def fit_percent(y_ref, y, axis=0):
-        y_ref, y = np.asarray(y_ref, float), np.asarray(y, float)
-        return float(100 * (1 - np.linalg.norm(y_ref - y) / np.linalg.norm(y_ref - y_ref.mean())))
+from ..models.metrics import fit_percent
 
 MODEL_ORDER = ("fossen", "msmlp", "seq2seq")
 NOISE_STD = 0.1  # sigma of the velocity measurement noise, 4.5.3
@@ -185,8 +180,8 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
         res["build_s"].setdefault(h, {})[name] = met["build_s"]
         if task == "yaw":
             t = met["timing_ms"]
-            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in ("mean", "max", "prep_mean", "solve_mean",
-                                                                          "prep_max", "solve_max")}
+            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in ("mean", "median", "max", "prep_mean",
+                                                                          "solve_mean", "prep_max", "solve_max")}
         if task in ("yaw", "surge"):
             res["fit"][task].setdefault(h, {})[name] = met["fit"]
         else:
@@ -213,15 +208,15 @@ def format_velocity_tables(result: dict) -> str:
     """Markdown Tables 4.6-4.8, ours beside the thesis's."""
     lines = ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
              "(preparation + solve) vs thesis mean / max.", "",
-             "| model | H | ours mean | ours max | ours prep mean | ours solve mean | thesis mean | thesis max |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| model | H | ours mean | ours median | ours max | ours prep mean | ours solve mean | thesis mean "
+             "| thesis max |", "|---|---|---|---|---|---|---|---|---|"]
     for h in sorted(result.get("timing_ms", {}), key=int):
         for name in MODEL_ORDER:
             t = result["timing_ms"][h].get(name)
             if t is None:
                 continue
             th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
-            lines.append(f"| {name} | {h} | {_f(t['mean'])} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
+            lines.append(f"| {name} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
                          f"{_f(t['solve_mean'])} | {_f(th[0])} | {_f(th[1])} |")
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
               "figures 4.14-4.19):", "", "| task | H | " + " | ".join(MODEL_ORDER) + " |",
