@@ -37,6 +37,8 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from .weights import check_weights
+
 # Weights of thesis 4.6.1 (star) and 4.6.2 (S): Q on (x, y, cos psi, sin psi, u, v, r), R on (F1, F2).
 STAR_Q = (100.0, 100.0, 1600.0, 1600.0, 5000.0, 0.1, 0.1)
 STAR_R = (0.5, 0.5)
@@ -299,13 +301,8 @@ def _check_common(m) -> None:
         raise ValueError(f"{m.name}: start must be (x, y, psi), got {m.start!r}")
     object.__setattr__(m, "start", tuple(map(float, st)))
     for name, n in (("Q", 7), ("R", 2), ("Qf", 7)):
-        v = getattr(m, name)
-        if v is None:
-            continue
-        arr = np.asarray(v, dtype=float)
-        if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise ValueError(f"{m.name}: {name} must be {n} finite weights >= 0, got {v!r}")
-        object.__setattr__(m, name, tuple(map(float, arr)))
+        if getattr(m, name) is not None:
+            object.__setattr__(m, name, check_weights(getattr(m, name), n, f"{m.name}: {name}"))
 
 
 def _common_json(m) -> dict:

@@ -44,6 +44,7 @@ import numpy as np
 from ..config import THRUST_MAX, THRUST_MIN, TS
 from ..models.base import Transition
 from . import acados_env
+from .weights import check_weights
 
 
 @dataclass
@@ -78,13 +79,8 @@ class VelocityOcpOptions:
             raise ValueError(f"horizon must be a positive integer number of steps, got {self.horizon!r}")
         self.horizon = int(self.horizon)
         for name, n in (("Q", 3), ("R", 2), ("Qf", 3)):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            arr = np.asarray(v, dtype=float)
-            if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-                raise ValueError(f"{name} must be {n} finite weights >= 0 (a diagonal), got {v!r}")
-            setattr(self, name, tuple(float(x) for x in arr))
+            if getattr(self, name) is not None:
+                setattr(self, name, check_weights(getattr(self, name), n, name))
         if not self.stage_cost_scale > 0:
             raise ValueError(f"stage_cost_scale must be > 0, got {self.stage_cost_scale!r}")
         if self.hpipm_cond_alg not in (0, 1):

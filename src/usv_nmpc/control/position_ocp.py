@@ -41,6 +41,7 @@ from ..config import THRUST_MAX, THRUST_MIN, TS
 from ..models.base import Transition
 from . import acados_env
 from .missions import STAR_Q, STAR_R
+from .weights import check_weights
 from .loop import RtiController
 from .ocp import (CInitialState, VelocityOcpOptions, _common_options, _generate_hook, _linear_output,
                   solve_and_read)
@@ -117,13 +118,6 @@ class PositionOcpOptions:
         for k in ("Q", "R", "Qf"):
             acados.pop(k, None)
         return {**acados, **d}
-
-
-def check_weights(v, n: int, name: str) -> tuple[float, ...]:
-    arr = np.asarray(v, dtype=float)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be {n} finite weights >= 0 (a diagonal), got {v!r}")
-    return tuple(float(x) for x in arr)
 
 
 def stage_weights(structure: str, H: int, Q, R, Qf, scale: float) -> list[np.ndarray]:
