@@ -16,7 +16,7 @@ from usv_nmpc.control import acados_env
 from usv_nmpc.control import references as refs
 from usv_nmpc.control.loop import RtiController, run_closed_loop
 from usv_nmpc.control.ocp import VelocityOcpOptions, build_velocity_ocp
-from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq
+from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq, untrained_seq2seq
 from usv_nmpc.models.fossen import FossenModel
 
 H = 10
@@ -287,17 +287,6 @@ def _compile_c_function(src: str, name: str, tmp_path):
     return call
 
 
-def _small_seq2seq(seed: int = 0):
-    """A 1-layer Seq2Seq with untrained weights (real state-dict names and normalization), no training."""
-    torch = pytest.importorskip("torch")
-    from usv_nmpc.models.seq2seq import Seq2Seq
-
-    torch.manual_seed(seed)
-    m = Seq2Seq(width=8, head_hidden=6, epochs=1)
-    m._set_net(m.build_net(m.architecture()))
-    return m
-
-
 @pytest.mark.parametrize("source", ["synthetic", "seq2seq"])
 def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
     """The hand-written C of the Seq2Seq step (OCP fast path) is the MX transition and its AD Jacobian."""
@@ -306,7 +295,7 @@ def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
     if source == "synthetic":
         tr, tr_ad = random_seq2seq(seed=4).transition(5), random_seq2seq(seed=4, analytic=False).transition(5)
     else:
-        m = _small_seq2seq()
+        m = untrained_seq2seq()
         tr, tr_ad = m.transition(5), m.transition(5, analytic_jacobian=False)
     assert "c_fun_jac" in tr.extra and "c_fun_jac" not in tr_ad.extra
     call = _compile_c_function(tr.extra["c_fun_jac"]("fj"), "fj", tmp_path)
@@ -328,7 +317,7 @@ def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
     from usv_nmpc.control.ocp import CInitialState
 
     Hs = 6
-    m = _small_seq2seq(seed=5)
+    m = untrained_seq2seq(seed=5)
     fast = RtiController(m, VelocityOcpOptions(horizon=Hs))
     plain = RtiController(m, VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0),
                           transition=m.transition(Hs, analytic_jacobian=False))

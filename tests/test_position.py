@@ -15,6 +15,7 @@ import pytest
 from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
 from usv_nmpc.control.missions import (Arc, Limits, Line, PathMission, Track, WaypointMission, load_mission,
                                        s_mission, save_mission, star_mission)
+from usv_nmpc.control.synthetic import untrained_seq2seq
 from usv_nmpc.experiments.position import path_metrics
 from usv_nmpc.plant.base import Observation
 
@@ -101,17 +102,6 @@ def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
     np.testing.assert_allclose(y[NY * H:], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu], atol=1e-10)
 
 
-def _small_seq2seq(seed: int = 0):
-    """A 1-layer Seq2Seq with untrained weights (real state-dict names, normalization, C encoder), no training."""
-    torch = pytest.importorskip("torch")
-    from usv_nmpc.models.seq2seq import Seq2Seq
-
-    torch.manual_seed(seed)
-    m = Seq2Seq(width=8, head_hidden=6, epochs=1)
-    m._set_net(m.build_net(m.architecture()))
-    return m
-
-
 def _compiled_step(src: str, name: str, tmp_path):
     """Build a CasADi-ABI function (x, u, p) -> (x_next, J^T) with its workspace; caller -> (x_next, d x_next / d [u; x])."""
     import ctypes
@@ -147,7 +137,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     from usv_nmpc.control.position_ocp import NP, pose_model
     from usv_nmpc.control.synthetic import random_seq2seq
 
-    tr = random_seq2seq(seed=3).transition(5) if source == "synthetic" else _small_seq2seq(1).transition(5)
+    tr = random_seq2seq(seed=3).transition(5) if source == "synthetic" else untrained_seq2seq(1).transition(5)
     pm = pose_model(tr, 5, TS)
     assert pm.c_fun_jac is not None and pm.jac_xu is not None
     call = _compiled_step(pm.c_fun_jac("pstep"), "pstep", tmp_path)
@@ -182,7 +172,7 @@ def test_c_position_solver_gives_the_mx_closed_loop():
     from usv_nmpc.control.position_ocp import NP, PositionController, PositionOcpOptions
 
     H = 6
-    m = _small_seq2seq(seed=5)
+    m = untrained_seq2seq(seed=5)
     fast = PositionController(m, PositionOcpOptions(horizon=H))
     plain = PositionController(m, PositionOcpOptions(horizon=H, acados_extra={"hpipm_cond_alg": 0}),
                                transition=m.transition(H, c_code=False))

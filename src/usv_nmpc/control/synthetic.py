@@ -128,3 +128,16 @@ def random_msmlp(H: int, seed: int = 0, width: int = 64, vel_history: int = 5, t
         "W3": rng.normal(0, 0.1 / np.sqrt(width), (3 * H, width)), "b3": np.zeros(3 * H),
     }
     return SyntheticModel("msmlp", w, vel_history, thrust_history, H)
+
+
+def untrained_seq2seq(seed: int = 0, width: int = 8, head_hidden: int = 6):
+    """A real 1-layer `Seq2Seq` (its state-dict names, normalization and C encoder) with seeded,
+    untrained weights: for checking fast paths against the model class itself without training."""
+    import torch
+
+    from ..models.seq2seq import Seq2Seq
+
+    torch.manual_seed(seed)
+    m = Seq2Seq(width=width, head_hidden=head_hidden, epochs=1)
+    m._set_net(m.build_net(m.architecture()))
+    return m
