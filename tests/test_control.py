@@ -319,10 +319,11 @@ def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
     Hs = 6
     m = untrained_seq2seq(seed=5)
     fast = RtiController(m, VelocityOcpOptions(horizon=Hs))
-    plain = RtiController(m, VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0),
+    plain = RtiController(m, VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0, c_stage_io=False),
                           transition=m.transition(Hs, analytic_jacobian=False))
     assert fast.ocp.handle.meta["key_obj"].get("c_fun_jac") and "c_fun_jac" not in plain.ocp.handle.meta["key_obj"]
     assert isinstance(fast._init_state, CInitialState) and plain.ocp.initial_state is None
+    assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
     rng = np.random.default_rng(2)
     for _ in range(3):  # the compiled encoder is the model's
         nu_h, tau_h = rng.normal(scale=0.5, size=(5, 3)), rng.uniform(-19.88, 33.6, size=(5, 2))
@@ -334,6 +335,7 @@ def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
         tau_fast, tau_plain = fast(nu, w), plain(nu, w)
         np.testing.assert_allclose(tau_fast, tau_plain, rtol=0, atol=1e-8)
         assert fast.statuses[-1] == 0
+        np.testing.assert_allclose(fast.ocp.predicted_nu(), plain.ocp.predicted_nu(), rtol=0, atol=1e-8)
         nu = fast.ocp.predicted_nu()[1, :3]
 
 

@@ -174,11 +174,13 @@ def test_c_position_solver_gives_the_mx_closed_loop():
     H = 6
     m = untrained_seq2seq(seed=5)
     fast = PositionController(m, PositionOcpOptions(horizon=H))
-    plain = PositionController(m, PositionOcpOptions(horizon=H, acados_extra={"hpipm_cond_alg": 0}),
+    plain = PositionController(m, PositionOcpOptions(horizon=H, acados_extra={"hpipm_cond_alg": 0,
+                                                                                "c_stage_io": False}),
                                transition=m.transition(H, c_code=False))
     key_fast, key_plain = fast.ocp.handle.meta["key_obj"], plain.ocp.handle.meta["key_obj"]
     assert key_fast.get("c_fun_jac") and key_fast.get("c_initial_state") and "c_fun_jac" not in key_plain
     assert isinstance(fast.ocp.c_initial_state, CInitialState) and plain.ocp.c_initial_state is None
+    assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
     fast.reset()
     plain.reset()
     ref = np.tile([6.0, 3.0, math.cos(0.8), math.sin(0.8), 1.0, 0.0, 0.0], (H + 1, 1))
@@ -187,9 +189,12 @@ def test_c_position_solver_gives_the_mx_closed_loop():
         tau_fast, tau_plain = fast(nu, eta, ref), plain(nu, eta, ref)
         np.testing.assert_allclose(tau_fast, tau_plain, rtol=0, atol=1e-8)
         assert fast.statuses[-1] == 0 and plain.statuses[-1] == 0
-        x1 = fast.ocp._x_guess[1]
+        np.testing.assert_allclose(fast.ocp.states(), plain.ocp.states(), rtol=0, atol=1e-8)
+        x1 = fast.ocp.states()[1]
         eta, nu = np.array([x1[0], x1[1], math.atan2(x1[3], x1[2])]), x1[NP:NP + 3]
     assert np.abs(fast.plan).max() > 1.0  # the loop did steer
+    with pytest.raises(RuntimeError, match="rejected a buffer of"):  # a wrong x0 length never reaches acados
+        fast.ocp.io.prepare(np.zeros(fast.ocp.nx - 1), ref)
 
 
 # ------------------------------------------------------------------ missions and metrics

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
 from ..models.base import Transition
-from . import acados_env
+from . import acados_env, stage_io
 from .weights import check_weights
 
 
@@ -73,6 +73,9 @@ class VelocityOcpOptions:
     hpipm_mode: str = "BALANCE"  # acados default; HPIPM IPM tuning (SPEED_ABS, SPEED, BALANCE, ROBUST)
     ext_fun_compile_flags: str = "-O2"  # C flags of the generated model/cost code (acados default)
     use_cython: bool = True  # Cython wrapper: ~1 us per set/get instead of ~9 us (ctypes)
+    # recursive OCPs: x0, references and warm start in one C call per update (control/stage_io.py)
+    # instead of ~4H + 5 wrapper calls (~0.1 ms at H = 20); False keeps the Python set/get path
+    c_stage_io: bool = True
 
     def __post_init__(self):
         if int(self.horizon) != self.horizon or self.horizon < 1:
@@ -99,6 +102,7 @@ class VelocityOcpOptions:
         d = asdict(self)
         d["Qf"] = self.terminal_weight
         d.pop("use_cython")
+        d.pop("c_stage_io")  # only the recursive builders compile it; their keys carry it themselves
         return d
 
 
@@ -213,11 +217,15 @@ def _patch_cond_alg(code_dir: str, model_name: str, cond_alg: int) -> None:
         fh.write(src)
 
 
-def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | None = None, c_initial_state=None):
-    """Generation with our derivative code (GN), an optional C dynamics function and condensing algorithm."""
+def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | None = None, c_initial_state=None,
+                   stage_io_dims: dict | None = None):
+    """Generation with our derivative code (GN), an optional C dynamics function and condensing algorithm,
+    and the batched per-stage I/O (`stage_io`, dims N, nx, nu, ny, ny_x) when asked for."""
 
     def hook(ocp, json_file):
         at = acados_env.template()
+        if stage_io_dims is not None:
+            stage_io.enable(ocp)
         import acados.acados_template.acados_ocp_solver as aos
 
         saved = aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version
@@ -231,6 +239,8 @@ def _generate_hook(jac_xu, gauss_newton: bool, c_fun_jac=None, cond_alg: int | N
             aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version = saved
         if cond_alg and ocp.solver_options.qp_solver == "FULL_CONDENSING_HPIPM":
             _patch_cond_alg(ocp.code_export_directory, ocp.model.name, cond_alg)
+        if stage_io_dims is not None:
+            stage_io.write_sources(ocp.code_export_directory, ocp.model.name, stage_io_dims)
 
     return hook
 
@@ -267,6 +277,8 @@ class VelocityOcp:
     _u_guess: np.ndarray | None = field(default=None, repr=False)
     _x_guess: np.ndarray | None = field(default=None, repr=False)
     initial_state: object | None = field(default=None, repr=False)  # compiled x0(nu_hist, tau_hist), if any
+    io: stage_io.StageIO | None = field(default=None, repr=False)  # recursive: the one-call C path
+    _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
 
     @property
     def solver(self):
@@ -276,12 +288,16 @@ class VelocityOcp:
         self.solver.reset()
         self._u_guess = None
         self._x_guess = None
+        self._iterate = False
 
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
         """x0 (nx,) or history (n_hist,); ref (H+1, 3) = nu_ref[k .. k+H]; u_guess (H, 2) warm start."""
         s = self.solver
         H = self.horizon
-        if self.structure == "recursive":
+        if self.io is not None:
+            warm = u_guess is not None
+            self.io.prepare(x0, ref, u_guess, shift=warm and self._iterate, x0_guess=warm)
+        elif self.structure == "recursive":
             s.set(0, "lbx", x0)
             s.set(0, "ubx", x0)
             yref = np.zeros(5)
@@ -306,17 +322,24 @@ class VelocityOcp:
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step (or full SQP); returns (status, plan (H, 2))."""
+        if self.io is not None:
+            status = int(self.solver.solve())
+            self._iterate = True
+            return status, self.io.plan()
         status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
         if xg is not None:
             self._x_guess = xg
         return status, plan
 
     def predicted_nu(self) -> np.ndarray | None:
-        """Recursive only: the state trajectory of the last solve (H+1, nx)."""
+        """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
+        if self.io is not None:
+            return self.io.states() if self._iterate else None
         return self._x_guess
 
     def forget_states(self) -> None:
         self._x_guess = None
+        self._iterate = False
 
 
 class CInitialState:
@@ -409,7 +432,7 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         c_fun_jac = None  # the C fast path covers value + Jacobian only, not the exact Hessian's code
     key = {"model": model_hash, "structure": "recursive", "name": tr.name, "nx": nx, "options": options.solver_key(),
            "sqp": sqp, "custom_jacobian": jac is not None, "cost": "LINEAR_LS" if Vnu is not None else "NONLINEAR_LS",
-           "codegen": 2}
+           "codegen": 2, "stage_io": stage_io.CODEGEN if options.c_stage_io else 0}
     c_init = tr.extra.get("c_initial_state") if isinstance(tr.extra, dict) and c_fun_jac is not None else None
     if c_fun_jac is not None:
         from ..utils.io import sha256_json
@@ -449,10 +472,13 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         _common_options(ocp, options, H, sqp)
         return ocp
 
+    io_dims = dict(N=H, nx=nx, nu=2, ny=5, ny_x=3) if options.c_stage_io else None
     handle = acados_env.get_solver(key, make_ocp, options.use_cython,
                                    _generate_hook(jac, gn, c_fun_jac, options.hpipm_cond_alg,
-                                                  None if c_init is None else c_init["source"]))
+                                                  None if c_init is None else c_init["source"], io_dims))
     ocp = VelocityOcp("recursive", H, nx, 0, handle, options, sqp)
+    if io_dims is not None:
+        ocp.io = stage_io.StageIO(handle.solver, H, nx, 2, 3)
     if c_init is not None:
         name = handle.meta["model_name"]
         ocp.initial_state = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"),

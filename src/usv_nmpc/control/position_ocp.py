@@ -39,7 +39,7 @@ import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
 from ..models.base import Transition
-from . import acados_env
+from . import acados_env, stage_io
 from .missions import STAR_Q, STAR_R
 from .weights import check_weights
 from .loop import RtiController
@@ -376,9 +376,11 @@ class PositionOcp:
     options: PositionOcpOptions
     pose: PoseModel
     c_initial_state: object | None = None  # compiled model x0 (ocp.CInitialState), if the Transition offers one
+    io: stage_io.StageIO | None = None  # recursive: the one-call C path for x0, references, warm start
     _weights: tuple | None = field(default=None, repr=False)
     _x_guess: np.ndarray | None = field(default=None, repr=False)
     _x0: np.ndarray | None = field(default=None, repr=False)
+    _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
 
     @property
     def solver(self):
@@ -387,6 +389,7 @@ class PositionOcp:
     def reset(self) -> None:
         self.solver.reset()  # zeroes the iterate; the weights stay set
         self._x_guess = None
+        self._iterate = False
 
     def set_weights(self, Q, R, Qf=None) -> None:
         """Stage W = diag(Q, R), terminal Q_f (recursive) or the stacked (3.30-3.31) (condensed)."""
@@ -416,7 +419,13 @@ class PositionOcp:
         """x0 from `initial_state`; ref (H+1, 7) = y_x^ref[k .. k+H]; u_guess (H, 2) warm start."""
         s, H = self.solver, self.horizon
         self._x0 = x0
-        if self.structure == "recursive":
+        if self.io is not None:
+            if self._iterate:
+                self.io.prepare(x0, ref, u_guess, shift=True, x0_guess=True)
+            else:  # no trajectory to shift: roll the model out over the guess
+                plan = np.zeros(2 * H) if u_guess is None else np.ravel(u_guess)
+                self.io.prepare(x0, ref, u_guess, x_traj=np.asarray(self.pose.rollout(x0, plan)[1]))
+        elif self.structure == "recursive":
             s.set(0, "lbx", x0)
             s.set(0, "ubx", x0)
             yref = np.zeros(NY)
@@ -450,13 +459,24 @@ class PositionOcp:
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step; returns (status, plan (H, 2))."""
+        if self.io is not None:
+            status = int(self.solver.solve())
+            self._iterate = True
+            return status, self.io.plan()
         status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
         if xg is not None:
             self._x_guess = xg
         return status, plan
 
+    def states(self) -> np.ndarray | None:
+        """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
+        if self.io is not None:
+            return self.io.states() if self._iterate else None
+        return self._x_guess
+
     def forget_states(self) -> None:
         self._x_guess = None
+        self._iterate = False
 
     def predicted(self, x0: np.ndarray, plan: np.ndarray) -> np.ndarray:
         """(H+1, 6) predicted (x, y, psi, u, v, r) of a plan from x0 (for figures; not timed)."""
@@ -475,9 +495,12 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     c_fun_jac = pm.c_fun_jac if gn else None
     extra = transition.extra if isinstance(transition.extra, dict) else {}
     c_init = extra.get("c_initial_state") if gn and pm.structure == "recursive" else None
+    io_dims = (dict(N=H, nx=int(pm.x.shape[0]), nu=2, ny=NY, ny_x=NY_X)
+               if acados_opts.c_stage_io and pm.structure == "recursive" else None)
     key = {"model": model_hash, "ocp": "position", "structure": pm.structure, "name": transition.name,
            "n_inner": pm.n_inner, "options": options.solver_key(), "custom_jacobian": pm.jac_xu is not None,
-           "codegen": 3}  # 3: HPIPM condensing algorithm applied (hpipm_cond_alg), C step / x0
+           "codegen": 3,  # 3: HPIPM condensing algorithm applied (hpipm_cond_alg), C step / x0
+           "stage_io": stage_io.CODEGEN if io_dims is not None else 0}
     if c_fun_jac is not None or c_init is not None:
         from ..utils.io import sha256_json
 
@@ -532,9 +555,11 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
 
     handle = acados_env.get_solver(key, make_ocp, options.use_cython,
                                    _generate_hook(pm.jac_xu, gn, c_fun_jac, acados_opts.hpipm_cond_alg,
-                                                  None if c_init is None else c_init["source"]))
+                                                  None if c_init is None else c_init["source"], io_dims))
     ocp = PositionOcp(pm.structure, H, int(pm.x.shape[0]), 0 if pm.p is None else int(pm.p.shape[0]),
                       handle, options, pm)
+    if io_dims is not None:
+        ocp.io = stage_io.StageIO(handle.solver, H, io_dims["nx"], 2, NY_X)
     if c_init is not None:
         name = handle.meta["model_name"]
         ocp.c_initial_state = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"),

@@ -1,0 +1,175 @@
+"""One C call per update for the per-stage data of the recursive OCPs (acados `custom_update`).
+
+Each RTI update of an H-stage OCP sets x0, H + 1 output references and the warm start (H inputs,
+H + 1 states), and reads the H planned inputs back: about 4H + 5 wrapper calls, ~1 us each through
+the Cython interface (~9 us through ctypes), i.e. ~0.1 ms of a Seq2Seq update at H = 20. acados's
+`custom_update` hook compiles a user C function into the solver library with the solver's handle;
+ours takes one flat buffer and does all of it with acados's C setters:
+
+    prepare  [0, flags, x0 (nx), ref (H+1, ny_x), u_guess (H, nu)?, x_traj (H+1, nx)?]
+    plan     [1, out (H, nu)]         the solution's inputs, written in place
+    states   [2, out (H+1, nx)]       the solution's states, written in place
+
+Stage i's output reference is [ref_i, 0 (ny - ny_x)] (zero input reference), the terminal one
+ref_H. The shift of the warm start (x_i <- x_{i+1}, x_H kept) runs on the solver's own iterate,
+so the state trajectory never crosses into Python. A buffer of the wrong length sets data[0] = -1.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+SOURCE = "usv_nmpc_stage_io.c"
+HEADER = "usv_nmpc_stage_io.h"
+CODEGEN = 2  # bump when the C below changes (part of the solver cache keys)
+
+SET_X0_GUESS = 1  # x_0 of the iterate = x0
+SHIFT = 2  # x_i <- x_{i+1} (i = 1..H-1), x_H kept: the previous solution shifted by one
+TRAJ = 4  # x_traj (H+1, nx) follows in the buffer
+U_GUESS = 8  # u_guess (H, nu) follows in the buffer
+
+_OP_PREPARE, _OP_PLAN, _OP_STATES = 0.0, 1.0, 2.0
+
+
+def enable(ocp) -> None:
+    """Point an AcadosOcp at our custom update (before generation; `write_sources` after it)."""
+    so = ocp.solver_options
+    so.custom_update_filename = SOURCE
+    so.custom_update_header_filename = HEADER
+    so.custom_update_copy = False  # we write them into the export directory ourselves
+
+
+def write_sources(code_dir: str, name: str, dims: dict) -> None:
+    """Write the C files into the code export directory (after generation, before `make`)."""
+    header, source = c_sources(name, **dims)
+    for fname, text in ((HEADER, header), (SOURCE, source)):
+        with open(os.path.join(code_dir, fname), "w") as fh:
+            fh.write(text)
+
+
+def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int) -> tuple[str, str]:
+    """(header, source) of the custom update for solver `name` with these dimensions."""
+    if not 0 < ny_x <= ny:
+        raise ValueError(f"stage I/O: need 0 < ny_x <= ny, got ny_x={ny_x}, ny={ny}")
+    cap = f"{name}_solver_capsule"
+    header = f"""#ifndef USV_NMPC_STAGE_IO_{name}
+#define USV_NMPC_STAGE_IO_{name}
+#include "acados_solver_{name}.h"
+/* hidden: every solver library defines these names, and ours are loaded RTLD_GLOBAL side by side */
+#define USV_NMPC_LOCAL __attribute__((visibility("hidden")))
+USV_NMPC_LOCAL int custom_update_init_function({cap}* capsule);
+USV_NMPC_LOCAL int custom_update_function({cap}* capsule, double* data, int data_len);
+USV_NMPC_LOCAL int custom_update_terminate_function({cap}* capsule);
+#endif
+"""
+    source = f"""/* usv_nmpc: per-stage data of one RTI update in one call (control/stage_io.py) */
+#include <string.h>
+#include "acados_c/ocp_nlp_interface.h"
+#include "{HEADER}"
+
+#define N_ {N}
+#define NX_ {nx}
+#define NU_ {nu}
+#define NY_ {ny}
+#define NYX_ {ny_x}
+
+int custom_update_init_function({cap}* capsule) {{ (void) capsule; return 0; }}
+int custom_update_terminate_function({cap}* capsule) {{ (void) capsule; return 0; }}
+
+int custom_update_function({cap}* capsule, double* data, int data_len)
+{{
+    ocp_nlp_config *config = capsule->nlp_config;
+    ocp_nlp_dims *dims = capsule->nlp_dims;
+    ocp_nlp_in *in = capsule->nlp_in;
+    ocp_nlp_out *out = capsule->nlp_out;
+    int op = (int) data[0], i;
+    if (op == 1 || op == 2) {{
+        int width = op == 1 ? NU_ : NX_, n = op == 1 ? N_ : N_ + 1;
+        if (data_len != 1 + n * width) {{ data[0] = -1; return 1; }}
+        for (i = 0; i < n; i++)
+            ocp_nlp_out_get(config, dims, out, i, op == 1 ? "u" : "x", data + 1 + i * width);
+        data[0] = 0;
+        return 0;
+    }}
+    if (op != 0 || data_len < 2) {{ data[0] = -1; return 1; }}
+    int flags = (int) data[1];
+    int expected = 2 + NX_ + (N_ + 1) * NYX_ + ((flags & {U_GUESS}) ? N_ * NU_ : 0)
+                   + ((flags & {TRAJ}) ? (N_ + 1) * NX_ : 0);
+    if (data_len != expected) {{ data[0] = -1; return 1; }}
+    double *x0 = data + 2, *ref = x0 + NX_, *next = ref + (N_ + 1) * NYX_;
+    ocp_nlp_constraints_model_set(config, dims, in, 0, "lbx", x0);
+    ocp_nlp_constraints_model_set(config, dims, in, 0, "ubx", x0);
+    double yref[NY_];
+    memset(yref, 0, sizeof(yref));
+    for (i = 0; i < N_; i++) {{
+        memcpy(yref, ref + i * NYX_, NYX_ * sizeof(double));
+        ocp_nlp_cost_model_set(config, dims, in, i, "yref", yref);
+    }}
+    ocp_nlp_cost_model_set(config, dims, in, N_, "yref", ref + N_ * NYX_);
+    if (flags & {U_GUESS}) {{
+        for (i = 0; i < N_; i++)
+            ocp_nlp_out_set(config, dims, out, i, "u", next + i * NU_);
+        next += N_ * NU_;
+    }}
+    if (flags & {SHIFT}) {{
+        double xb[NX_];
+        for (i = 1; i < N_; i++) {{
+            ocp_nlp_out_get(config, dims, out, i + 1, "x", xb);
+            ocp_nlp_out_set(config, dims, out, i, "x", xb);
+        }}
+    }}
+    if (flags & {TRAJ}) {{
+        for (i = 0; i <= N_; i++)
+            ocp_nlp_out_set(config, dims, out, i, "x", next + i * NX_);
+    }}
+    if (flags & {SET_X0_GUESS})
+        ocp_nlp_out_set(config, dims, out, 0, "x", x0);
+    data[0] = 0;
+    return 0;
+}}
+"""
+    return header, source
+
+
+class StageIO:
+    """Python side of the custom update for one compiled recursive OCP."""
+
+    def __init__(self, solver, horizon: int, nx: int, nu: int, ny_x: int):
+        self.solver, self.H, self.nx, self.nu, self.ny_x = solver, horizon, nx, nu, ny_x
+        self._plan = np.empty(1 + horizon * nu)
+        self._states = np.empty(1 + (horizon + 1) * nx)
+
+    def _call(self, buf: np.ndarray, what: str) -> None:
+        self.solver.custom_update(buf)  # C writes into buf: it must stay float64 and contiguous
+        if buf[0] != 0:
+            raise RuntimeError(f"stage I/O ({what}): the solver's custom update rejected a buffer of {buf.size} "
+                               f"values (H={self.H}, nx={self.nx}, nu={self.nu}, ny_x={self.ny_x})")
+
+    def prepare(self, x0, ref, u_guess=None, shift: bool = False, x_traj=None, x0_guess: bool = False) -> None:
+        """x0 (nx,); ref (H+1, ny_x); u_guess (H, nu); shift the iterate's states, or set x_traj (H+1, nx)."""
+        flags = (SET_X0_GUESS if x0_guess else 0) | (SHIFT if shift else 0)
+        parts = [np.array([_OP_PREPARE, 0.0]), np.ravel(x0), np.ravel(ref)]
+        if u_guess is not None:
+            flags |= U_GUESS
+            parts.append(np.ravel(u_guess))
+        if x_traj is not None:
+            flags |= TRAJ
+            parts.append(np.ravel(x_traj))
+        buf = np.concatenate(parts).astype(float, copy=False)
+        buf[1] = flags
+        self._call(buf, "prepare")
+
+    def plan(self) -> np.ndarray:
+        """(H, nu) inputs of the last solution."""
+        b = self._plan
+        b[0] = _OP_PLAN
+        self._call(b, "plan")
+        return b[1:].reshape(self.H, self.nu).copy()
+
+    def states(self) -> np.ndarray:
+        """(H+1, nx) states of the last solution."""
+        b = self._states
+        b[0] = _OP_STATES
+        self._call(b, "states")
+        return b[1:].reshape(self.H + 1, self.nx).copy()
