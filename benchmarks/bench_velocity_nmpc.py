@@ -6,7 +6,7 @@
 Per model and horizon: a noiseless yaw-rate tracking run (4.5.1) on the built-in Heron, time per
 update = preparation (x0 incl. the Seq2Seq encoder pass, references, warm start) + SQP_RTI solve.
 Models: Fossen with the thesis's Table 4.2 parameters; MS-MLP and Seq2Seq from --model-dir
-(folders msmlp-H<H>, seq2seq-H<H>) if present, else random-weight stand-ins with the thesis's
+(folders msmlp-H<H> / seq2seq-H<H>, or the neural stage's msmlp_H<H> / seq2seq_H<H>) if present, else random-weight stand-ins with the thesis's
 shapes (control/synthetic.py: same OCP size and cost, not the same closed-loop behaviour).
 --cold builds into a fresh temporary cache to time cold builds (default: the user cache).
 A second table splits the median update into Python preparation (x0 incl. the encoder, references,
@@ -41,8 +41,10 @@ def get_models(H: int, model_dir: Path | None):
 
     out = {"fossen": (FossenModel.thesis(), "Table 4.2")}
     for name, synth in (("msmlp", lambda: random_msmlp(H)), ("seq2seq", lambda: random_seq2seq())):
-        folder = None if model_dir is None else model_dir / f"{name}-H{H}"
-        if folder is not None and folder.is_dir():
+        # `usv-nmpc train` names <model>-H<H>; the pipeline's neural stage <model>_H<H>
+        folders = [] if model_dir is None else [model_dir / f"{name}-H{H}", model_dir / f"{name}_H{H}"]
+        folder = next((f for f in folders if (f / "model.json").is_file()), None)
+        if folder is not None:
             out[name] = (load_predictor(folder), str(folder))
         else:
             out[name] = (synth(), "random weights")
