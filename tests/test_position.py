@@ -128,19 +128,25 @@ def _compiled_step(src: str, name: str, tmp_path):
     return call
 
 
-@pytest.mark.parametrize("source", ["synthetic", "seq2seq"])
+@pytest.mark.parametrize("source", ["synthetic", "seq2seq", "seq2seq-copy"])
 def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     """The one C function of the recursive position stage (model C step + pose update + chain rule) is the
-    MX step x_pos+ and both its MX Jacobians (the chained model Jacobian and CasADi's AD)."""
+    MX step x_pos+ and both its MX Jacobians (the chained model Jacobian and CasADi's AD); both for a
+    model C step that writes its Jacobian in place (jac_layout) and one that does not (copied)."""
     import casadi as ca
 
     from usv_nmpc.control.position_ocp import NP, pose_model
     from usv_nmpc.control.synthetic import random_seq2seq
 
     tr = random_seq2seq(seed=3).transition(5) if source == "synthetic" else untrained_seq2seq(1).transition(5)
+    if source == "seq2seq-copy":  # a model C step without the layout argument
+        tr.extra["c_fun_jac"] = (lambda f: lambda name: f(name))(tr.extra["c_fun_jac"])
+    direct = source != "seq2seq-copy"
     pm = pose_model(tr, 5, TS)
     assert pm.c_fun_jac is not None and pm.jac_xu is not None
-    call = _compiled_step(pm.c_fun_jac("pstep"), "pstep", tmp_path)
+    src = pm.c_fun_jac("pstep")
+    assert ("memcpy(col + " not in src) == direct  # in place: no copy of the model's Jacobian columns
+    call = _compiled_step(src, "pstep", tmp_path)
     n = pm.x.shape[0]
     ux = ca.vertcat(pm.u, pm.x)
     f = ca.Function("f", [pm.x, pm.u], [pm.x_next, ca.horzcat(pm.jac_xu[:, n:], pm.jac_xu[:, :n]),

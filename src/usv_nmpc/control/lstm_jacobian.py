@@ -232,7 +232,8 @@ _C_ACT = {"tanh": ("tanh({z})", "1.0 - {y} * {y}"), "relu": ("({z} > 0.0 ? {z} :
 
 def decoder_c_source(fun_name: str, W_ih, W_hh, b_ih, b_hh, head: Sequence[tuple[np.ndarray, np.ndarray]],
                      head_activation: str = "tanh", tau_mean=(0.0, 0.0), tau_scale=(1.0, 1.0),
-                     nu_mean=(0.0, 0.0, 0.0), nu_scale=(1.0, 1.0, 1.0), n_param: int = 0) -> str:
+                     nu_mean=(0.0, 0.0, 0.0), nu_scale=(1.0, 1.0, 1.0), n_param: int = 0,
+                     jac_layout: tuple[int, int] | None = None) -> str:
     """The decoder step of `decoder_transition` as C: fun_name(x, u, p) -> (x_next, J^T) with
     J^T = (d x_next / d [u; x])^T, (nu + nx) x nx dense column-major, i.e. for each output i the
     contiguous row d x_next_i / d [u; x] (what acados's discrete dynamics call `phi_fun_jac_ut_xt`).
@@ -240,6 +241,10 @@ def decoder_c_source(fun_name: str, W_ih, W_hh, b_ih, b_hh, head: Sequence[tuple
     Weights are static const arrays, row-major, so every Jacobian row is a sweep over contiguous
     memory; the normalization of tau and nu is folded into the first/last layers. ~16k multiply-adds
     for hidden 32 (the gate mat-vec, three row-scaled gate blocks, the head and its 3 x n chain).
+
+    jac_layout (ld, x_row): write column i at J + i * ld with the tau rows at 0..1, the x rows from
+    x_row on and zeros between, so a caller that embeds x in a larger state (the position step,
+    x_pos = [pose; x]) gets its Jacobian columns in place instead of copying them.
     """
     W_ih, W_hh = np.asarray(W_ih, float), np.asarray(W_hh, float)
     n = W_hh.shape[1]
@@ -257,6 +262,10 @@ def decoder_c_source(fun_name: str, W_ih, W_hh, b_ih, b_hh, head: Sequence[tuple
     if layers[-1][0].shape[0] != 3:
         raise ValueError(f"the head must end in 3 outputs, got {layers[-1][0].shape[0]}")
     nx, nux = 3 + 2 * n, 5 + 2 * n
+    ld, xr = (nux, 2) if jac_layout is None else (int(jac_layout[0]), int(jac_layout[1]))
+    if xr < 2 or ld < xr + nx:
+        raise ValueError(f"jac_layout (ld, x_row) = {jac_layout}: need x_row >= 2 and ld >= x_row + {nx}")
+    gap = "" if xr == 2 else f"for (int g = 2; g < {xr}; ++g) {{ Jc[g] = 0.0; Jh[g] = 0.0; }}"
     st = _c_array("WA", W_hh) + _c_array("WU", Wz) + _c_array("BA", b)
     for k, (Wk, bk) in enumerate(layers):
         st += _c_array(f"HW{k}", Wk) + _c_array(f"HB{k}", bk)
@@ -306,39 +315,39 @@ def decoder_c_source(fun_name: str, W_ih, W_hh, b_ih, b_hh, head: Sequence[tuple
     for (int k = 0; k < {n}; ++k) {{ xn[3 + k] = h1[k]; xn[{3 + n} + k] = c1[k]; }}
   }}
   if (res[1]) {{
-    double* J = res[1];  /* column i (length {nux}) = d x_next_i / d [u; nu; h; c] */
+    double* J = res[1];  /* column i (stride {ld}) = d x_next_i / d [u; (gap); nu; h; c] */
 {chr(10).join(jac_c)}
     for (int k = 0; k < {n}; ++k) {{
       const double ci = gg[k] * gi[k] * (1.0 - gi[k]), cf = c[k] * gf[k] * (1.0 - gf[k]), cg = gi[k] * (1.0 - gg[k] * gg[k]);
       const double co = tc[k] * go[k] * (1.0 - go[k]), hc = go[k] * (1.0 - tc[k] * tc[k]);
-      double* Jc = J + ({3 + n} + k) * {nux}; double* Jh = J + (3 + k) * {nux};
+      double* Jc = J + ({3 + n} + k) * {ld}; double* Jh = J + (3 + k) * {ld}; {gap}
       const double *wi = WA + k * {n}, *wf = WA + ({n} + k) * {n}, *wg = WA + ({2 * n} + k) * {n}, *wo = WA + ({3 * n} + k) * {n};
       for (int j = 0; j < 2; ++j) {{
         Jc[j] = ci * WU[2 * k + j] + cf * WU[2 * ({n} + k) + j] + cg * WU[2 * ({2 * n} + k) + j];
         Jh[j] = co * WU[2 * ({3 * n} + k) + j] + hc * Jc[j];
       }}
-      Jc[2] = Jc[3] = Jc[4] = 0.0; Jh[2] = Jh[3] = Jh[4] = 0.0;
+      Jc[{xr}] = Jc[{xr + 1}] = Jc[{xr + 2}] = 0.0; Jh[{xr}] = Jh[{xr + 1}] = Jh[{xr + 2}] = 0.0;
       for (int j = 0; j < {n}; ++j) {{
         double v = ci * wi[j] + cf * wf[j] + cg * wg[j];
-        Jc[5 + j] = v; Jh[5 + j] = co * wo[j] + hc * v;
-        Jc[{5 + n} + j] = 0.0; Jh[{5 + n} + j] = 0.0;
+        Jc[{xr + 3} + j] = v; Jh[{xr + 3} + j] = co * wo[j] + hc * v;
+        Jc[{xr + 3 + n} + j] = 0.0; Jh[{xr + 3 + n} + j] = 0.0;
       }}
-      Jc[{5 + n} + k] = gf[k]; Jh[{5 + n} + k] = hc * gf[k];
+      Jc[{xr + 3 + n} + k] = gf[k]; Jh[{xr + 3 + n} + k] = hc * gf[k];
     }}
     for (int r = 0; r < 3; ++r) {{
-      double* Jn = J + r * {nux};
-      for (int j = 0; j < {nux}; ++j) Jn[j] = 0.0;
+      double* Jn = J + r * {ld};
+      for (int j = 0; j < {xr + nx}; ++j) Jn[j] = 0.0;
       for (int k = 0; k < {n}; ++k) {{
-        const double g = G0[r * {n} + k]; const double* Jh = J + (3 + k) * {nux};
+        const double g = G0[r * {n} + k]; const double* Jh = J + (3 + k) * {ld};
         Jn[0] += g * Jh[0]; Jn[1] += g * Jh[1];
-        for (int j = 0; j < {n}; ++j) Jn[5 + j] += g * Jh[5 + j];
-        Jn[{5 + n} + k] = g * Jh[{5 + n} + k];
+        for (int j = 0; j < {n}; ++j) Jn[{xr + 3} + j] += g * Jh[{xr + 3} + j];
+        Jn[{xr + 3 + n} + k] = g * Jh[{xr + 3 + n} + k];
       }}
     }}
   }}
   return 0;"""
     return casadi_abi_source(fun_name, body, [(nx, 1), (2, 1), (n_param, 1 if n_param else 0)],
-                             [(nx, 1), (nux, nx)], statics=st)
+                             [(nx, 1), (ld, nx)], statics=st)
 
 
 def encoder_c_source(fun_name: str, W_ih, W_hh, b_ih, b_hh, in_mean, in_scale, history: int) -> str:

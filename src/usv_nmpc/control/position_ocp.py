@@ -31,6 +31,7 @@ builds go through the shared cache of `acados_env` keyed by (model artifact hash
 from __future__ import annotations
 
 import gc
+import inspect
 import time
 from dataclasses import asdict, dataclass, field, fields
 from typing import Sequence
@@ -196,21 +197,49 @@ def pose_step_c_source(fun_name: str, model_c_fun_jac, V, ts: float) -> str:
         return " + ".join(f"{v} * {vec}[{j}{off}]" for j, v in nz[r]) or "0.0"
 
     T = repr(float(ts))
-    dn1 = "\n".join(f"  for (int k = 0; k < {ld_in}; ++k) dn1[{r}][k] = "
-                    + (" + ".join(f"{v} * Ji[{j * ld_in} + k]" for j, v in nz[r]) or "0.0") + ";"
+    # Models whose C takes a Jacobian layout write their columns straight into ours (no copy of the
+    # (nx + 2) x nx block per stage, the step is memory-bound); others go through a workspace.
+    direct = "jac_layout" in inspect.signature(model_c_fun_jac).parameters
+    src_ld = ld if direct else ld_in  # column stride of the model's Jacobian
+    dn1 = "\n".join(f"  for (int k = 0; k < {src_ld}; ++k) dn1[{r}][k] = "
+                    + (" + ".join(f"{v} * Jsrc[{j * src_ld} + k]" for j, v in nz[r]) or "0.0") + ";"
                     for r in range(3))
     vx = "\n".join(f"      col[{2 + NP + j}] += h[{r}] * {v};" for r in range(3) for j, v in nz[r])
+    if direct:
+        call = f"""  double* x1 = w; double* Jb = res[1] ? res[1] : w + {nx};  /* our Jacobian (or scratch) */
+  double* Jm = Jb + {NP * ld}; const double* Jsrc = Jm;  /* the model's columns, in place */
+  ia[0] = x; ia[1] = U; ia[2] = arg[2]; ir[0] = x1; ir[1] = Jm;
+  if ({inner}(ia, ir, iw, w + {nx + ld * (NP + nx)}, 0)) return 1;"""
+        pose_cols = f"""      for (int k = 0; k < {ld}; ++k) col[k] = h[0] * dn1[0][k] + h[1] * dn1[1][k] + h[2] * dn1[2][k];
+      for (int l = 0; l < {NP}; ++l) col[2 + l] = De[i][l];"""
+        model_cols = ""  # already in place, with zero pose rows
+        scratch = f"sw + {nx + ld * (NP + nx)}"
+    else:
+        call = f"""  double* x1 = w; double* Ji = w + {nx};  /* model step; column j of Ji = d x1_j / d [tau; x] */
+  const double* Jsrc = Ji;
+  ia[0] = x; ia[1] = U; ia[2] = arg[2]; ir[0] = x1; ir[1] = Ji;
+  if ({inner}(ia, ir, iw, Ji + {ld_in * nx}, 0)) return 1;"""
+        pose_cols = f"""      col[0] = h[0] * dn1[0][0] + h[1] * dn1[1][0] + h[2] * dn1[2][0];
+      col[1] = h[0] * dn1[0][1] + h[1] * dn1[1][1] + h[2] * dn1[2][1];
+      for (int l = 0; l < {NP}; ++l) col[2 + l] = De[i][l];
+      for (int j = 0; j < {nx}; ++j) col[{2 + NP} + j] = h[0] * dn1[0][2 + j] + h[1] * dn1[1][2 + j] + h[2] * dn1[2][2 + j];"""
+        model_cols = f"""    for (int j = 0; j < {nx}; ++j) {{
+      double* col = J + ({NP} + j) * {ld}; const double* ji = Ji + j * {ld_in};
+      col[0] = ji[0]; col[1] = ji[1];
+      for (int l = 0; l < {NP}; ++l) col[2 + l] = 0.0;
+      memcpy(col + {2 + NP}, ji + 2, {nx} * sizeof(double));
+    }}
+"""
+        scratch = f"sw + {nx + ld_in * nx}"
     body = f"""  const double* X = arg[0]; const double* U = arg[1]; const double* x = X + {NP};
   int sa = 0, sr = 0, si = 0, sw = 0;
   {inner}_work(&sa, &sr, &si, &sw);
   const double* ia[sa > 3 ? sa : 3]; double* ir[sr > 2 ? sr : 2];
-  double* x1 = w; double* Ji = w + {nx};  /* model step; column j of Ji = d x1_j / d [tau; x] */
-  ia[0] = x; ia[1] = U; ia[2] = arg[2]; ir[0] = x1; ir[1] = Ji;
-  if ({inner}(ia, ir, iw, Ji + {ld_in * nx}, 0)) return 1;
+{call}
   /* nu_k = V x, nu_k+1 = V x1 and d nu_k+1 / d [tau; x] */
   const double n0[3] = {{{lin(0, "x")}, {lin(1, "x")}, {lin(2, "x")}}};
   const double n1[3] = {{{lin(0, "x1")}, {lin(1, "x1")}, {lin(2, "x1")}}};
-  double dn1[3][{ld_in}];
+  double dn1[3][{src_ld}];
 {dn1}
   /* midpoint pose update (3.23-3.24) on (x, y, cos psi, sin psi) and its partials */
   const double ua = 0.5 * (n0[0] + n1[0]), va = 0.5 * (n0[1] + n1[1]), ra = 0.5 * (n0[2] + n1[2]);
@@ -235,24 +264,17 @@ def pose_step_c_source(fun_name: str, model_c_fun_jac, V, ts: float) -> str:
     for (int i = 0; i < {NP}; ++i) {{
       double* col = J + i * {ld};
       const double h[3] = {{0.5 * Pa[i][0], 0.5 * Pa[i][1], 0.5 * Pa[i][2]}};
-      col[0] = h[0] * dn1[0][0] + h[1] * dn1[1][0] + h[2] * dn1[2][0];
-      col[1] = h[0] * dn1[0][1] + h[1] * dn1[1][1] + h[2] * dn1[2][1];
-      for (int l = 0; l < {NP}; ++l) col[2 + l] = De[i][l];
-      for (int j = 0; j < {nx}; ++j) col[{2 + NP} + j] = h[0] * dn1[0][2 + j] + h[1] * dn1[1][2 + j] + h[2] * dn1[2][2 + j];
+{pose_cols}
 {vx}
     }}
-    for (int j = 0; j < {nx}; ++j) {{
-      double* col = J + ({NP} + j) * {ld}; const double* ji = Ji + j * {ld_in};
-      col[0] = ji[0]; col[1] = ji[1];
-      for (int l = 0; l < {NP}; ++l) col[2 + l] = 0.0;
-      memcpy(col + {2 + NP}, ji + 2, {nx} * sizeof(double));
-    }}
-  }}
+{model_cols}  }}
   return 0;"""
     work = (f"  int sa = 0, sr = 0, si = 0, sw = 0;\n  {inner}_work(&sa, &sr, &si, &sw);\n",
-            ("3", "2", "si", f"sw + {nx + ld_in * nx}"))
+            ("3", "2", "si", scratch))
     wrapper = casadi_abi_source(fun_name, body, [(NP + nx, 1), (2, 1), (0, 0)], [(NP + nx, 1), (ld, NP + nx)],
                                 work=work)
+    if direct:
+        return model_c_fun_jac(inner, jac_layout=(ld, 2 + NP)) + "\n" + wrapper
     return model_c_fun_jac(inner) + "\n" + wrapper
 
 

@@ -66,10 +66,10 @@ class SyntheticModel:
             _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF)
         extra = {"jacobian": jac} if self.analytic else {}
         if self.analytic and self.c_code:
-            extra["c_fun_jac"] = lambda name: decoder_c_source(
+            extra["c_fun_jac"] = lambda name, jac_layout=None: decoder_c_source(
                 name, w["dec_W_ih"], w["dec_W_hh"], w["dec_b"], np.zeros_like(w["dec_b"]),
                 [(w["head_W1"], w["head_b1"]), (w["head_W2"], w["head_b2"])], "tanh",
-                _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF)
+                _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF, jac_layout=jac_layout)
         return Transition("recursive", x, u, x_next, nu, self._encode, name=self.name, extra=extra)
 
     # ---- MS-MLP ----------------------------------------------------------------------------

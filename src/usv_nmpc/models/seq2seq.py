@@ -285,15 +285,17 @@ class Seq2Seq(NeuralPredictor):
         return Transition(structure="recursive", x=x, u=u, x_next=x_next, nu=x[:3],
                           initial_state=self.initial_state, name=self.name, extra=extra)
 
-    def _decoder_c_source(self, function_name: str) -> str:
-        """C source of the single-layer decoder step + head and its Jacobian (OCP fast path)."""
+    def _decoder_c_source(self, function_name: str, jac_layout: tuple[int, int] | None = None) -> str:
+        """C source of the single-layer decoder step + head and its Jacobian (OCP fast path);
+        jac_layout: see lstm_jacobian.decoder_c_source."""
         from ..control.lstm_jacobian import decoder_c_source
 
         w, nm = self.numpy_weights(), self.normalization
         return decoder_c_source(
             function_name, w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
             w["decoder.bias_hh_l0"], [(w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])],
-            "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
+            "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma,
+            jac_layout=jac_layout)
 
     def _encoder_c_source(self, function_name: str) -> str:
         """C source of x0 = [nu_k; h; c] (the single-layer encoder pass) for the preparation step."""
