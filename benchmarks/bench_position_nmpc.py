@@ -6,8 +6,10 @@ solve). The baseline of the ratio is the thesis's own mean (Table 4.10, a deskto
 Models come from a folder (`--model-dir`: the pipeline's neural stage folder, or one holding
 <model>-H20-noisy folders); without one, random-weight stand-ins of the thesis's sizes time the
 solver (their missions need not finish, so the runs are capped at 30 s).
+Each mission is flown --repeat times (default 3) and the updates pooled: an S-map run has only
+~215 updates, so one 20 ms preemption of this shared machine moves its mean by 0.1 ms.
 
-    .venv/bin/python benchmarks/bench_position_nmpc.py [--model-dir results/stages/neural-*]
+    .venv/bin/python benchmarks/bench_position_nmpc.py [--model-dir results/stages/neural-*] [--repeat 3]
 """
 from __future__ import annotations
 
@@ -39,21 +41,27 @@ def models(model_dir: Path | None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model-dir", type=Path, default=None)
+    ap.add_argument("--repeat", type=int, default=3, help="flights per map and model, updates pooled")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()}, cores {os.cpu_count()}, models: "
           f"{args.model_dir or 'random-weight stand-ins'}")
-    print(f"{'map':5} {'model':8} {'status':10} {'mean':>7} {'median':>7} {'max':>7}  thesis mean  ratio  target")
+    print(f"{'map':5} {'model':8} {'status':10} {'mean':>7} {'median':>7} {'p99':>7} {'max':>7}  runs' means"
+          f"       thesis mean  ratio  target")
     for mission in (star_mission(), s_mission()):
         if args.model_dir is None:
             mission = replace(mission, limits=replace(mission.limits, time_limit_s=30.0))
         for name, model in models(args.model_dir).items():
             ctrl = controller_for(model, H)
-            run = run_mission(HeronPlant(seed=0, noise_std=0.1, initial_eta=mission.start), ctrl, mission,
-                              record_predictions=False)
-            t = (run.prep_s + run.solve_s)[1:-1] * 1e3  # without the cold first update and the final row
+            runs = [run_mission(HeronPlant(seed=0, noise_std=0.1, initial_eta=mission.start), ctrl, mission,
+                                record_predictions=False) for _ in range(max(1, args.repeat))]
+            # without each run's cold first update and its final row
+            ts = [(r.prep_s + r.solve_s)[1:-1] * 1e3 for r in runs]
+            t = np.concatenate(ts)
             thesis = THESIS_STAR_TIMING_MS[name][0]
-            print(f"{mission.name:5} {name:8} {run.status:10} {t.mean():7.3f} {np.median(t):7.3f} {t.max():7.2f}"
-                  f"  {thesis:11.3f}  {thesis / t.mean():5.1f}x  {'ok' if t.mean() < 1.0 else 'MISS'} (< 1 ms)")
+            each = " ".join(f"{x.mean():.3f}" for x in ts)
+            print(f"{mission.name:5} {name:8} {runs[0].status:10} {t.mean():7.3f} {np.median(t):7.3f} "
+                  f"{np.percentile(t, 99):7.3f} {t.max():7.2f}  {each:17} {thesis:11.3f}  {thesis / t.mean():5.1f}x  "
+                  f"{'ok' if t.mean() < 1.0 else 'MISS'} (< 1 ms)")
     return 0
 
 
