@@ -21,11 +21,11 @@ which also covers the one-stage condensed form.
 Derivatives: with GAUSS_NEWTON the dynamics/cost Hessians are never evaluated, so we generate
 them as structural zeros (less code to compile). If `Transition.extra["jacobian"]` holds an MX
 expression of d x_next / d [x; u] (nx x (nx + nu), in the Transition's own symbols), it is used
-instead of CasADi's AD of x_next (e.g. the analytic LSTM-cell Jacobian, see control/lstm_jacobian.py).
+instead of CasADi's AD of x_next (e.g. the analytic LSTM-cell Jacobian, see models/lstm_jacobian.py).
 If `Transition.extra["c_fun_jac"]` is a callable `(function_name) -> C source`, that C (CasADi's
 generated-code ABI, dense arguments: (x, u, p) -> (x_next, (d x_next / d [u; x])^T)) replaces the
 CasADi code of the hot function, the dynamics value + Jacobian evaluated at every stage of every
-RTI step (e.g. control/lstm_jacobian.decoder_c_source, ~7 us instead of ~40 us per stage for the
+RTI step (e.g. models/lstm_jacobian.decoder_c_source, ~7 us instead of ~40 us per stage for the
 Seq2Seq). The source is part of the solver cache key.
 
 Condensing: acados always builds HPIPM's full condensing with algorithm "N2-nx3" (a Riccati-like

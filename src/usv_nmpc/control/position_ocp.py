@@ -183,7 +183,7 @@ def pose_step_c_source(fun_name: str, model_c_fun_jac, V, ts: float) -> str:
     The pose update is `midpoint_pose_cs` (3.23-3.24) written out with its partial derivatives,
     composed by the chain rule: d pose+ / d x = D0 V + D1 V dx_next/dx, d pose+ / d tau = D1 V dx_next/dtau.
     """
-    from .lstm_jacobian import casadi_abi_source
+    from ..models.lstm_jacobian import casadi_abi_source
 
     V = np.asarray(V, dtype=float)
     if V.ndim != 2 or V.shape[0] != 3:

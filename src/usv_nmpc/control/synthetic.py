@@ -15,7 +15,7 @@ import numpy as np
 from ..config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN
 from ..models.base import Transition
 from ..utils.io import sha256_json
-from .lstm_jacobian import decoder_c_source, decoder_transition
+from ..models.lstm_jacobian import decoder_c_source, decoder_transition
 
 _TAU_MID, _TAU_HALF = (TAU_MAX + TAU_MIN) / 2, (TAU_MAX - TAU_MIN) / 2  # min-max to [-1, 1], Table 4.4
 _NU_MID, _NU_HALF = (NU_MAX + NU_MIN) / 2, (NU_MAX - NU_MIN) / 2

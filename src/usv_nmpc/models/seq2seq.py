@@ -256,7 +256,7 @@ class Seq2Seq(NeuralPredictor):
         """Recursive form (3.17-3.18): x = [nu; h; c], u = tau, x+ = [f_head_vel(h+); h+; c+].
 
         With one LSTM layer and `analytic_jacobian`, extra["jacobian"] holds d x+ / d [x; u] in
-        closed form (control/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
+        closed form (models/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
         instead of CasADi's AD (cheaper per RTI step). Deeper decoders are left to AD.
         With `c_code` too, extra["c_fun_jac"] writes the same step + Jacobian as hand-written C
         (lstm_jacobian.decoder_c_source), which the OCP compiles for the hot per-stage call, and
@@ -288,7 +288,7 @@ class Seq2Seq(NeuralPredictor):
     def _decoder_c_source(self, function_name: str, jac_layout: tuple[int, int] | None = None) -> str:
         """C source of the single-layer decoder step + head and its Jacobian (OCP fast path);
         jac_layout: see lstm_jacobian.decoder_c_source."""
-        from ..control.lstm_jacobian import decoder_c_source
+        from .lstm_jacobian import decoder_c_source
 
         w, nm = self.numpy_weights(), self.normalization
         return decoder_c_source(
@@ -299,7 +299,7 @@ class Seq2Seq(NeuralPredictor):
 
     def _encoder_c_source(self, function_name: str) -> str:
         """C source of x0 = [nu_k; h; c] (the single-layer encoder pass) for the preparation step."""
-        from ..control.lstm_jacobian import encoder_c_source
+        from .lstm_jacobian import encoder_c_source
 
         w, nm = self.numpy_weights(), self.normalization
         mu = np.concatenate([nm.nu.mu, nm.tau.mu]).astype(float)
@@ -311,7 +311,7 @@ class Seq2Seq(NeuralPredictor):
         """d x_next / d [x; u] of the single-layer decoder step + head, as an MX expression in x, u."""
         import casadi as ca
 
-        from ..control.lstm_jacobian import decoder_transition
+        from .lstm_jacobian import decoder_transition
 
         w, nm = self.numpy_weights(), self.normalization
         xs, us, _, _, jac = decoder_transition(
