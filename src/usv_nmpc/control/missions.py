@@ -29,7 +29,6 @@ and the field.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -37,6 +36,7 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from ..utils.io import read_json
 from .weights import check_weights
 
 # Weights of thesis 4.6.1 (star) and 4.6.2 (S): Q on (x, y, cos psi, sin psi, u, v, r), R on (F1, F2).
@@ -556,11 +556,7 @@ def load_mission(path: str | Path) -> Mission:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: mission file not found")
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    return mission_from_dict(d, str(path))
+    return mission_from_dict(read_json(path, "a mission"), str(path))
 
 
 def save_mission(mission: Mission, path: str | Path) -> Path:

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..config import DATASET_COLUMNS, THRUST_MAX, THRUST_MIN, TS
-from ..utils.io import atomic_write_json, atomic_write_text
+from ..utils.io import atomic_write_json, atomic_write_text, read_json
 
 # Physical plausibility limits for reading (wider than Table 4.4: a real boat may exceed it a bit).
 READ_LIMITS = {
@@ -129,10 +128,7 @@ def read_dataset(path: str | Path, *, ts: float = TS, check_limits: bool = True)
     meta = {}
     side = sidecar_path(path)
     if side.is_file():
-        try:
-            meta = json.loads(side.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{side}: sidecar is not valid JSON ({exc})") from None
+        meta = read_json(side, "the dataset's sidecar", DatasetError)
     return Dataset(
         t=t,
         tau=np.column_stack([cols["F_left"], cols["F_right"]]),

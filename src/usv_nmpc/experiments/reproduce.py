@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..config import THESIS_FOSSEN_FIT
-from ..utils.io import atomic_write_json, atomic_write_text
+from ..utils.io import atomic_write_json, atomic_write_text, read_json
 from .pipeline import RunContext, Stage, load_stages, run_stages
 
 
@@ -254,13 +254,11 @@ def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_
 
 def rebuild_report(out: str | Path) -> dict:
     """Rebuild results.json, report.md and report.html from finished stages; runs nothing."""
-    import json
-
     out = Path(out)
     prev = out / "results.json"
     if not prev.is_file():
         raise FileNotFoundError(f"{out}: no results.json; run `usv-nmpc reproduce --out {out}` first")
-    old = json.loads(prev.read_text())
+    old = read_json(prev, "the results of `usv-nmpc reproduce`")
     ctx = RunContext(out=out, quick=bool(old.get("quick")), options=dict(old.get("options") or {}))
     all_stages = stages()
     results = load_stages(ctx, all_stages)

@@ -10,13 +10,14 @@ To add a model: subclass `Predictor` in this folder, decorate it with `@register
 """
 from __future__ import annotations
 
-import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, ClassVar, Literal
 
 import numpy as np
+
+from ..utils.io import read_json
 
 ARTIFACT_META = "model.json"  # every saved model folder has this file, with at least {"model": name}
 
@@ -47,10 +48,10 @@ def load_predictor(path: str | Path) -> "Predictor":
     meta_file = path / ARTIFACT_META
     if not meta_file.is_file():
         raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
-    try:
-        name = json.loads(meta_file.read_text())["model"]
-    except (json.JSONDecodeError, KeyError) as exc:
-        raise ValueError(f"{meta_file}: corrupt model metadata ({exc})") from None
+    meta = read_json(meta_file, "model metadata")
+    if not isinstance(meta, dict) or "model" not in meta:
+        raise ValueError(f"{meta_file}: corrupt model metadata (no 'model' field)")
+    name = meta["model"]
     return predictor_class(name).load(path)
 
 

@@ -18,7 +18,6 @@ at the scale of Table 4.3's 0.007278; a mean over states as well would be 3x sma
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -30,7 +29,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import NU_NAMES, THESIS_FOSSEN_FIT, THESIS_FOSSEN_MSE, THESIS_FOSSEN_PARAMS
-from ..utils.io import atomic_directory, dumps_json, sha256_json
+from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
 from .base import ARTIFACT_META, Predictor, Transition, register
 from .metrics import fit_percent, joint_mse, mse_per_state
 
@@ -498,10 +497,7 @@ class FossenModel(Predictor):
         meta_file = path / ARTIFACT_META
         if not meta_file.is_file():
             raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
-        try:
-            meta = json.loads(meta_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{meta_file}: corrupt model metadata ({exc})") from None
+        meta = read_json(meta_file, "model metadata")
         if not isinstance(meta, dict) or meta.get("model") != cls.name:
             found = meta.get("model") if isinstance(meta, dict) else meta
             raise ValueError(f"{meta_file}: model is {found!r}, expected '{cls.name}'")

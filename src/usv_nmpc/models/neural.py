@@ -31,7 +31,6 @@ import dataclasses
 import csv
 import hashlib
 import io
-import json
 import os
 import time
 from abc import abstractmethod
@@ -46,7 +45,7 @@ from .. import __version__
 from ..data.dataset import Dataset
 from ..data.normalization import Normalization
 from ..data.windows import Windows, make_windows
-from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json
+from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json, read_json
 from .base import ARTIFACT_META, Predictor
 
 WEIGHTS_FILE = "weights.pt"
@@ -438,10 +437,7 @@ class NeuralPredictor(Predictor):
         for f in (meta_file, weights_file):
             if not f.is_file():
                 raise FileNotFoundError(f"{f}: missing; {path} is not a complete {cls.name} model folder")
-        try:
-            meta = json.loads(meta_file.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ArtifactError(f"{meta_file}: not valid JSON ({exc})") from None
+        meta = read_json(meta_file, "model metadata", ArtifactError)
         if not isinstance(meta, dict):
             raise ArtifactError(f"{meta_file}: expected a JSON object, got {type(meta).__name__}")
         if meta.get("model") != cls.name:

@@ -31,6 +31,14 @@ def dumps_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
 
 
+def read_json(path: str | os.PathLike, what: str = "a JSON file", error: type[Exception] = ValueError) -> Any:
+    """The JSON in `path`; text that is not JSON raises `error` naming the file and what it should hold."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not valid JSON, expected {what} ({exc})") from None
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write to a temporary file in the same folder, fsync, then rename over `path`."""
     path = Path(path)
