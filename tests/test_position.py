@@ -300,6 +300,24 @@ def test_fossen_completes_a_three_waypoint_mission(controller):
     assert np.all(run.tau >= -19.88 - 1e-9) and np.all(run.tau <= 33.6 + 1e-9)
 
 
+def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, controller):
+    """fly(timing_flights=3): the seeded plant repeats the flight, the time per update pools every flight."""
+    from usv_nmpc.experiments.position import fly
+
+    mission = WaypointMission(waypoints=((8.0, 0.0),), acceptance_radius=2.0, u_ref=1.5, start=(0.0, 0.0, 0.0),
+                              limits=Limits(time_limit_s=30.0), name="one")
+    ctrls = {"fossen": controller}
+    one = fly(mission, {"fossen": fossen}, noise_std=0.1, controllers=ctrls)["fossen"]
+    three = fly(mission, {"fossen": fossen}, noise_std=0.1, controllers=ctrls, timing_flights=3)["fossen"]
+    np.testing.assert_array_equal(three.true_eta, one.true_eta)  # same seed, same boat path
+    t = three.timing_ms
+    n_one = len(one.t) - 2  # without the cold first update and the final row
+    assert t["flights"] == 3 and t["n"] == 3 * n_one and len(t["flight_means"]) == 3
+    assert min(t["flight_means"]) <= t["mean"] <= max(t["flight_means"])
+    assert t["max"] >= max(t["flight_means"]) and t["max"] >= t["median"]
+    assert "flights" not in one.timing_ms  # a single flight keeps run_mission's own summary
+
+
 def test_fossen_follows_the_s_track_start(controller):
     """A short path mission (lead-in and the first quarter circle) ends at the end of the track."""
     tr = Track([Line((0.0, 0.0), (6.0, 0.0)), Arc((6.0, 4.0), 4.0, -math.pi / 2, math.pi / 2)])

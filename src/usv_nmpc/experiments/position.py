@@ -45,6 +45,10 @@ class PositionSettings:
     seed: int = 0  # plant noise seed
     maps: tuple[str, ...] = ("star", "s")
     gif: bool = False  # write an animation of each map (slow-ish: a few seconds per map)
+    # Flights per map and model whose updates the timing pools (the trajectory is the first's; the
+    # plant is seeded, so the others repeat it). An S-map flight has ~215 updates: one 20 ms
+    # preemption of a shared machine moves its mean by 0.1 ms. Not a thesis value.
+    timing_flights: int = 3
 
 
 # ------------------------------------------------------------------------------- metrics
@@ -91,10 +95,31 @@ def controller_for(model, horizon: int, options=None):
     return PositionController(model, opts)
 
 
+def pooled_timing(runs) -> dict:
+    """Time per update over several flights [ms]: each flight without its cold first update (and
+    the final row run_mission appends), as `UpdateTiming.summary_ms` does for one."""
+    per = [(r.prep_s + r.solve_s)[1:-1] * 1e3 for r in runs]
+    t = np.concatenate(per)
+    if t.size == 0:
+        return dict(runs[0].timing_ms)
+    p = np.concatenate([r.prep_s[1:-1] for r in runs]) * 1e3
+    out = {"mean": float(t.mean()), "median": float(np.median(t)), "max": float(t.max()), "n": int(t.size),
+           "prep_mean": float(p.mean()), "solve_mean": float(t.mean() - p.mean()),
+           "flights": len(runs), "flight_means": [float(x.mean()) if x.size else float("nan") for x in per]}
+    cpu = [(r.timing_ms.get("cpu_mean"), r.timing_ms.get("cpu_max"), x.size) for r, x in zip(runs, per)]
+    if all(c[0] is not None for c in cpu):
+        out["cpu_mean"] = float(sum(m * n for m, _, n in cpu) / max(1, sum(n for *_, n in cpu)))
+        out["cpu_max"] = float(max(mx for _, mx, _ in cpu))
+    return out
+
+
 def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float = 0.1, seed: int = 0,
-        progress: bool = False, controllers: dict | None = None, plant: str = "builtin") -> dict:
+        progress: bool = False, controllers: dict | None = None, plant: str = "builtin",
+        timing_flights: int = 1) -> dict:
     """Run the mission with each model on a fresh built-in Heron (or the boat behind a ws:// plant
-    address, which must be placed at the mission's start by the user); returns {name: MissionRun}."""
+    address, which must be placed at the mission's start by the user); returns {name: MissionRun}.
+    timing_flights > 1 (built-in plant only) flies it again that many times in all and pools the
+    time per update of every flight into the first run's timing_ms."""
     from ..control.position_ocp import run_mission
     from ..plant.factory import make_plant
 
@@ -109,6 +134,10 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
             runs[name] = run_mission(boat, ctrl, mission, progress=progress)
         finally:
             getattr(boat, "close", lambda: None)()
+        if plant == "builtin" and timing_flights > 1:
+            again = [run_mission(make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start),
+                                 ctrl, mission, record_predictions=False) for _ in range(timing_flights - 1)]
+            runs[name].timing_ms = pooled_timing([runs[name], *again])
         if progress:
             r = runs[name]
             print(f"  {mission.name} / {name}: {r.status} at t = {r.t[-1]:.1f} s, "
@@ -301,12 +330,12 @@ def animate(mission: Mission, runs: dict, path: Path, every: int = 5, fps: int =
 
 def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20, noise_std: float = 0.1,
                  seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None,
-                 plant: str = "builtin") -> dict:
+                 plant: str = "builtin", timing_flights: int = 1) -> dict:
     """Fly, write per-model CSV logs, figures (and a GIF), return {"metrics": {...}, "figures": [...]}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = fly(mission, models, horizon=horizon, noise_std=noise_std, seed=seed, progress=progress,
-               controllers=controllers, plant=plant)
+               controllers=controllers, plant=plant, timing_flights=timing_flights)
     tag = mission.name
     metrics = {name: run_metrics(mission, run) for name, run in runs.items()}
     files = {}
@@ -321,7 +350,8 @@ def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20
     if gif:
         figures.append(animate(mission, runs, out / f"{tag}_animation.gif").name)
     atomic_write_json(out / f"{tag}_mission.json", mission.to_json())
-    doc = {"mission": tag, "horizon": horizon, "noise_std": noise_std, "seed": seed, "metrics": metrics,
+    doc = {"mission": tag, "horizon": horizon, "noise_std": noise_std, "seed": seed,
+           "timing_flights": timing_flights if plant == "builtin" else 1, "metrics": metrics,
            "figures": figures, "files": files}
     atomic_write_json(out / f"{tag}_metrics.json", doc)
     return doc
@@ -333,7 +363,8 @@ def summarize(docs: dict) -> dict:
     for tag, doc in docs.items():
         m = doc["metrics"]
         block = {"status": {k: v["status"] for k, v in m.items()},
-                 "timing_ms": {k: {x: v["timing_ms"].get(x) for x in ("mean", "median", "max", "cpu_mean", "cpu_max")}
+                 "timing_ms": {k: {x: v["timing_ms"][x] for x in ("mean", "median", "max", "cpu_mean", "cpu_max",
+                                                                  "flights", "flight_means") if x in v["timing_ms"]}
                                for k, v in m.items()},
                  "horizon": doc["horizon"]}
         block["completion_s"] = {k: v["completion_s"] for k, v in m.items()}
@@ -396,6 +427,8 @@ def position_settings(ctx) -> dict:
 
     d = asdict(s)
     d["quick"] = bool(ctx.quick)
+    if ctx.quick:
+        d["timing_flights"] = 1  # the quick run checks the pipeline, its timing is not a result
     d["ocp"] = {k: v for k, v in asdict(PositionOcpOptions()).items() if k != "use_cython"}
     d["version"] = __version__
     return d
@@ -428,10 +461,18 @@ def _run(ctx, folder: Path) -> dict:
     docs, controllers = {}, {}
     for tag in s["maps"]:
         docs[tag] = run_scenario(get_mission(tag), models, folder, horizon=H, noise_std=s["noise_std"],
-                                 seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers)
+                                 seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
+                                 timing_flights=s["timing_flights"])
     return {"position": summarize(docs), "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
             "missions": {tag: f"{tag}_mission.json" for tag in docs}}
+
+
+def ctx_flights(res: dict) -> int:
+    """How many flights the stage's timing pooled (1 for results written before the option existed)."""
+    t = [v for block in res["position"].values() if isinstance(block, dict)
+         for v in block.get("timing_ms", {}).values()]
+    return max([int(v.get("flights", 1)) for v in t] or [1])
 
 
 def _publish(results: dict, res: dict) -> None:
@@ -447,7 +488,8 @@ def _report(ctx, res: dict) -> str:
              "regular pentagram, outer radius 15 m, centred at the start (our choice: the thesis gives no "
              "coordinates), acceptance radius 4 m, u_ref = 1.5 m/s. S map: 10 m lead-in, two half circles of "
              "radius 4 m, 10 m lead-out, u_ref = 2.5 m/s, 1 m look-ahead. Stage costs weigh Ts against the "
-             "terminal cost (acados's time scaling with tf = H Ts).", "",
+             "terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
+             f"{ctx_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
              format_tables(res["position"])]
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
