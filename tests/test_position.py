@@ -16,7 +16,7 @@ from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
 from usv_nmpc.control.missions import (Arc, Limits, Line, PathMission, Track, WaypointMission, load_mission,
                                        s_mission, save_mission, star_mission)
 from usv_nmpc.control.synthetic import untrained_seq2seq
-from usv_nmpc.experiments.position import path_metrics
+from usv_nmpc.experiments.position import path_metrics, run_metrics
 from usv_nmpc.plant.base import Observation
 
 
@@ -316,6 +316,7 @@ def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, 
     assert min(t["flight_means"]) <= t["mean"] <= max(t["flight_means"])
     assert t["max"] >= max(t["flight_means"]) and t["max"] >= t["median"]
     assert "flights" not in one.timing_ms  # a single flight keeps run_mission's own summary
+    assert run_metrics(mission, three)["timing_ms"]["flight_means"] == t["flight_means"]  # JSON-ready
 
 
 def test_fossen_follows_the_s_track_start(controller):

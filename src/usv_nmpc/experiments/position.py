@@ -65,7 +65,8 @@ def path_metrics(mission: PathMission, positions) -> dict:
 
 def run_metrics(mission: Mission, run) -> dict:
     out = {"status": run.status, "completion_s": run.completion_s, "message": run.message,
-           "timing_ms": {k: float(v) for k, v in run.timing_ms.items()}, "failures": run.failures,
+           "timing_ms": {k: [float(x) for x in v] if isinstance(v, list) else float(v)
+                         for k, v in run.timing_ms.items()}, "failures": run.failures,
            "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0}
     if isinstance(mission, PathMission):
         out.update(path_metrics(mission, run.true_eta[:, :2]))
