@@ -263,8 +263,35 @@ def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.nda
     return status, plan, xg
 
 
+class SolveAndRead:
+    """solve / states / forget_states of a compiled OCP, through the one-call C path (`io`) when
+    it has one, else the wrapper's get calls (expects solver, structure, horizon, nx, io,
+    _iterate and _x_guess)."""
+
+    def solve(self) -> tuple[int, np.ndarray]:
+        """One RTI step (or full SQP); returns (status, plan (H, 2))."""
+        if self.io is not None:
+            status = int(self.solver.solve())
+            self._iterate = True
+            return status, self.io.plan()
+        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
+        if xg is not None:
+            self._x_guess = xg
+        return status, plan
+
+    def states(self) -> np.ndarray | None:
+        """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
+        if self.io is not None:
+            return self.io.states() if self._iterate else None
+        return self._x_guess
+
+    def forget_states(self) -> None:
+        self._x_guess = None
+        self._iterate = False
+
+
 @dataclass
-class VelocityOcp:
+class VelocityOcp(SolveAndRead):
     """A compiled velocity OCP and the few calls the closed loop makes on it."""
 
     structure: str
@@ -320,26 +347,9 @@ class VelocityOcp:
             if u_guess is not None:
                 s.set(0, "u", u_guess.ravel())
 
-    def solve(self) -> tuple[int, np.ndarray]:
-        """One RTI step (or full SQP); returns (status, plan (H, 2))."""
-        if self.io is not None:
-            status = int(self.solver.solve())
-            self._iterate = True
-            return status, self.io.plan()
-        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
-        if xg is not None:
-            self._x_guess = xg
-        return status, plan
-
     def predicted_nu(self) -> np.ndarray | None:
         """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
-        if self.io is not None:
-            return self.io.states() if self._iterate else None
-        return self._x_guess
-
-    def forget_states(self) -> None:
-        self._x_guess = None
-        self._iterate = False
+        return self.states()
 
 
 class CInitialState:

@@ -44,8 +44,7 @@ from . import acados_env, stage_io
 from .missions import STAR_Q, STAR_R
 from .weights import check_weights
 from .loop import RtiController
-from .ocp import (CInitialState, VelocityOcpOptions, _common_options, _generate_hook, _linear_output,
-                  solve_and_read)
+from .ocp import CInitialState, SolveAndRead, VelocityOcpOptions, _common_options, _generate_hook, _linear_output
 
 NY_X = 7  # h_x: x, y, cos psi, sin psi, u, v, r (eq. 3.21)
 NY = 9  # h: h_x plus F1, F2 (eq. 3.22)
@@ -387,7 +386,7 @@ def pose_model(tr: Transition, horizon: int, ts: float = TS) -> PoseModel:
 
 
 @dataclass
-class PositionOcp:
+class PositionOcp(SolveAndRead):
     """A compiled position OCP; same call pattern as control.ocp.VelocityOcp (reset/prepare/solve)."""
 
     structure: str
@@ -478,27 +477,6 @@ class PositionOcp:
             s.set(0, "yref", yref)
             if u_guess is not None:
                 s.set(0, "u", np.ravel(u_guess))
-
-    def solve(self) -> tuple[int, np.ndarray]:
-        """One RTI step; returns (status, plan (H, 2))."""
-        if self.io is not None:
-            status = int(self.solver.solve())
-            self._iterate = True
-            return status, self.io.plan()
-        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
-        if xg is not None:
-            self._x_guess = xg
-        return status, plan
-
-    def states(self) -> np.ndarray | None:
-        """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
-        if self.io is not None:
-            return self.io.states() if self._iterate else None
-        return self._x_guess
-
-    def forget_states(self) -> None:
-        self._x_guess = None
-        self._iterate = False
 
     def predicted(self, x0: np.ndarray, plan: np.ndarray) -> np.ndarray:
         """(H+1, 6) predicted (x, y, psi, u, v, r) of a plan from x0 (for figures; not timed)."""
