@@ -436,6 +436,12 @@ class PositionOcp(SolveAndRead):
             return np.array([e[0], e[1], np.cos(e[2]), np.sin(e[2])])
         return e
 
+    def _rollout_guess(self, x0: np.ndarray, u_guess: np.ndarray | None) -> np.ndarray:
+        """(H+1, nx) states of the model rolled out over the guess (zero thrust without one): the
+        warm start when there is no previous trajectory to shift."""
+        plan = np.zeros(2 * self.horizon) if u_guess is None else np.ravel(u_guess)
+        return np.asarray(self.pose.rollout(x0, plan)[1])
+
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
         """x0 from `initial_state`; ref (H+1, 7) = y_x^ref[k .. k+H]; u_guess (H, 2) warm start."""
         s, H = self.solver, self.horizon
@@ -443,9 +449,8 @@ class PositionOcp(SolveAndRead):
         if self.io is not None:
             if self._iterate:
                 self.io.prepare(x0, ref, u_guess, shift=True, x0_guess=True)
-            else:  # no trajectory to shift: roll the model out over the guess
-                plan = np.zeros(2 * H) if u_guess is None else np.ravel(u_guess)
-                self.io.prepare(x0, ref, u_guess, x_traj=np.asarray(self.pose.rollout(x0, plan)[1]))
+            else:
+                self.io.prepare(x0, ref, u_guess, x_traj=self._rollout_guess(x0, u_guess))
         elif self.structure == "recursive":
             s.set(0, "lbx", x0)
             s.set(0, "ubx", x0)
@@ -458,9 +463,8 @@ class PositionOcp(SolveAndRead):
                 for i in range(H):
                     s.set(i, "u", u_guess[i])
             xg = self._x_guess
-            if xg is None:  # no trajectory to shift: roll the model out over the guess
-                plan = np.zeros(2 * H) if u_guess is None else np.ravel(u_guess)
-                xg = np.asarray(self.pose.rollout(x0, plan)[1])
+            if xg is None:
+                xg = self._rollout_guess(x0, u_guess)
                 for i in range(H + 1):
                     s.set(i, "x", xg[i])
             else:  # previous state trajectory shifted by one

@@ -124,20 +124,21 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
     from ..control.position_ocp import run_mission
     from ..plant.factory import make_plant
 
+    def builtin():
+        return make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start)
+
     runs = {}
     for name, model in models.items():
         ctrl = (controllers or {}).get(name) or controller_for(model, horizon)
         if controllers is not None:
             controllers[name] = ctrl
-        boat = (make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start)
-                if plant == "builtin" else make_plant(plant))
+        boat = builtin() if plant == "builtin" else make_plant(plant)
         try:
             runs[name] = run_mission(boat, ctrl, mission, progress=progress)
         finally:
             getattr(boat, "close", lambda: None)()
         if plant == "builtin" and timing_flights > 1:
-            again = [run_mission(make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start),
-                                 ctrl, mission, record_predictions=False) for _ in range(timing_flights - 1)]
+            again = [run_mission(builtin(), ctrl, mission, record_predictions=False) for _ in range(timing_flights - 1)]
             runs[name].timing_ms = pooled_timing([runs[name], *again])
         if progress:
             r = runs[name]
@@ -469,7 +470,7 @@ def _run(ctx, folder: Path) -> dict:
             "missions": {tag: f"{tag}_mission.json" for tag in docs}}
 
 
-def ctx_flights(res: dict) -> int:
+def _timing_flights(res: dict) -> int:
     """How many flights the stage's timing pooled (1 for results written before the option existed)."""
     t = [v for block in res["position"].values() if isinstance(block, dict)
          for v in block.get("timing_ms", {}).values()]
@@ -490,7 +491,7 @@ def _report(ctx, res: dict) -> str:
              "coordinates), acceptance radius 4 m, u_ref = 1.5 m/s. S map: 10 m lead-in, two half circles of "
              "radius 4 m, 10 m lead-out, u_ref = 2.5 m/s, 1 m look-ahead. Stage costs weigh Ts against the "
              "terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
-             f"{ctx_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
+             f"{_timing_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
              format_tables(res["position"])]
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
