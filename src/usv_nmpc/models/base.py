@@ -18,28 +18,9 @@ from typing import Callable, ClassVar, Literal
 import numpy as np
 
 from ..utils.io import read_json
+from .registry import ModelInfo, available_models, predictor_class, register  # noqa: F401
 
 ARTIFACT_META = "model.json"  # every saved model folder has this file, with at least {"model": name}
-
-_REGISTRY: dict[str, type["Predictor"]] = {}
-
-
-def register(cls: type["Predictor"]) -> type["Predictor"]:
-    if not getattr(cls, "name", None):
-        raise TypeError(f"{cls.__name__} needs a class attribute `name`")
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
-def available_models() -> list[str]:
-    return sorted(_REGISTRY)
-
-
-def predictor_class(name: str) -> type["Predictor"]:
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown model '{name}'; available: {available_models()}") from None
 
 
 def load_predictor(path: str | Path) -> "Predictor":
@@ -85,6 +66,7 @@ class Predictor(ABC):
     """Base class; see the module docstring."""
 
     name: ClassVar[str] = ""
+    info: ClassVar[ModelInfo]  # label, colour, training defaults: what the study reads (models/registry.py)
     vel_history: int = 1  # velocity samples needed, ending at nu_k
     thrust_history: int = 0  # past thrusts needed, tau_{k-n} ... tau_{k-1}
     trained_horizon: int | None = None  # fixed horizon of a multi-step model; None: any horizon
@@ -109,6 +91,11 @@ class Predictor(ABC):
     @abstractmethod
     def transition(self, horizon: int) -> Transition:
         """The CasADi form of this model for an OCP of the given horizon."""
+
+    @classmethod
+    def estimate_train_seconds(cls, horizon: int, layers: int, width: int, epochs: int) -> float:
+        """Rough single-thread training time of one job; only orders jobs and weighs progress bars."""
+        return 1.0
 
     def artifact_hash(self) -> str:
         """Identity of the model (weights and settings) for solver caches."""

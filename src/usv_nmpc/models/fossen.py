@@ -30,6 +30,7 @@ import numpy as np
 from .. import __version__
 from ..config import NU_NAMES, THESIS_FOSSEN_FIT, THESIS_FOSSEN_MSE, THESIS_FOSSEN_PARAMS
 from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
+from .registry import ModelInfo
 from .base import ARTIFACT_META, Predictor, Transition, register
 from .metrics import fit_percent, joint_mse, mse_per_state
 
@@ -345,6 +346,7 @@ class FossenModel(Predictor):
     """Discrete Fossen model (thesis eq. 3.1), a one-step predictor rolled out recursively."""
 
     name = "fossen"
+    info = ModelInfo(label="Fossen", color="tab:red", order=30, horizon_free=True)
     vel_history = 1
     thrust_history = 0
     trained_horizon = None

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import H_THRUST, H_VEL
+from .registry import ModelInfo
 from .base import Transition, register
 from .neural import NeuralPredictor, check_training_fields, dm
 
@@ -77,6 +78,14 @@ class MSMLP(NeuralPredictor):
 
     name = "msmlp"
     config_cls = MSMLPConfig
+    # Thesis 4.4.3: 2 hidden layers of 64 selected; 4.4.2: 1000 epochs.
+    info = ModelInfo(label="MS-MLP", color="tab:blue", is_network=True, default_epochs=MSMLPConfig.epochs,
+                     thesis_epochs=1000, architecture={"layers": 2, "width": 64}, order=20)
+
+    @classmethod
+    def estimate_train_seconds(cls, horizon: int, layers: int, width: int, epochs: int) -> float:
+        # measured on thesis-size data (7641 rows): 2x64 ~0.04 s/epoch at any H
+        return 0.04 * (0.6 + 0.4 * layers * width / 128) * (1 + horizon / 100) * epochs
 
     def __init__(self, config: MSMLPConfig | None = None, *, normalization=None, **overrides):
         super().__init__(config, normalization=normalization, **overrides)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import H_VEL
+from .registry import ModelInfo
 from .base import Transition, register
 from .neural import NeuralPredictor, check_training_fields, dm, mx_sigmoid
 
@@ -144,6 +145,14 @@ class Seq2Seq(NeuralPredictor):
 
     name = "seq2seq"
     config_cls = Seq2SeqConfig
+    # Thesis 4.4.3: 1 encoder + 1 decoder LSTM layer of 32 selected; 4.4.2: 2000 epochs.
+    info = ModelInfo(label="Seq2Seq LSTM", color="tab:green", is_network=True, default_epochs=Seq2SeqConfig.epochs,
+                     thesis_epochs=2000, architecture={"layers": 1, "width": 32}, order=10)
+
+    @classmethod
+    def estimate_train_seconds(cls, horizon: int, layers: int, width: int, epochs: int) -> float:
+        # measured on thesis-size data (7641 rows): 1x32 ~0.07 + 0.0235 H s/epoch
+        return (0.07 + 0.0235 * horizon) * layers ** 0.9 * (0.7 + 0.3 * width / 32) * epochs
     trained_horizon = None  # recursive decoder: any prediction horizon
 
     def __init__(self, config: Seq2SeqConfig | None = None, *, normalization=None, **overrides):

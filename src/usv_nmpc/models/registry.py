@@ -1,0 +1,101 @@
+"""The model registry: every predictor declares here what the rest of the system needs.
+
+The CLI choices, the study's model list and table columns, the sweep and latency jobs, the
+velocity and position experiments, the figures and the report read `ModelInfo`; nothing outside
+models/ names a model. Shipped models register on `import usv_nmpc.models`; a third-party package
+registers its own under the entry-point group `usv_nmpc.predictors`
+(`mymodel = "my_pkg.my_module:MyPredictor"`), loaded by `load_plugins()`.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Mapping
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .base import Predictor
+
+ENTRY_POINT_GROUP = "usv_nmpc.predictors"
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What a predictor tells the study about itself (labels, colours, training defaults)."""
+
+    label: str  # display label in tables, legends and the report
+    color: str  # matplotlib colour, the same in every figure
+    is_network: bool = False  # trained with epochs over a horizon (sweeps, latency jobs, noise training)
+    default_epochs: int | None = None  # epochs of a default run (None: not trained by epochs)
+    thesis_epochs: int | None = None  # epochs of the thesis's set-up (4.4.2)
+    architecture: Mapping = field(default_factory=dict)  # selected architecture, e.g. {"layers": 1, "width": 32}
+    order: int = 100  # column order in tables and legends (lower first)
+    horizon_free: bool = False  # one model serves every horizon (rolled out recursively)
+
+
+_REGISTRY: dict[str, type["Predictor"]] = {}
+_PLUGINS_LOADED = False
+
+
+def register(cls: type["Predictor"]) -> type["Predictor"]:
+    """Class decorator: add a Predictor subclass with a `name` and an `info: ModelInfo`."""
+    if not getattr(cls, "name", None):
+        raise TypeError(f"{cls.__name__} needs a class attribute `name`")
+    if not isinstance(getattr(cls, "info", None), ModelInfo):
+        raise TypeError(f"{cls.__name__} needs a class attribute `info = ModelInfo(...)`")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def load_plugins() -> None:
+    """Import the predictors that installed packages declare under ENTRY_POINT_GROUP (once)."""
+    global _PLUGINS_LOADED
+    if _PLUGINS_LOADED:
+        return
+    _PLUGINS_LOADED = True
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            obj = ep.load()
+        except Exception as exc:  # a broken plugin must not take the shipped models down
+            warnings.warn(f"predictor plugin '{ep.name}' ({ep.value}) failed to load: {exc}", stacklevel=2)
+            continue
+        # The entry point names a Predictor class (registered here) or a module whose import registers.
+        if isinstance(obj, type) and getattr(obj, "name", None) not in _REGISTRY:
+            register(obj)
+
+
+def available_models() -> list[str]:
+    """Registered model names in table order."""
+    load_plugins()
+    return sorted(_REGISTRY, key=lambda n: (_REGISTRY[n].info.order, n))
+
+
+def network_models() -> list[str]:
+    return [n for n in available_models() if _REGISTRY[n].info.is_network]
+
+
+def predictor_class(name: str) -> type["Predictor"]:
+    load_plugins()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown model '{name}'; available: {', '.join(available_models())}") from None
+
+
+def model_info(name: str) -> ModelInfo:
+    return predictor_class(name).info
+
+
+def label(name: str) -> str:
+    """Display label; "seq2seq noisy" -> "Seq2Seq LSTM noisy"; unknown names pass through."""
+    base, _, rest = name.partition(" ")
+    lab = _REGISTRY[base].info.label if base in _REGISTRY else base
+    return (lab + (" " + rest if rest else "")).strip()
+
+
+def color(name: str, fallback_index: int = 0) -> str:
+    base = name.partition(" ")[0]
+    if base in _REGISTRY:
+        return _REGISTRY[base].info.color
+    return f"C{fallback_index % 10}"
