@@ -34,6 +34,10 @@ H_VEL = 5
 H_THRUST = 5
 HORIZONS = (5, 12, 20)  # Table 4.5 / 4.6 horizons
 
+# Thesis 4.5.3 (and 4.6): sigma of the zero-mean Gaussian noise on the measured velocities (u, v, r)
+# in the noisy velocity tasks, the position missions, and the noise-trained networks' data.
+NOISE_STD = 0.1
+
 # Table 4.2: the thesis's identified discrete Fossen parameters (for side-by-side reports).
 THESIS_FOSSEN_PARAMS = {
     "alpha1": 0.947464, "alpha2": -0.0103382, "alpha3": 0.0928303, "alpha4": 0.0000317,
