@@ -13,7 +13,7 @@ $(BIN)/usv-nmpc: pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found; install Python 3.11 or run 'make PY=/path/to/python3.11'"; exit 1; }
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade --quiet pip
-	$(BIN)/pip install --quiet -e '.[dev,ros]'
+	$(BIN)/pip install --quiet -e '.[dev,ros,cluster]'
 	@touch $@
 
 $(VENV): $(BIN)/usv-nmpc

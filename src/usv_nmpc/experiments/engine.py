@@ -1,0 +1,539 @@
+"""Where the study's training jobs run: one interface, a local process pool or a Ray cluster.
+
+A `Job` is a plain description (a key, a "package.module:function" to call, a payload of plain
+data, a cost estimate). No Predictor, solver or open file crosses a process boundary: the worker
+imports the function, calls it on the payload and sends back a dict (a trained model comes back
+as bytes, `pack_folder`). The driver receives each result the moment its job returns
+(`on_result`), so `run_cached` writes it to the stage's `JobCache` at once and a run killed even
+with SIGKILL redoes only the jobs that had not returned.
+
+Both engines run each job in a process with one torch thread, so CPU training is bit-for-bit the
+same on either (same seed, same metrics, same weights).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import io
+import os
+import pickle
+import re
+import tarfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from ..utils.io import atomic_directory, atomic_write_bytes, atomic_write_json, read_json
+from ..utils.progress import progress_bar
+
+ENGINES = ("local", "ray")
+RAY_HINT = "pip install 'usv-nmpc[cluster]'"
+SHARE_BYTES = 64 * 1024  # payload values above this go to Ray's object store once per run
+
+
+class EngineError(RuntimeError):
+    """An engine that cannot start (Ray missing, no cluster at the address)."""
+
+
+class JobError(RuntimeError):
+    """A job that raised or whose worker kept dying; the message names the job."""
+
+
+@dataclass(frozen=True, eq=False)
+class Job:
+    key: str  # unique within a stage; the cache entry's name
+    fn: str  # "package.module:function", called as function(payload) -> dict in the worker
+    payload: Mapping[str, Any] = field(default_factory=dict)  # plain data: numbers, str, lists, dicts, arrays, bytes
+    cost: float = 1.0  # estimated seconds: weights the progress bar; the longest jobs start first
+
+
+# ------------------------------------------------------------------------------------------ workers
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def single_thread_torch() -> None:
+    """One torch / OpenMP thread in this process: parallel jobs do not oversubscribe, and CPU
+    training is deterministic."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["MKL_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set (or parallel work already ran) in this process
+        pass
+
+
+def resolve(fn: str) -> Callable[[Mapping[str, Any]], dict]:
+    module, sep, name = fn.partition(":")
+    if not sep or not module or not name:
+        raise ValueError(f"job function '{fn}' must be 'package.module:function'")
+    obj = importlib.import_module(module)
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def call_job(fn: str, payload: Mapping[str, Any]) -> dict:
+    out = resolve(fn)(payload)
+    if not isinstance(out, dict):
+        raise TypeError(f"job function {fn} returned {type(out).__name__}, expected a dict")
+    return out
+
+
+def _ray_call(fn: str, payload: dict, shared: tuple[str, ...], *values) -> dict:
+    """The Ray task: top-level ObjectRef arguments arrive resolved, in `shared` order."""
+    single_thread_torch()
+    return call_job(fn, {**payload, **dict(zip(shared, values))})
+
+
+# ------------------------------------------------------------------------------------------ progress
+
+
+class JobBar:
+    """Progress in estimated work (each job weighted by its cost): jobs done, rate and time left."""
+
+    def __init__(self, jobs: Sequence[Job], desc: str, enabled: bool):
+        self.cost = {j.key: max(float(j.cost), 1e-9) for j in jobs}
+        self.total = sum(self.cost.values()) or 1.0
+        self.n, self.done, self.t0 = len(jobs), 0, time.monotonic()
+        self.bar = progress_bar(total=100.0, desc=desc, unit="%", enabled=enabled and self.n > 0, smoothing=0.1,
+                                bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]{postfix}")
+        self._show()
+
+    def finish(self, job: Job) -> None:
+        self.done += 1
+        self.bar.update(100.0 * self.cost[job.key] / self.total)
+        self._show()
+
+    def _show(self) -> None:
+        minutes = (time.monotonic() - self.t0) / 60.0
+        rate = f", {self.done / minutes:.1f} jobs/min" if self.done and minutes > 0 else ""
+        self.bar.set_postfix_str(f"jobs {self.done}/{self.n}{rate}")
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+# ------------------------------------------------------------------------------------------ engines
+
+
+class Engine:
+    """Runs jobs; `run` returns {key: result} and hands each result to on_result(job, result) the
+    moment its job returns. A job that raises stops the run with JobError naming it."""
+
+    name = "engine"
+
+    @property
+    def workers(self) -> int:
+        raise NotImplementedError
+
+    def run(self, jobs: Sequence[Job], *, on_result: Callable[[Job, dict], object] | None = None,
+            progress: bool = True, desc: str = "jobs") -> dict[str, dict]:
+        jobs = _ordered(jobs)
+        results: dict[str, dict] = {}
+        bar = JobBar(jobs, desc, progress)
+        try:
+            for job, result in self._iterate(jobs):
+                results[job.key] = result
+                if on_result is not None:
+                    on_result(job, result)
+                bar.finish(job)
+        finally:
+            bar.close()
+        return results
+
+    def _iterate(self, jobs: list[Job]) -> Iterator[tuple[Job, dict]]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _ordered(jobs: Sequence[Job]) -> list[Job]:
+    jobs = list(jobs)
+    seen: set[str] = set()
+    for j in jobs:
+        if not isinstance(j, Job):
+            raise TypeError(f"expected Job, got {type(j).__name__}")
+        if j.key in seen:
+            raise ValueError(f"two jobs share the key '{j.key}'")
+        seen.add(j.key)
+    return sorted(jobs, key=lambda j: -float(j.cost))  # longest first: the workers finish together
+
+
+class LocalEngine(Engine):
+    """concurrent.futures process pool on this machine (spawned workers, one torch thread each).
+
+    workers=None: the usable cores, capped at the number of jobs. workers=1 runs the jobs in this
+    process (no start-up cost), with torch set to one thread for the call.
+    """
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        if workers is not None and int(workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self._workers = None if workers is None else int(workers)
+
+    @property
+    def workers(self) -> int:
+        return self._workers or usable_cores()
+
+    def _iterate(self, jobs):
+        if not jobs:
+            return
+        n = min(self.workers, len(jobs))
+        if n == 1:
+            yield from self._in_process(jobs)
+            return
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        ctx = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=single_thread_torch)
+        try:
+            futures = {pool.submit(call_job, j.fn, dict(j.payload)): j for j in jobs}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = futures[fut]
+                    try:
+                        result = fut.result()
+                    except Exception as exc:
+                        raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
+                    yield job, result
+        except BaseException:
+            # A failed job, Ctrl-C or a consumer that stopped: end the workers now instead of
+            # waiting for their running jobs.
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+    @staticmethod
+    def _in_process(jobs):
+        import torch
+
+        before = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            for job in jobs:
+                try:
+                    result = call_job(job.fn, dict(job.payload))
+                except Exception as exc:
+                    raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
+                yield job, result
+        finally:
+            torch.set_num_threads(before)
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise EngineError(f"engine 'ray' needs Ray, which is not installed: {RAY_HINT}") from None
+    return ray
+
+
+class RayEngine(Engine):
+    """Ray core tasks, one CPU each, on the cluster at `address`.
+
+    address "auto": $RAY_ADDRESS if set, else a Ray started on 127.0.0.1 for this engine (all
+    usable cores, no dashboard) and shut down by close(). If this process is already connected
+    to Ray, that connection is used. A task whose worker process dies is re-run up to
+    `max_retries` times; an exception raised by the job itself is not retried. Payload values
+    above 64 kB (datasets) are put in the object store once and shared by every job that holds
+    the same object. runtime_env goes to ray.init (e.g. {"pip": [...]} on a cluster without the
+    package installed).
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = "auto", *, max_retries: int = 3, runtime_env: dict | None = None,
+                 num_cpus: int | None = None):
+        ray = _import_ray()
+        self.max_retries = int(max_retries)
+        self._owned = False
+        if not ray.is_initialized():
+            address = address or "auto"
+            env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}, **(runtime_env or {})}
+            kw = dict(include_dashboard=False, log_to_driver=True, runtime_env=env)
+            if address == "auto" and os.environ.get("RAY_ADDRESS"):
+                address = os.environ["RAY_ADDRESS"]
+            try:
+                if address in ("auto", "local"):
+                    ray.init(address="local", num_cpus=num_cpus or usable_cores(), _node_ip_address="127.0.0.1",
+                             **kw)
+                else:
+                    kw.pop("include_dashboard")
+                    ray.init(address=address, **kw)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise EngineError(f"cannot connect to Ray at '{address}': {exc}") from None
+            self._owned = True
+        self._ray = ray
+        self._task = ray.remote(_ray_call)
+
+    @property
+    def workers(self) -> int:
+        return max(1, int(self._ray.cluster_resources().get("CPU", 1)))
+
+    def _iterate(self, jobs):
+        ray = self._ray
+        shared: dict[int, tuple[Any, Any]] = {}  # id(value) -> (value kept alive, ObjectRef)
+        refs = {}
+        for job in jobs:
+            small, names, values = {}, [], []
+            for k, v in job.payload.items():
+                if _is_large(v):
+                    if id(v) not in shared:
+                        shared[id(v)] = (v, ray.put(v))
+                    names.append(k)
+                    values.append(shared[id(v)][1])
+                else:
+                    small[k] = v
+            task = self._task.options(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False,
+                                      name=_task_name(job.key))
+            refs[task.remote(job.fn, small, tuple(names), *values)] = job
+        pending = list(refs)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    job = refs[ref]
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+                        raise JobError(f"job '{job.key}' failed: {type(cause).__name__}: {cause}") from exc
+                    except ray.exceptions.RayError as exc:
+                        raise JobError(f"job '{job.key}' failed after {self.max_retries} retries: "
+                                       f"{type(exc).__name__}: {exc}") from exc
+                    yield job, result
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+
+    def close(self) -> None:
+        if self._owned and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._owned = False
+
+
+def _task_name(key: str) -> str:
+    # The worker's process title while the task runs is "ray::<name>"; keep it printable.
+    return "job:" + re.sub(r"[^A-Za-z0-9_.=+-]+", "_", key)[:100]
+
+
+def _is_large(v: Any) -> bool:
+    if isinstance(v, (bytes, bytearray)):
+        return len(v) > SHARE_BYTES
+    if isinstance(v, np.ndarray):
+        return v.nbytes > SHARE_BYTES
+    if isinstance(v, (dict, list, tuple)):
+        return len(pickle.dumps(v, protocol=pickle.HIGHEST_PROTOCOL)) > SHARE_BYTES
+    return False
+
+
+def make_engine(name: str = "local", address: str | None = None, workers: int | None = None) -> Engine:
+    """The engine named `name`: "local" (workers processes) or "ray" (cluster at address, default auto)."""
+    if name == "local":
+        return LocalEngine(workers)
+    if name == "ray":
+        return RayEngine(address or "auto", num_cpus=workers)
+    raise ValueError(f"unknown engine '{name}', expected one of {', '.join(ENGINES)}")
+
+
+# ------------------------------------------------------------------------------------------ cache
+
+
+class JobCache:
+    """A stage's finished jobs in `folder`, one JSON per job (bytes values in side files).
+
+    Each entry is written atomically (side files first, the JSON last), so a run killed at any
+    instant leaves complete entries or none. Results come back as JSON types (tuples -> lists);
+    floats round-trip exactly.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+
+    def _stem(self, key: str) -> str:
+        safe = re.sub(r"[^A-Za-z0-9_.=+-]+", "_", key).strip("._")[:80]
+        return f"{safe}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+
+    def _file(self, key: str) -> Path:
+        return self.folder / f"{self._stem(key)}.json"
+
+    def put(self, key: str, result: Mapping[str, Any]) -> Path:
+        stem, blobs = self._stem(key), []
+
+        def encode(obj):
+            if isinstance(obj, (bytes, bytearray)):
+                name = f"{stem}.{len(blobs)}.bin"
+                blobs.append((name, bytes(obj)))
+                return {"__bytes__": name, "sha256": hashlib.sha256(obj).hexdigest()}
+            if isinstance(obj, Mapping):
+                return {str(k): encode(v) for k, v in obj.items()}
+            if isinstance(obj, (list, tuple)):
+                return [encode(v) for v in obj]
+            return obj
+
+        body = encode(dict(result))
+        for name, data in blobs:
+            atomic_write_bytes(self.folder / name, data)
+        return atomic_write_json(self._file(key), {"key": key, "result": body})
+
+    def get(self, key: str) -> dict:
+        path = self._file(key)
+        entry = read_json(path, "a finished job's result")
+        if not isinstance(entry, dict) or entry.get("key") != key:
+            raise ValueError(f"{path}: holds job '{entry.get('key') if isinstance(entry, dict) else None}', "
+                             f"expected '{key}'")
+
+        def decode(obj):
+            if isinstance(obj, dict) and set(obj) == {"__bytes__", "sha256"}:
+                f = self.folder / obj["__bytes__"]
+                data = f.read_bytes()
+                if hashlib.sha256(data).hexdigest() != obj["sha256"]:
+                    raise ValueError(f"{f}: content does not match its checksum in {path}")
+                return data
+            if isinstance(obj, dict):
+                return {k: decode(v) for k, v in obj.items()}
+            if isinstance(obj, list):
+                return [decode(v) for v in obj]
+            return obj
+
+        return decode(entry["result"])
+
+    def done(self, key: str) -> bool:
+        """True when `key` has a complete, readable entry."""
+        try:
+            self.get(key)
+        except (OSError, ValueError):
+            return False
+        return True
+
+    def keys(self) -> list[str]:
+        out = []
+        for f in sorted(self.folder.glob("*.json")):
+            try:
+                key = read_json(f).get("key")
+            except (OSError, ValueError, AttributeError):
+                continue
+            if isinstance(key, str) and f == self._file(key):
+                out.append(key)
+        return out
+
+
+def run_cached(engine: Engine, jobs: Sequence[Job], cache: JobCache, *, progress: bool = True, desc: str = "jobs",
+               on_result: Callable[[Job, dict], object] | None = None) -> dict[str, dict]:
+    """Run the jobs `cache` does not hold yet, storing each as it returns; {key: result} for all
+    jobs in their order, every result as read back from the cache (the same types whether it ran
+    now or earlier). on_result(job, result) is called for the jobs run now, after they are stored."""
+    jobs = list(jobs)
+    todo = [j for j in jobs if not cache.done(j.key)]
+
+    def store(job, result):
+        cache.put(job.key, result)
+        if on_result is not None:
+            on_result(job, result)
+
+    engine.run(todo, on_result=store, progress=progress, desc=desc)
+    return {j.key: cache.get(j.key) for j in jobs}
+
+
+# ------------------------------------------------------------------------------------------ payloads
+
+
+def pack_folder(path: str | os.PathLike) -> bytes:
+    """The folder's files as an uncompressed tar in memory, byte-identical for identical files
+    (sorted names, zero times and owners)."""
+    path = Path(path)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for f in sorted(p for p in path.rglob("*") if p.is_file()):
+            data = f.read_bytes()
+            info = tarfile.TarInfo(f.relative_to(path).as_posix())
+            info.size, info.mtime, info.mode = len(data), 0, 0o644
+            tar.addfile(info, io.BytesIO(data))
+    return buf.getvalue()
+
+
+def unpack_folder(data: bytes, dest: str | os.PathLike) -> Path:
+    """Write a `pack_folder` tar to `dest`, replacing it in one rename (atomic_directory)."""
+    dest = Path(dest)
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r") as tar, atomic_directory(dest) as stage:
+        tar.extractall(stage, filter="data")  # refuses absolute paths, "..", links out of the folder
+    return dest
+
+
+def dataset_payload(ds) -> dict:
+    """A Dataset as plain arrays plus its content hash (checked again in the worker)."""
+    return {"t": np.asarray(ds.t), "tau": np.asarray(ds.tau), "nu": np.asarray(ds.nu), "eta": np.asarray(ds.eta),
+            "meta": dict(ds.meta), "hash": ds.content_hash()}
+
+
+def payload_dataset(d: Mapping[str, Any]):
+    """The Dataset of a `dataset_payload`, refused if its content no longer matches the hash."""
+    from ..data.dataset import Dataset
+
+    ds = Dataset(t=np.array(d["t"], float), tau=np.array(d["tau"], float), nu=np.array(d["nu"], float),
+                 eta=np.array(d["eta"], float), meta=dict(d.get("meta") or {}))
+    if d.get("hash") is not None and ds.content_hash() != d["hash"]:
+        raise ValueError(f"dataset content hash {ds.content_hash()[:12]} differs from the job's {d['hash'][:12]}")
+    return ds
+
+
+def train_predictor_job(payload: Mapping[str, Any]) -> dict:
+    """A job function: fit one predictor and return its artifact and training record.
+
+    payload: model (registry name), horizon, config (overrides of the model's config, e.g.
+    layers, width, epochs, seed), train and optional val (`dataset_payload`). Returns model,
+    horizon, config (the full config used), training, history, artifact_hash, artifact
+    (`pack_folder` of the saved model folder) and fit_seconds.
+    """
+    import tempfile
+    from dataclasses import asdict, is_dataclass
+
+    from ..models import predictor_class
+
+    train = payload_dataset(payload["train"])
+    val = payload_dataset(payload["val"]) if payload.get("val") is not None else None
+    config = {"torch_threads": 1, **dict(payload.get("config") or {})}
+    t0 = time.perf_counter()
+    model = predictor_class(payload["model"])(horizon=int(payload["horizon"]), **config)
+    model.fit(train, val, progress=False)
+    fit_s = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="usv-nmpc-job-") as tmp:
+        artifact = pack_folder(model.save(Path(tmp) / "model"))
+    cfg = getattr(model, "config", None)
+    return {"model": payload["model"], "horizon": int(payload["horizon"]),
+            "config": asdict(cfg) if is_dataclass(cfg) else config,
+            "training": dict(getattr(model, "training", {}) or {}),
+            "history": [list(row) for row in getattr(model, "history", [])],
+            "artifact_hash": model.artifact_hash(), "artifact": artifact, "fit_seconds": fit_s}
+
+
+__all__ = ["ENGINES", "Engine", "EngineError", "Job", "JobCache", "JobError", "LocalEngine", "RayEngine",
+           "dataset_payload", "make_engine", "pack_folder", "payload_dataset", "run_cached", "train_predictor_job",
+           "unpack_folder", "usable_cores"]
