@@ -9,14 +9,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from pathlib import Path
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ..config import TS
-from ..plant.base import Observation
-from .dataset import Dataset
+from ..config import DATASET_COLUMNS, TS
+from ..plant.base import Observation, PlantOutputError, check_observation, plant_limits
+from ..utils.io import atomic_write_bytes, read_json
+from .dataset import Dataset, DatasetError, sidecar_path, write_dataset
 from .excitation import ExcitationConfig, event_schedule, generate_events, play
 
 ODOM_COLUMNS = ("t", "u", "v", "r", "x", "y", "psi")
@@ -34,11 +38,22 @@ class RawLog:
     info: dict = field(default_factory=dict)
 
 
-def _odom_rows(obs: Observation, key: str = "odom") -> np.ndarray:
+def _odom_rows(obs: Observation, key: str = "odom", where: str = "") -> np.ndarray:
     """All odometry samples an observation carries: info[key] if present, else its newest sample."""
     rows = obs.info.get(key) if isinstance(obs.info, dict) else None
     if rows is not None:
-        arr = np.asarray(rows, dtype=float).reshape(-1, 7)
+        try:
+            arr = np.asarray(rows, dtype=float)
+        except (TypeError, ValueError):
+            raise PlantOutputError(f"plant {where}: info[{key!r}] is not a numeric array") from None
+        if arr.size == 0:
+            return np.zeros((0, 7))
+        if arr.ndim != 2 or arr.shape[1] != 7:
+            raise PlantOutputError(f"plant {where}: info[{key!r}] must have shape (n, 7) = "
+                                   f"(t, u, v, r, x, y, psi), got shape {arr.shape}")
+        if key == "odom" and not np.all(np.isfinite(arr)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(arr), axis=1))[0])
+            raise PlantOutputError(f"plant {where}: info['odom'] sample {i} is not finite: {arr[i].tolist()}")
         return arr
     if key == "odom":
         nu, eta = obs.nu, obs.eta
@@ -78,7 +93,9 @@ def collect(plant, thrusts: np.ndarray, *, progress: bool = True) -> RawLog:
 
     ts = float(getattr(plant, "ts", TS))
     obs = plant.reset()
-    odom, odom_true = [_odom_rows(obs)], []
+    check_observation(obs)
+    odom, odom_true = [_odom_rows(obs, where="reset()")], []
+    last_odom_t = float(odom[0][-1, 0]) if len(odom[0]) else -math.inf
     has_truth = _has_truth(obs)
     if has_truth:
         odom_true.append(_odom_rows(obs, "odom_true"))
@@ -89,9 +106,19 @@ def collect(plant, thrusts: np.ndarray, *, progress: bool = True) -> RawLog:
         for k, tau in enumerate(thrusts):
             prev_t = float(obs.t)
             obs = plant.step((float(tau[0]), float(tau[1])))
+            check_observation(obs, k, prev_t)
             t_cmd = obs.info.get("cmd_time") if isinstance(obs.info, dict) else None
             cmd[k] = (prev_t if t_cmd is None else float(t_cmd), tau[0], tau[1])
-            odom.append(_odom_rows(obs))
+            rows = _odom_rows(obs, where=f"step {k}")
+            if len(rows):
+                back = np.flatnonzero(np.diff(np.concatenate([[last_odom_t], rows[:, 0]])) < -1e-9)
+                if back.size:
+                    i = int(back[0])
+                    before = last_odom_t if i == 0 else rows[i - 1, 0]
+                    raise PlantOutputError(f"plant step {k}: odometry time stamp went backwards, "
+                                           f"t={rows[i, 0]:.6g} s after t={before:.6g} s")
+                last_odom_t = float(rows[-1, 0])
+            odom.append(rows)
             if has_truth:
                 odom_true.append(_odom_rows(obs, "odom_true"))
             bar.update(1)
@@ -239,12 +266,17 @@ def describe_plant(plant) -> dict:
 
 def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
                     plant_factory: Callable[..., Any] | None = None, plant_kwargs: dict | None = None,
-                    excitation: ExcitationConfig | None = None, progress: bool = True) -> Dataset:
+                    excitation: ExcitationConfig | None = None, progress: bool = True,
+                    plant: Any = None, plant_args: Mapping[str, Any] | None = None) -> Dataset:
     """Excite a plant for `duration` s (round(duration / Ts) rows) and return the synchronized Dataset.
 
-    The plant is plant_factory(seed=seed, noise_std=noise_std, **plant_kwargs), by default the
-    built-in HeronPlant; the excitation uses the same seed. meta records everything needed to
-    remake the file (and nothing that differs between two identical runs).
+    The plant is, in this order: `plant` (a spec for `make_plant` such as "builtin", "ws://...",
+    "pkg.mod:factory" or a registered name, with the user's `plant_args`, or a ready Plant object),
+    else plant_factory(seed=seed, noise_std=noise_std, **plant_kwargs), by default the built-in
+    HeronPlant. The excitation uses the same seed and, unless given, is scaled to the plant's
+    declared thrust bounds (`ExcitationConfig.for_limits`); a plant without limits gets the
+    default (Heron) ranges and a warning. meta records everything needed to remake the file
+    (and nothing that differs between two identical runs), including meta["plant_limits"].
     """
     from .. import __version__
 
@@ -253,10 +285,27 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
     ns = np.asarray(noise_std, float)
     if ns.ndim > 1 or ns.size not in (1, 3) or not np.all(np.isfinite(ns)) or np.any(ns < 0):
         raise ValueError(f"noise_std must be >= 0, one value or three (u, v, r), got {noise_std!r}")
-    cfg = excitation or ExcitationConfig()
-    if plant_factory is None:
-        from ..plant.heron import HeronPlant as plant_factory  # noqa: N813
-    plant = plant_factory(seed=seed, noise_std=noise_std, **(plant_kwargs or {}))
+    spec = None
+    if isinstance(plant, str):
+        from ..plant.factory import make_plant
+
+        spec = plant
+        plant = make_plant(spec, plant_args, seed=seed, noise_std=noise_std, **(plant_kwargs or {}))
+    elif plant is None:
+        if plant_args:
+            raise ValueError("plant_args need a plant spec (plant='...')")
+        if plant_factory is None:
+            from ..plant.heron import HeronPlant as plant_factory  # noqa: N813
+        plant = plant_factory(seed=seed, noise_std=noise_std, **(plant_kwargs or {}))
+    limits = plant_limits(plant)
+    if excitation is not None:
+        cfg = excitation
+    else:
+        if limits is None:
+            warnings.warn(f"plant {type(plant).__name__} declares no limits: exciting it within the Heron's thrust "
+                          f"range [{ExcitationConfig().thrust_min}, {ExcitationConfig().thrust_max}] N",
+                          stacklevel=2)
+        cfg = ExcitationConfig.for_limits(limits)
     ts = float(getattr(plant, "ts", TS))
     if abs(ts - cfg.ts) > 1e-12:
         raise ValueError(f"plant sample time {ts} s differs from the excitation's Ts = {cfg.ts} s")
@@ -279,6 +328,7 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         "noise_std": _jsonable(noise_std),
         "plant": describe_plant(plant),
         "plant_kwargs": _jsonable(plant_kwargs or {}),
+        "plant_limits": None if limits is None else limits.to_dict(),
         "excitation": {
             "config": cfg.to_dict(),
             "event_counts": {k: kinds.count(k) for k in ("sinusoid", "chirp", "constant", "break")},
@@ -286,9 +336,72 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         },
         **ds.meta,
     }
+    if spec is not None:
+        ds.meta["plant_spec"] = spec
+        ds.meta["plant_args"] = _jsonable(dict(plant_args or {}))
     ds.meta["raw"]["odometry_true"] = None if raw.odom_true is None else int(len(raw.odom_true))
     return ds
 
 
+def _is_our_sidecar(path: Path) -> bool:
+    try:
+        meta = read_json(path, "a dataset sidecar", DatasetError)
+    except (DatasetError, OSError):
+        return False
+    return isinstance(meta, dict) and meta.get("columns") == list(DATASET_COLUMNS)
+
+
+def check_output(path: str | os.PathLike, *, force: bool = False) -> Path:
+    """Check before any work that `path` can take a dataset (CSV + its .json sidecar); return it.
+
+    Refused with a DatasetError naming the path: a name not ending in .csv, a folder at the CSV
+    or sidecar path, a folder that is missing its writable parent, and (unless `force`) an
+    existing CSV or JSON there that is not a dataset we wrote (our sidecar is how we recognise it).
+    """
+    path = Path(path)
+    side = sidecar_path(path)
+    if path.suffix.lower() != ".csv":
+        raise DatasetError(f"{path}: the output must name a .csv file (the sidecar goes next to it as .json)")
+    for p, what in ((path, "dataset CSV"), (side, "dataset sidecar")):
+        if p.is_dir():
+            raise DatasetError(f"{p}: is a folder; expected a path for the {what} (e.g. {p / 'data.csv'})")
+    parent = path.parent
+    anc = parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise DatasetError(f"{path}: {anc} is a file, not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise DatasetError(f"{path}: folder {anc} is not writable")
+    if not force:
+        ours = side.is_file() and _is_our_sidecar(side)
+        if side.exists() and not ours:
+            raise DatasetError(f"{side}: exists and is not a dataset sidecar written by usv-nmpc; "
+                               "not overwriting it (move it, or use --force)")
+        if path.exists() and not ours:
+            raise DatasetError(f"{path}: exists and has no usv-nmpc sidecar, so it is not our earlier output; "
+                               "not overwriting it (move it, or use --force)")
+    return path
+
+
+def write_collected(path: str | os.PathLike, ds: Dataset, *, force: bool = False) -> Path:
+    """Write `ds` as CSV + sidecar after `check_output`; both files or neither.
+
+    write_dataset writes the sidecar first; should the CSV then fail, the previous sidecar is put
+    back (or the new one removed), so no orphan sidecar is left beside a missing or old CSV.
+    """
+    path = check_output(path, force=force)
+    side = sidecar_path(path)
+    before = side.read_bytes() if side.is_file() else None
+    try:
+        return write_dataset(path, ds)
+    except BaseException:
+        if before is not None:
+            atomic_write_bytes(side, before)
+        else:
+            side.unlink(missing_ok=True)
+        raise
+
+
 __all__ = ["RawLog", "collect", "synchronize", "interpolate_odometry", "collect_dataset", "add_velocity_noise",
-           "describe_plant", "wrap_angle", "ODOM_COLUMNS", "CMD_COLUMNS"]
+           "describe_plant", "wrap_angle", "check_output", "write_collected", "ODOM_COLUMNS", "CMD_COLUMNS"]

@@ -2,13 +2,16 @@
 
 The command timeline is a shuffled sequence of *events*: sinusoids, chirps, constant thrusts and
 breaks (zero thrust), each with its own randomly drawn parameters and duration, played at
-Ts = 0.1 s and clipped to the thrust range of Table 4.1. Everything is drawn from one
+Ts = 0.1 s and clipped to the boat's thrust range (the Heron's: Table 4.1). Everything is drawn from one
 ``np.random.Generator(seed)``, so the same seed gives the same thrusts.
 
 A sinusoid or chirp drives the two thrusters with the same waveform shifted by ``phase``:
 phase 0 is common-mode thrust (surge), phase pi is differential thrust (yaw rate, and through
 the Coriolis term sway), anything between mixes both. Separate left/right biases add a steady
 turn under the oscillation.
+
+`ExcitationConfig.for_limits(plant_limits(plant))` scales every thrust-valued range to another
+boat's thrust bounds; on the Heron's bounds it is the default configuration, number for number.
 """
 from __future__ import annotations
 
@@ -20,11 +23,6 @@ import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
 
-FULL_AHEAD = (THRUST_MAX, THRUST_MAX)  # Table 4.4 upper surge limit
-FULL_ASTERN = (THRUST_MIN, THRUST_MIN)  # Table 4.4 lower surge limit
-# Yaw moment N = (b/2)(F_right - F_left) (heron.md), so right > left turns counter-clockwise (r > 0).
-FULL_TURN_LEFT = (THRUST_MIN, THRUST_MAX)
-FULL_TURN_RIGHT = (THRUST_MAX, THRUST_MIN)
 
 
 def _n_samples(duration: float, ts: float = TS) -> int:
@@ -177,6 +175,31 @@ class ExcitationConfig:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
     @classmethod
+    def for_limits(cls, limits, **overrides) -> "ExcitationConfig":
+        """The default library scaled to a boat's thrust bounds (a PlantLimits; None = the Heron's).
+
+        The range both thrusters can make (the intersection of their bounds) replaces Table 4.1's;
+        amplitudes, differential biases and the near-zero band scale with its width, so a boat with
+        twice the Heron's thrust range is excited with twice the amplitudes. The Heron gets the
+        defaults unchanged (scale exactly 1).
+        """
+        if limits is None:
+            return cls(**overrides)
+        lo = float(max(limits.F_left[0], limits.F_right[0]))
+        hi = float(min(limits.F_left[1], limits.F_right[1]))
+        if not lo < hi:
+            raise ValueError(f"{limits.name}: the thrusters' ranges {limits.F_left} and {limits.F_right} N do "
+                             "not overlap; common-mode excitation needs a range both can make")
+        base = cls()
+        k = (hi - lo) / (base.thrust_max - base.thrust_min)
+        scaled = dict(thrust_min=lo, thrust_max=hi, bias_common=(lo, hi),
+                      amplitude=(base.amplitude[0] * k, base.amplitude[1] * k),
+                      bias_differential=(base.bias_differential[0] * k, base.bias_differential[1] * k),
+                      near_zero=base.near_zero * k)
+        scaled.update(overrides)
+        return cls(**scaled)
+
+    @classmethod
     def from_dict(cls, d: dict) -> "ExcitationConfig":
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
@@ -214,6 +237,16 @@ def _phase(rng: np.random.Generator, cfg: ExcitationConfig) -> float:
     return _uniform(rng, (0.0, 2.0 * math.pi))
 
 
+def _corners(cfg: ExcitationConfig) -> tuple[tuple[float, float], ...]:
+    """Full ahead, full astern, full turn left, full turn right at the configured thrust bounds.
+
+    On the Heron these reach the Table 4.4 surge limits; the yaw moment is (b/2)(F_right - F_left)
+    (heron.md), so right > left turns counter-clockwise (r > 0).
+    """
+    lo, hi = cfg.thrust_min, cfg.thrust_max
+    return ((hi, hi), (lo, lo), (lo, hi), (hi, lo))
+
+
 def _draw_event(rng: np.random.Generator, cfg: ExcitationConfig) -> Event:
     w = np.asarray(cfg.weights, float)
     family = int(rng.choice(4, p=w / w.sum()))
@@ -232,7 +265,7 @@ def _draw_event(rng: np.random.Generator, cfg: ExcitationConfig) -> Event:
         if rng.random() < cfg.p_corner:
             corner = int(rng.integers(5))
             if corner < 4:
-                fl, fr = (FULL_AHEAD, FULL_ASTERN, FULL_TURN_LEFT, FULL_TURN_RIGHT)[corner]
+                fl, fr = _corners(cfg)[corner]
             else:
                 fl, fr = rng.uniform(-cfg.near_zero, cfg.near_zero, size=2)
         else:
@@ -253,7 +286,7 @@ def generate_events(duration: float, seed: int, config: ExcitationConfig | None 
     rng = np.random.default_rng(seed)
     events: list[Event] = []
     if cfg.include_corners:
-        for fl, fr in (FULL_AHEAD, FULL_ASTERN, FULL_TURN_LEFT, FULL_TURN_RIGHT):
+        for fl, fr in _corners(cfg):
             events.append(Constant(F_left=fl, F_right=fr, duration=_duration(rng, cfg.const_duration, cfg.ts)))
     total = sum(_n_samples(e.duration, cfg.ts) for e in events)
     need = _n_samples(duration, cfg.ts)

@@ -1,5 +1,7 @@
-from .base import Observation, Plant, check_thrust  # noqa: F401
+from .base import Observation, Plant, PlantLimits, PlantOutputError, check_observation, check_thrust, plant_limits  # noqa: F401
 from .disturbance import Disturbance, DisturbanceField  # noqa: F401
-from .heron import HeronParams, HeronPlant  # noqa: F401
+from .heron import HERON_LIMITS, HeronParams, HeronPlant  # noqa: F401
 from .thrusters import command_to_thrust, thrust_to_command  # noqa: F401
-from .factory import PLANT_HELP, make_plant  # noqa: F401
+from .factory import (  # noqa: F401
+    PLANT_ARG_HELP, PLANT_HELP, PlantArgError, PlantSpecError, available_plants, make_plant, parse_plant_args,
+)

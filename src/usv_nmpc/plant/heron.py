@@ -19,6 +19,7 @@ With a current switched on, nu is the over-ground velocity (what odometry measur
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from bisect import bisect_left, bisect_right
 from collections import deque
@@ -26,12 +27,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import CMD_TABLE, THRUST_TABLE, TS
-from .base import Observation, check_thrust
+from ..config import CMD_TABLE, NU_MAX, NU_MIN, THRUST_MAX, THRUST_MIN, THRUST_TABLE, TS
+from .base import Observation, PlantLimits, check_thrust
 from .disturbance import Disturbance, DisturbanceField
 from .thrusters import CMD_LIMIT, THRUST_CLAMP, thrust_to_command
 
 _EPS_T = 1e-9  # two instants closer than this [s] are the same instant
+
+HERON_LIMITS = PlantLimits(
+    name="Clearpath Heron",
+    F_left=(THRUST_MIN, THRUST_MAX),  # Table 4.1 at command -1 / +1 [N]
+    F_right=(THRUST_MIN, THRUST_MAX),
+    u=(float(NU_MIN[0]), float(NU_MAX[0])),  # Table 4.4 normalization ranges
+    v=(float(NU_MIN[1]), float(NU_MAX[1])),
+    r=(float(NU_MIN[2]), float(NU_MAX[2])),
+    hull_length=1.3,  # overall length [m] (Heron description; the drawn outline)
+    hull_beam=0.98,  # overall beam [m]
+)
 
 
 @dataclass
@@ -72,6 +84,10 @@ class HeronParams:
                 raise ValueError(f"HeronParams.{name} must be a finite number of seconds >= 0, got {val}")
         if self.substep > 0.01 + 1e-12:
             raise ValueError(f"HeronParams.substep must be <= 0.01 s for RK4 accuracy, got {self.substep}")
+
+
+# The parameters that set the steady-state velocities (Table 4.4); mass and inertia only set how fast.
+_STEADY_STATE_FIELDS = ("X_u", "Y_v", "N_r", "X_uu", "Y_vv", "N_rr", "half_beam")
 
 
 def _make_rk4(p: HeronParams, h_grid: float):
@@ -395,6 +411,15 @@ class HeronPlant:
 
     # ------------------------------------------------------------------ state access
     @property
+    def limits(self) -> PlantLimits:
+        """Table 4.1 thrust bounds; the Table 4.4 velocity ranges only while the damping and lever
+        arm are heron.md's (other hydrodynamics reach other speeds: then ranges come from data)."""
+        d = HeronParams()
+        if all(getattr(self.params, k) == getattr(d, k) for k in _STEADY_STATE_FIELDS):
+            return HERON_LIMITS
+        return dataclasses.replace(HERON_LIMITS, name="Clearpath Heron (modified damping)", u=None, v=None, r=None)
+
+    @property
     def t(self) -> float:
         """Current plant time [s] (end of the last step)."""
         return round(self._k * self.ts, 12)
@@ -500,4 +525,4 @@ class HeronPlant:
         )
 
 
-__all__ = ["HeronParams", "HeronPlant"]
+__all__ = ["HeronParams", "HeronPlant", "HERON_LIMITS"]

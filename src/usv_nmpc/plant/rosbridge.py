@@ -36,6 +36,7 @@ import numpy as np
 
 from ..config import TS
 from .base import Observation, check_thrust
+from .heron import HERON_LIMITS
 from .thrusters import thrust_to_command
 
 LOG = logging.getLogger(__name__)
@@ -141,6 +142,9 @@ class RosbridgePlant:
     (the normalized (left, right) sent), stale (bool), stale_reason (str or None), connected (bool).
     psi is unwrapped (continuous), as in HeronPlant.
     """
+
+    # It speaks heron_msgs/Drive through the Heron's Table 4.1, so it drives a Heron: the Heron's limits.
+    limits = HERON_LIMITS
 
     def __init__(self, config: RosbridgeConfig | None = None, **overrides):
         if config is None:
