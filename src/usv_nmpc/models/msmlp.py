@@ -175,4 +175,4 @@ class MSMLP(NeuralPredictor):
         nu_horizon = f.call([x[:3 * hv], x[3 * hv:], u], True, False)[0]
         return Transition(structure="condensed", x=x, u=u, x_next=x, nu=x[3 * (hv - 1):3 * hv],
                           initial_state=self.initial_state, nu_horizon=nu_horizon, horizon=horizon,
-                          name=self.name, extra={"f_mlp_vel": f})
+                          name=self.name)

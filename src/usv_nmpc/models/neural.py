@@ -52,6 +52,7 @@ WEIGHTS_FILE = "weights.pt"
 HISTORY_FILE = "training_history.csv"
 ARTIFACT_VERSION = 1  # format of the model folder; bump when model.json changes incompatibly
 VAL_HOLDOUT = 0.2  # fraction of training rows held out when no validation set is given
+MIN_LR_STEP = 10  # [epochs] shortest learning-rate halving period of a compressed schedule (schedule_for)
 
 
 class ArtifactError(ValueError):
@@ -279,6 +280,23 @@ class NeuralPredictor(Predictor):
     @staticmethod
     @abstractmethod
     def build_net(architecture: dict): ...
+
+    @classmethod
+    def schedule_for(cls, epochs: int | None) -> dict:
+        """{"epochs", "lr_step_epochs"}: the default learning-rate schedule compressed to `epochs`.
+
+        The thesis set-up halves the step every 100 (MS-MLP) / 200 (Seq2Seq) of 1000 / 2000
+        epochs; a shorter run keeps the same number of halvings, so it still ends at a small step,
+        but never halves more often than every MIN_LR_STEP epochs (a 20-epoch smoke run keeps
+        its step). None -> {} (the defaults).
+        """
+        if epochs is None:
+            return {}
+        defaults = cls.config_cls()
+        epochs = max(1, int(epochs))
+        step = max(min(MIN_LR_STEP, defaults.lr_step_epochs),
+                   int(round(defaults.lr_step_epochs * epochs / defaults.epochs)))
+        return {"epochs": epochs, "lr_step_epochs": step}
 
     @property
     def horizon(self) -> int:

@@ -42,14 +42,28 @@ def register(cls: type["Predictor"]) -> type["Predictor"]:
         raise TypeError(f"{cls.__name__} needs a class attribute `name`")
     if not isinstance(getattr(cls, "info", None), ModelInfo):
         raise TypeError(f"{cls.__name__} needs a class attribute `info = ModelInfo(...)`")
+    old = _REGISTRY.get(cls.name)
+    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
+        raise ValueError(f"model name '{cls.name}' of {cls.__module__}.{cls.__qualname__} is already taken by "
+                         f"{old.__module__}.{old.__qualname__}")
     _REGISTRY[cls.name] = cls
     return cls
 
 
-def load_plugins() -> None:
-    """Import the predictors that installed packages declare under ENTRY_POINT_GROUP (once)."""
+def unregister(name: str) -> None:
+    """Remove a model from the registry (tests, or a session that swaps a plugin); unknown names pass."""
+    _REGISTRY.pop(name, None)
+
+
+def load_plugins(reload: bool = False) -> None:
+    """Import the predictors that installed packages declare under ENTRY_POINT_GROUP (once; again with reload).
+
+    An entry point names a Predictor class (registered here) or a module whose import registers
+    its classes. A plugin that fails to import or to register gives a warning naming it; the
+    shipped models and the other plugins stay available.
+    """
     global _PLUGINS_LOADED
-    if _PLUGINS_LOADED:
+    if _PLUGINS_LOADED and not reload:
         return
     _PLUGINS_LOADED = True
     from importlib.metadata import entry_points
@@ -57,12 +71,11 @@ def load_plugins() -> None:
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
             obj = ep.load()
+            if isinstance(obj, type) and _REGISTRY.get(getattr(obj, "name", None)) is not obj:
+                register(obj)
         except Exception as exc:  # a broken plugin must not take the shipped models down
-            warnings.warn(f"predictor plugin '{ep.name}' ({ep.value}) failed to load: {exc}", stacklevel=2)
-            continue
-        # The entry point names a Predictor class (registered here) or a module whose import registers.
-        if isinstance(obj, type) and getattr(obj, "name", None) not in _REGISTRY:
-            register(obj)
+            warnings.warn(f"predictor plugin '{ep.name}' ({ep.value}) failed to load: "
+                          f"{type(exc).__name__}: {exc}", stacklevel=2)
 
 
 def available_models() -> list[str]:
@@ -89,12 +102,15 @@ def model_info(name: str) -> ModelInfo:
 
 def label(name: str) -> str:
     """Display label; "seq2seq noisy" -> "Seq2Seq LSTM noisy"; unknown names pass through."""
+    load_plugins()
     base, _, rest = name.partition(" ")
     lab = _REGISTRY[base].info.label if base in _REGISTRY else base
     return (lab + (" " + rest if rest else "")).strip()
 
 
 def color(name: str, fallback_index: int = 0) -> str:
+    """Figure colour of a model ("seq2seq noisy" -> the Seq2Seq's); unknown names get a C<i> cycle colour."""
+    load_plugins()
     base = name.partition(" ")[0]
     if base in _REGISTRY:
         return _REGISTRY[base].info.color
