@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..utils.io import atomic_directory, atomic_write_json, sha256_json
+from ..utils.io import atomic_directory, atomic_write_json, clean_stale_partials, sha256_json
 
 RESULT_FILE = "result.json"
 
@@ -79,6 +79,8 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
     """Run (or load) every stage in order; returns {name: result}."""
     root = ctx.out / "stages"
     root.mkdir(parents=True, exist_ok=True)
+    for gone in clean_stale_partials(root):  # left by a killed run (its PID is in the name)
+        _log(f"removed {gone.name}: the unfinished folder of a run that was killed")
     total_w = sum(s.weight for s in stages)
     done_w = ran_w = ran_s = 0.0  # the rate comes from the stages that ran, not the cached ones
     for i, stage in enumerate(stages, 1):

@@ -242,6 +242,26 @@ class SimBridge:
                                                               (x, y, psi), (c * u - s * v, s * u + c * v, r)))
 
 
+def _listen(reactor, cfg: SimServerConfig, factory):
+    """reactor.listenTCP, with a busy port or an unbindable host as one OSError naming them."""
+    import errno
+
+    from twisted.internet.error import CannotListenError
+
+    try:
+        return reactor.listenTCP(cfg.port, factory, interface=cfg.host)
+    except CannotListenError as exc:
+        err = getattr(exc.socketError, "errno", None)
+        if err == errno.EADDRINUSE:
+            why = (f"port {cfg.port} is already in use (another rosbridge or serve-sim?); pass --port with a free "
+                   f"one, or --port 0 for any")
+        elif err in (errno.EACCES, errno.EPERM):
+            why = f"permission denied for port {cfg.port} (ports below 1024 need privileges)"
+        else:
+            why = f"cannot listen on host {cfg.host!r}: {exc.socketError} (pass --host with a local address)"
+        raise OSError(err or errno.EADDRNOTAVAIL, f"serve-sim: {why}") from None
+
+
 def serve(cfg: SimServerConfig, announce=print) -> int:
     """Run the server until killed (or `max_duration` of simulation time); blocking."""
     try:
@@ -277,7 +297,7 @@ def serve(cfg: SimServerConfig, announce=print) -> int:
 
     factory = WebSocketServerFactory()
     factory.protocol = BridgeProtocol
-    listener = reactor.listenTCP(cfg.port, factory, interface=cfg.host)
+    listener = _listen(reactor, cfg, factory)
     port = listener.getHost().port
 
     wall0 = time.monotonic()

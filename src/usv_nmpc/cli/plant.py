@@ -1,36 +1,19 @@
-"""CLI: `usv-nmpc serve-sim` (the built-in Heron behind a rosbridge WebSocket server)."""
+"""`usv-nmpc serve-sim`: the built-in Heron behind a rosbridge WebSocket server."""
 from __future__ import annotations
 
-import argparse
 import logging
-import math
 
-
-def _nonneg(text: str) -> float:
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(val) or val < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
-    return val
-
-
-def _positive(text: str) -> float:
-    val = _nonneg(text)
-    if val <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
-    return val
+from .args import nonneg_float, nonneg_int, port, positive_float
 
 
 def cmd_serve_sim(args) -> int:
-    from .serve_sim import SimServerConfig, serve
+    from ..plant.serve_sim import SimServerConfig, serve
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(message)s")
     cfg = SimServerConfig(host=args.host, port=args.port, latency=args.latency, latency_jitter=args.latency_jitter,
                           noise_std=args.noise_std, seed=args.seed, rate=args.rate, max_duration=args.max_duration)
-    return serve(cfg)
+    return serve(cfg)  # a busy port or an unbindable host: OSError naming it (plant/serve_sim.py)
 
 
 def register(subparsers) -> None:
@@ -40,17 +23,17 @@ def register(subparsers) -> None:
                     "Heron simulator's topics: publishes /odometry/base and /odometry/filtered (nav_msgs/Odometry, "
                     "20 Hz) and /usv_nmpc/ground_truth, subscribes /cmd_drive (heron_msgs/Drive). Connect a "
                     "controller with `--plant ws://HOST:PORT`.")
-    p.add_argument("--port", type=int, default=9090, help="TCP port (default 9090, rosbridge's; 0 = a free one, printed)")
+    p.add_argument("--port", type=port, default=9090, help="TCP port (default 9090, rosbridge's; 0 = a free one, printed)")
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1, loopback only)")
-    p.add_argument("--latency", type=_nonneg, default=None,
+    p.add_argument("--latency", type=nonneg_float, default=None,
                    help="actuation latency of the plant [s] (default: the plant's, 0.05 s)")
-    p.add_argument("--latency-jitter", type=_nonneg, default=0.0, help="std of the latency jitter [s] (default 0)")
-    p.add_argument("--noise-std", type=_nonneg, default=0.0,
+    p.add_argument("--latency-jitter", type=nonneg_float, default=0.0, help="std of the latency jitter [s] (default 0)")
+    p.add_argument("--noise-std", type=nonneg_float, default=0.0,
                    help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of noise and jitter (default 0)")
-    p.add_argument("--rate", type=_positive, default=1.0,
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of noise and jitter (default 0)")
+    p.add_argument("--rate", type=positive_float, default=1.0,
                    help="simulation speed relative to the wall clock (default 1 = real time)")
-    p.add_argument("--max-duration", type=_positive, default=None, metavar="S",
+    p.add_argument("--max-duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds of simulation time (default: run until interrupted)")
     p.add_argument("-v", "--verbose", action="store_true", help="log connections and protocol errors")
     p.set_defaults(func=cmd_serve_sim)

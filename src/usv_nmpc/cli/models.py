@@ -1,17 +1,16 @@
-"""Model sub-commands of `usv-nmpc`: `identify <model>`, `train <network>`, `evaluate`.
-
-`register(subparsers)` adds every command; each command is a small `_add_*` function that builds
-its parser and points `func` at a `_run_*` function returning an exit code. To add a command,
-write the pair and call the `_add_*` from `register` (for another `identify` model, add its
-parser to the `identify` sub-parsers returned by `_add_identify`).
-"""
+"""`usv-nmpc identify <model>`, `train <network>`, `evaluate`: model choices come from the registry."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
-from ..utils.io import atomic_write_json
+from ..config import HORIZONS
+from ..models import network_models
+from ..utils.io import atomic_directory, atomic_write_json
+from .args import (add_force, existing_dir, existing_file, nonneg_float, nonneg_int, output_dir, positive_int,
+                   require_output)
 
 
 def register(subparsers) -> None:
@@ -27,8 +26,7 @@ def register(subparsers) -> None:
 def _add_identify(subparsers):
     p = subparsers.add_parser("identify", help="identify a physics-based model from a dataset",
                               description="Identify a physics-based model from a training dataset.")
-    sub = p.add_subparsers(dest="model", metavar="MODEL")
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+    sub = p.add_subparsers(dest="model", metavar="MODEL", required=True)
     return sub
 
 
@@ -38,9 +36,10 @@ def _add_identify_fossen(identify_sub) -> None:
         description="Identify the 13 parameters of the discrete Fossen model (thesis eq. 3.1) by "
                     "output-error (simulation-error) least squares, as MATLAB idnlgrey does (thesis 4.3). "
                     "Writes OUT/fossen.json (parameters, fits, MSEs) and the model folder OUT/fossen/.")
-    p.add_argument("--train", required=True, type=Path, help="training dataset CSV")
-    p.add_argument("--val", type=Path, default=None, help="validation dataset CSV (optional)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--train", required=True, type=existing_file, help="training dataset CSV")
+    p.add_argument("--val", type=existing_file, default=None, help="validation dataset CSV (optional)")
+    p.add_argument("--out", required=True, type=output_dir, help="output folder")
+    add_force(p)
     p.add_argument("--weighting", choices=("none", "std", "noise"), default="none",
                    help="output weighting of the simulation error E: none = trace(E'E) in SI units, the "
                         "joint MSE of Table 4.3 (default); std = each state over its standard deviation; "
@@ -51,25 +50,26 @@ def _add_identify_fossen(identify_sub) -> None:
 
 def _run_identify_fossen(args: argparse.Namespace) -> int:
     from ..data.dataset import read_dataset
-    from .fossen import FossenFitConfig, format_fossen_tables, identify_fossen
+    from ..models.fossen import FossenFitConfig, format_fossen_tables, identify_fossen
 
+    out = require_output(args.out, args.force)
     train = read_dataset(args.train)
     val = read_dataset(args.val) if args.val is not None else None
     t0 = time.perf_counter()
     model, summary = identify_fossen(train, val, progress=not args.no_progress,
                                      config=FossenFitConfig(weighting=args.weighting))
     elapsed = time.perf_counter() - t0
-    out = Path(args.out)
     report = {k: summary[k] for k in ("params", "fit_train", "fit_val", "mse_train", "mse_val") if k in summary}
     report.update(train=str(args.train), val=None if val is None else str(args.val),
                   train_hash=model.train_hash, method=summary.get("method", {}))
-    model.save(out / "fossen")
-    atomic_write_json(out / "fossen.json", report)
+    with atomic_directory(out, force=args.force) as stage:
+        model.save(stage / model.name)
+        atomic_write_json(stage / f"{model.name}.json", report)
     print(f"Fossen model identified on {len(train)} samples of {args.train} in {elapsed:.1f} s "
           f"({summary['method'].get('criterion')}, weighting {args.weighting})")
     print()
     print(format_fossen_tables(summary))
-    print(f"wrote {out / 'fossen.json'} and {out / 'fossen'}/")
+    print(f"wrote {out / (model.name + '.json')} and {out / model.name}/")
     return 0
 
 
@@ -78,33 +78,37 @@ def _run_identify_fossen(args: argparse.Namespace) -> int:
 
 def _add_train(subparsers) -> None:
     p = subparsers.add_parser(
-        "train", help="train an MS-MLP or Seq2Seq predictor for one horizon",
+        "train", help="train a network predictor for one horizon",
         description="Train a multi-step network (thesis 3.2.2 / 3.2.4) on a training dataset; the checkpoint with "
                     "the lowest validation loss is kept (4.4.2). Defaults are the thesis's: the selected "
                     "architectures (4.4.3) and the training set-up of 4.4.2. Writes the model folder to --out.")
-    p.add_argument("model", choices=("msmlp", "seq2seq"), help="network type")
-    p.add_argument("--train", required=True, type=Path, help="training dataset CSV")
-    p.add_argument("--val", type=Path, default=None,
+    p.add_argument("model", choices=network_models(), help="network type")
+    p.add_argument("--train", required=True, type=existing_file, help="training dataset CSV")
+    p.add_argument("--val", type=existing_file, default=None,
                    help="validation dataset CSV for checkpoint selection (default: last 20%% of --train)")
-    p.add_argument("--horizon", required=True, type=int, help="prediction horizon H in steps of Ts")
-    p.add_argument("--layers", type=int, default=None, help="hidden / LSTM layers (default: selected, 2 / 1)")
-    p.add_argument("--width", type=int, default=None, help="hidden width (default: selected, 64 / 32)")
-    p.add_argument("--noise-std", type=float, default=None,
+    p.add_argument("--horizon", required=True, type=positive_int, help="prediction horizon H in steps of Ts")
+    p.add_argument("--layers", type=positive_int, default=None, help="hidden / recurrent layers (default: selected)")
+    p.add_argument("--width", type=positive_int, default=None, help="hidden width (default: selected)")
+    p.add_argument("--noise-std", type=nonneg_float, default=None,
                    help="velocity noise std added to the training data (thesis 4.5.3 uses 0.1; default 0)")
-    p.add_argument("--epochs", type=int, default=None,
-                   help="epochs (default: thesis, 1000 / 2000); another count compresses or stretches the "
+    p.add_argument("--epochs", type=positive_int, default=None,
+                   help="epochs (default: the thesis's); another count compresses or stretches the "
                         "learning-rate schedule to the same number of halvings")
-    p.add_argument("--seed", type=int, default=None, help="seed of weights, shuffling and noise (default 0)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: 1, fastest for these small nets)")
-    p.add_argument("--out", required=True, type=Path, help="model folder to write")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="seed of weights, shuffling and noise (default 0)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch threads (default: 1, fastest for these small nets)")
+    p.add_argument("--out", required=True, type=output_dir, help="model folder to write")
+    add_force(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args: argparse.Namespace) -> int:
     from ..data.dataset import read_dataset
-    from ..experiments.identification import evaluate_horizon, train_model
+    from ..experiments.evaluation import evaluate_horizon
+    from ..experiments.jobs import train_model
 
+    out = require_output(args.out, args.force)  # before a long training run, not after it
     train = read_dataset(args.train)
     val = read_dataset(args.val) if args.val is not None else None
     overrides = {k: v for k, v in (("layers", args.layers), ("width", args.width), ("noise_std", args.noise_std),
@@ -113,7 +117,8 @@ def _run_train(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     model = train_model(args.model, train, val, args.horizon, progress=not args.no_progress, **overrides)
     elapsed = time.perf_counter() - t0
-    model.save(args.out)
+    with atomic_directory(out, force=args.force) as stage:
+        model.save(stage)
     tr = model.training
     print(f"{args.model} H={args.horizon} trained on {tr.get('n_train_windows')} windows of {args.train} in "
           f"{elapsed:.1f} s: best epoch {tr.get('best_epoch')} of {tr.get('epochs_run')}, "
@@ -121,7 +126,7 @@ def _run_train(args: argparse.Namespace) -> int:
     if val is not None:
         mse = evaluate_horizon({args.model: model}, val, args.horizon).mse[args.model]
         print(f"validation MSE(H={args.horizon}) in physical units, eq. (4.7): {mse:.6f}")
-    print(f"wrote {args.out}/")
+    print(f"wrote {out}/")
     return 0
 
 
@@ -129,31 +134,35 @@ def _run_train(args: argparse.Namespace) -> int:
 
 
 def _add_evaluate(subparsers) -> None:
-    from ..config import HORIZONS
-
     p = subparsers.add_parser(
         "evaluate", help="validation MSE(H) of saved models beside thesis Table 4.5",
         description="Evaluate saved model folders on a validation dataset: MSE(H) of eq. (4.7) in physical "
                     "units, all models on the same windows, Fossen rolled out recursively. A model trained for "
                     "one horizon is evaluated only at that horizon. With --out, writes the RMSE growth and "
                     "example-segment figures (thesis Figs. 4.8-4.13) and evaluation.json.")
-    p.add_argument("--val", required=True, type=Path, help="validation dataset CSV")
-    p.add_argument("--models", required=True, nargs="+", type=Path, metavar="DIR", help="model folders")
-    p.add_argument("--horizons", nargs="+", type=int, default=list(HORIZONS), metavar="H",
+    p.add_argument("--val", required=True, type=existing_file, help="validation dataset CSV")
+    p.add_argument("--models", required=True, nargs="+", type=existing_dir, metavar="DIR", help="model folders")
+    p.add_argument("--horizons", nargs="+", type=positive_int, default=list(HORIZONS), metavar="H",
                    help="horizons to evaluate (default: 5 12 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the example segment's start (default 0)")
-    p.add_argument("--out", type=Path, default=None, help="folder for figures and evaluation.json")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the example segment's start (default 0)")
+    p.add_argument("--out", type=output_dir, default=None, help="folder for figures and evaluation.json")
+    add_force(p)
     p.set_defaults(func=_run_evaluate)
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
-    import sys
-
     from ..data.dataset import read_dataset
-    from ..experiments.identification import evaluate_folders, format_mse_table
+    from ..experiments.evaluate import evaluate_folders
+    from ..experiments.tables import format_mse_table
 
+    if args.out is not None:
+        require_output(args.out, args.force)
     val = read_dataset(args.val)
-    res = evaluate_folders(val, args.models, args.horizons, out_dir=args.out, seed=args.seed)
+    if args.out is None:
+        res = evaluate_folders(val, args.models, args.horizons, out_dir=None, seed=args.seed)
+    else:
+        with atomic_directory(args.out, force=args.force) as stage:
+            res = evaluate_folders(val, args.models, args.horizons, out_dir=stage, seed=args.seed)
     for s in res["skipped"]:
         print(f"note: {s} not evaluated: its horizon is not among --horizons {args.horizons}", file=sys.stderr)
     print(f"Validation MSE(H), eq. (4.7), physical units, on {args.val} "

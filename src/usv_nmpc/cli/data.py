@@ -1,12 +1,12 @@
-"""CLI: `usv-nmpc collect` (excite the plant, write a dataset) and `usv-nmpc dataset check FILE`."""
+"""`usv-nmpc collect` (excite the plant, write a dataset) and `usv-nmpc dataset check FILE`."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from ..config import NU_MAX, NU_MIN, NU_NAMES, TS
+from ..utils.errors import OutputError
+from .args import add_force, existing_file, nonneg_float, nonneg_int, output_csv, positive_float
 
 
 def _range_summary(ds) -> str:
@@ -18,35 +18,35 @@ def _range_summary(ds) -> str:
     return ", ".join(parts)
 
 
-def _positive_float(text: str) -> float:
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not np.isfinite(val) or val <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return val
+def _check_out(out: Path, force: bool) -> None:
+    """An existing CSV is replaced only if it is our dataset (its sidecar beside it) or with --force."""
+    from ..data.dataset import sidecar_path
+
+    if out.exists() and not force and not sidecar_path(out).is_file():
+        raise OutputError(f"--out {out} exists and is not a usv-nmpc dataset (no {sidecar_path(out).name} "
+                          f"beside it); choose a new name, or pass --force to replace it")
 
 
-def _nonneg_float(text: str) -> float:
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not np.isfinite(val) or val < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
-    return val
+def _bag_path(text: str) -> Path:
+    p = Path(text)
+    if not p.exists():
+        raise argparse.ArgumentTypeError(f"no such file or folder: {text}")
+    if p.is_file() and p.suffix.lower() != ".bag":
+        raise argparse.ArgumentTypeError(f"{text} is not a ROS bag: expected a ROS 1 .bag file or a ROS 2 bag folder")
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        raise argparse.ArgumentTypeError(f"{text} is a folder without metadata.yaml, not a ROS 2 bag")
+    return p
 
 
 def cmd_collect(args) -> int:
-    from .collect import collect_dataset
-    from .dataset import write_dataset
+    from ..data.dataset import write_dataset
 
     out = Path(args.out)
-    if out.suffix.lower() != ".csv":
-        raise ValueError(f"--out must name a .csv file (the sidecar goes next to it as .json), got {out}")
-    if getattr(args, "from_bag", None):
+    _check_out(out, args.force)
+    if args.from_bag is not None:
         return _collect_from_bag(args, out)
+    from ..data.collect import collect_dataset
+
     plant_kwargs = {}
     if args.latency is not None:
         plant_kwargs["latency"] = args.latency
@@ -55,7 +55,7 @@ def cmd_collect(args) -> int:
     write_dataset(out, ds)
     print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s, seed {args.seed}; {_range_summary(ds)}")
     if args.plot:
-        from .figures import plot_dataset
+        from ..data.figures import plot_dataset
 
         t1 = min(float(ds.t[-1]), float(ds.t[0]) + args.plot_window) if args.plot_window else None
         plot_dataset(ds, args.plot, t1=t1)
@@ -65,8 +65,8 @@ def cmd_collect(args) -> int:
 
 def _collect_from_bag(args, out: Path) -> int:
     """`collect --from-bag FILE`: a recorded ROS bag (ROS 1 .bag or ROS 2 folder) to a dataset."""
-    from .bags import BagConfig, read_bag
-    from .dataset import write_dataset
+    from ..data.bags import BagConfig, read_bag
+    from ..data.dataset import write_dataset
 
     cfg = BagConfig(odom_topic=args.odom_topic, pose_topic=args.pose_topic, cmd_topic=args.cmd_topic)
     ds = read_bag(args.from_bag, cfg)
@@ -79,14 +79,11 @@ def _collect_from_bag(args, out: Path) -> int:
 
 
 def cmd_dataset_check(args) -> int:
-    from .dataset import read_dataset
+    from ..data.dataset import read_dataset
 
     ds = read_dataset(args.file)
     meta = ds.meta or {}
-    extra = []
-    for key in ("seed", "noise_std"):
-        if key in meta:
-            extra.append(f"{key} {meta[key]}")
+    extra = [f"{key} {meta[key]}" for key in ("seed", "noise_std") if key in meta]
     if isinstance(meta.get("plant"), dict) and "class" in meta["plant"]:
         extra.append(f"plant {meta['plant']['class'].rsplit('.', 1)[-1]}")
     if not meta:
@@ -105,21 +102,23 @@ def register(subparsers) -> None:
         description="Run the built-in Heron plant on a seeded event-based thrust sequence (sinusoids, chirps, "
                     "constants, breaks), synchronize odometry onto the command stamps, and write CSV + JSON "
                     "sidecar. The same seed gives a byte-identical file.")
-    p.add_argument("--duration", type=_positive_float, default=764.1,
+    p.add_argument("--duration", type=positive_float, default=764.1,
                    help="record length [s]; rows = round(duration / 0.1) (default 764.1, the thesis training set; "
                         "the thesis validation set is 180)")
-    p.add_argument("--seed", type=int, default=0, help="seed of excitation and plant noise (default 0)")
-    p.add_argument("--out", required=True, help="output CSV path (sidecar written next to it as .json)")
-    p.add_argument("--noise-std", type=_nonneg_float, default=0.0,
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of excitation and plant noise (default 0)")
+    p.add_argument("--out", required=True, type=output_csv,
+                   help="output CSV path (sidecar written next to it as .json)")
+    add_force(p)
+    p.add_argument("--noise-std", type=nonneg_float, default=0.0,
                    help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
-    p.add_argument("--latency", type=_nonneg_float, default=None,
+    p.add_argument("--latency", type=nonneg_float, default=None,
                    help="actuation latency of the plant [s] (default: the plant's, 0.05 s)")
     p.add_argument("--plot", default=None, metavar="PNG", help="also save a snapshot figure (thesis Fig. 4.3 style)")
-    p.add_argument("--plot-window", type=_positive_float, default=150.0, metavar="S",
+    p.add_argument("--plot-window", type=positive_float, default=150.0, metavar="S",
                    help="length of the plotted window from the start [s] (default 150)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     b = p.add_argument_group("from a recorded ROS bag (needs the 'ros' extra)")
-    b.add_argument("--from-bag", default=None, metavar="BAG",
+    b.add_argument("--from-bag", default=None, metavar="BAG", type=_bag_path,
                    help="read commands and odometry from a ROS 1 .bag or ROS 2 bag folder instead of running the "
                         "plant (commands resampled to 10 Hz by zero-order hold; see docs/ros.md)")
     b.add_argument("--odom-topic", default="/odometry/base", help="nav_msgs/Odometry body-frame topic of the bag")
@@ -132,5 +131,8 @@ def register(subparsers) -> None:
     d = subparsers.add_parser("dataset", help="inspect dataset files")
     dsub = d.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
     c = dsub.add_parser("check", aliases=["inspect"], help="validate a dataset CSV and print a summary")
-    c.add_argument("file", help="dataset CSV")
+    c.add_argument("file", type=existing_file, help="dataset CSV")
     c.set_defaults(func=cmd_dataset_check)
+
+
+__all__ = ["register"]

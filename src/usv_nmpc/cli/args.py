@@ -1,0 +1,143 @@
+"""Typed argument validators shared by every command: a bad value is refused at parse time, before
+anything is built, with a message naming the argument (argparse adds "argument --x:")."""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+from pathlib import Path
+
+from ..utils.errors import OutputError
+from ..utils.io import check_output_dir
+
+Invalid = argparse.ArgumentTypeError
+
+
+def _number(text: str, kind=float):
+    try:
+        val = kind(text)
+    except (TypeError, ValueError):
+        word = "an integer" if kind is int else "a number"
+        raise Invalid(f"expected {word}, got {text!r}") from None
+    if kind is float and not math.isfinite(val):
+        raise Invalid(f"expected a finite number, got {text!r}")
+    return val
+
+
+def finite_float(text: str) -> float:
+    return _number(text)
+
+
+def positive_float(text: str) -> float:
+    val = _number(text)
+    if val <= 0:
+        raise Invalid(f"expected a number > 0, got {text}")
+    return val
+
+
+def nonneg_float(text: str) -> float:
+    val = _number(text)
+    if val < 0:
+        raise Invalid(f"expected a number >= 0, got {text}")
+    return val
+
+
+def fraction(text: str) -> float:
+    val = _number(text)
+    if not 0 <= val <= 1:
+        raise Invalid(f"expected a fraction in [0, 1], got {text}")
+    return val
+
+
+def positive_int(text: str) -> int:
+    val = _number(text, int)
+    if val <= 0:
+        raise Invalid(f"expected an integer > 0, got {text}")
+    return val
+
+
+def nonneg_int(text: str) -> int:
+    val = _number(text, int)
+    if val < 0:
+        raise Invalid(f"expected an integer >= 0, got {text}")
+    return val
+
+
+def port(text: str) -> int:
+    val = _number(text, int)
+    if not 0 <= val <= 65535:
+        raise Invalid(f"expected a TCP port in 0..65535, got {text}")
+    return val
+
+
+def existing_file(text: str) -> Path:
+    """A readable regular file."""
+    p = Path(text)
+    if p.is_dir():
+        raise Invalid(f"{text} is a folder, expected a file")
+    if not p.exists():
+        raise Invalid(f"no such file: {text}")
+    if not os.access(p, os.R_OK):
+        raise Invalid(f"{text} is not readable (permission denied)")
+    return p
+
+
+def existing_dir(text: str) -> Path:
+    p = Path(text)
+    if p.is_file():
+        raise Invalid(f"{text} is a file, expected a folder")
+    if not p.is_dir():
+        raise Invalid(f"no such folder: {text}")
+    return p
+
+
+def output_dir(text: str) -> Path:
+    """A folder path we could create or write in (ownership, which needs --force, is checked later)."""
+    try:
+        return check_output_dir(text, force=True, what="", replace=False)
+    except OutputError as exc:
+        raise Invalid(str(exc).strip()) from None
+
+
+def output_csv(text: str) -> Path:
+    p = Path(text)
+    if p.suffix.lower() != ".csv":
+        raise Invalid(f"expected a .csv file name (the sidecar goes next to it as .json), got {text}")
+    if p.is_dir():
+        raise Invalid(f"{text} is a folder, expected a .csv file name")
+    try:
+        check_output_dir(p.parent if str(p.parent) else ".", force=True, what="folder", replace=False)
+    except OutputError as exc:
+        raise Invalid(str(exc)) from None
+    return p
+
+
+_WS = re.compile(r"^wss?://[^:/\s]+(:\d{1,5})?/?$")
+
+
+def plant_address(text: str) -> str:
+    """'builtin' or ws://HOST:PORT."""
+    if text == "builtin":
+        return text
+    if not _WS.match(text):
+        raise Invalid(f"expected 'builtin' or ws://HOST:PORT, got {text!r}")
+    m = re.search(r":(\d+)/?$", text)
+    if m and not 0 < int(m[1]) <= 65535:
+        raise Invalid(f"port out of range in {text!r}")
+    return text
+
+
+def add_force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace the output even if it is not usv-nmpc's own earlier output (default: refuse)")
+
+
+def require_output(path: Path, force: bool, what: str = "--out") -> Path:
+    """Before any work: `path` may be written as a whole (ours, empty, new, or --force)."""
+    return check_output_dir(path, force, what=what)
+
+
+__all__ = ["finite_float", "positive_float", "nonneg_float", "fraction", "positive_int", "nonneg_int", "port",
+           "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "add_force",
+           "require_output"]
