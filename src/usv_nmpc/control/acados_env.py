@@ -13,7 +13,8 @@ Makefile target — resolves inside the layout.) The cache root is $USV_NMPC_CAC
 Solver cache: <cache>/solvers/<key> is a symlink to builds/<key>-<random>; the build is generated
 and compiled in that real folder (generated code holds absolute paths, so it never moves), and
 the symlink is made by an atomic rename only after the build succeeded: a half-built solver is
-never loaded.
+never loaded. While building, the folder holds BUILDING with our PID; a later build removes the
+folders of builds whose process is gone (SIGKILL mid-compile).
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Callable
 
-from ..utils.io import atomic_write_json, sha256_json
+from ..utils.io import atomic_write_json, pid_alive, sha256_json
 
 PACKAGE = "comma-deps-acados"
 _LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
@@ -189,6 +190,27 @@ def _add_cython(real: Path) -> None:
     atomic_write_json(real / "meta.json", meta)
 
 
+BUILDING = ".building-pid"  # in a build folder while it is generated and compiled
+
+
+def clean_stale_builds(builds: Path) -> list[Path]:
+    """Remove build folders of a process that died mid-build (their BUILDING file names a dead PID).
+
+    They were never published (no solvers/<key> link points at them), so nothing loads them.
+    """
+    removed = []
+    for d in builds.iterdir() if builds.is_dir() else ():
+        try:
+            pid = int((d / BUILDING).read_text().strip())
+        except (OSError, ValueError):
+            continue
+        if pid_alive(pid):
+            continue  # still building
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
 def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: bool = True,
                generate_hook: Callable | None = None) -> SolverHandle:
     """Load the solver cached under sha256(key_obj), building it first if there is none.
@@ -212,7 +234,9 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     at = template()
     builds = solvers / "builds"
     builds.mkdir(parents=True, exist_ok=True)
+    clean_stale_builds(builds)
     real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
+    (real / BUILDING).write_text(str(os.getpid()))  # removed when complete; a dead PID here = a killed build
     model_name = f"usv_{key[:12]}"
     try:
         ocp = make_ocp(model_name)
@@ -244,6 +268,7 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     tmp = solvers / f".{key}.{os.getpid()}.lnk"
     tmp.unlink(missing_ok=True)
     os.symlink(real.relative_to(solvers), tmp)
+    (real / BUILDING).unlink()  # complete: from here on it is never cleaned as a killed build
     os.replace(tmp, link)  # publish the complete build atomically
     BUILD_COUNT += 1
     solver, cy, meta = _load(real, use_cython)

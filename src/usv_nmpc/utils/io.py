@@ -97,7 +97,7 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_text(path, dumps_json(obj))
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -225,7 +225,7 @@ def clean_stale_partials(folder: str | os.PathLike) -> list[Path]:
         return done
     for entry in folder.iterdir():
         m = _PARTIAL.match(entry.name) or _OLD.match(entry.name)
-        if m is None or not entry.is_dir() or _pid_alive(int(m["pid"])):
+        if m is None or not entry.is_dir() or pid_alive(int(m["pid"])):
             continue
         target = folder / m["name"]
         if m.re is _OLD and not target.exists():
