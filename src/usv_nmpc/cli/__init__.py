@@ -15,9 +15,7 @@ import sys
 import traceback
 
 from ..utils.errors import Interrupted, UserError
-
-EXIT_USAGE = 2
-EXIT_DEGRADED = 3
+from .args import EXIT_DEGRADED, EXIT_USAGE
 
 # Errors a user can fix; anything else is a bug and keeps its traceback under --debug only too.
 USER_ERRORS = (UserError, ValueError, FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError,

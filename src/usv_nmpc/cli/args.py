@@ -12,6 +12,8 @@ from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
 
 Invalid = argparse.ArgumentTypeError
+EXIT_USAGE = 2  # a user error (see cli/__init__.py for every exit code)
+EXIT_DEGRADED = 3  # a degraded run: stale data or solver fallbacks above the threshold, a mission not completed
 
 
 def _number(text: str, kind=float):

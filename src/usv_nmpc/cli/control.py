@@ -16,8 +16,7 @@ from ..config import NOISE_STD, TS
 from ..models import available_models
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
-from . import EXIT_DEGRADED
-from .args import (add_force, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
+from .args import (EXIT_DEGRADED, add_force, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
                    positive_float, positive_int, require_output)
 from .modelpaths import find_model, load_model
 
