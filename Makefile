@@ -14,6 +14,7 @@ $(BIN)/usv-nmpc: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade --quiet pip
 	$(BIN)/pip install --quiet -e '.[dev,ros,cluster]'
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e examples/twinboat  # the example boat plugin (tests)
 	@touch $@
 
 $(VENV): $(BIN)/usv-nmpc
