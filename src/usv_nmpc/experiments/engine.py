@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import io
+import math
 import os
 import pickle
 import re
@@ -370,8 +371,8 @@ class JobCache:
     """A stage's finished jobs in `folder`, one JSON per job (bytes values in side files).
 
     Each entry is written atomically (side files first, the JSON last), so a run killed at any
-    instant leaves complete entries or none. Results come back as JSON types (tuples -> lists);
-    floats round-trip exactly.
+    instant leaves complete entries or none. Results come back as JSON types (tuples and arrays ->
+    lists); floats round-trip exactly, NaN and inf included.
     """
 
     def __init__(self, folder: str | os.PathLike):
@@ -396,6 +397,10 @@ class JobCache:
                 return {str(k): encode(v) for k, v in obj.items()}
             if isinstance(obj, (list, tuple)):
                 return [encode(v) for v in obj]
+            if isinstance(obj, (np.ndarray, np.generic)):
+                return encode(obj.tolist())
+            if isinstance(obj, float) and not math.isfinite(obj):  # strict JSON has no NaN / inf
+                return {"__float__": repr(obj)}
             return obj
 
         body = encode(dict(result))
@@ -417,6 +422,8 @@ class JobCache:
                 if hashlib.sha256(data).hexdigest() != obj["sha256"]:
                     raise ValueError(f"{f}: content does not match its checksum in {path}")
                 return data
+            if isinstance(obj, dict) and set(obj) == {"__float__"}:
+                return float(obj["__float__"])
             if isinstance(obj, dict):
                 return {k: decode(v) for k, v in obj.items()}
             if isinstance(obj, list):

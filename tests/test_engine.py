@@ -1,0 +1,274 @@
+"""The job engines: the same training jobs give the same numbers and weights on the local pool and
+on Ray (loopback only), a killed Ray worker is retried, a killed driver resumes from the cache."""
+from __future__ import annotations
+
+import io
+import os
+import signal
+import subprocess
+import sys
+import tarfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usv_nmpc.experiments import engine as eng
+from usv_nmpc.experiments.engine import (EngineError, Job, JobCache, JobError, LocalEngine, RayEngine,
+                                         dataset_payload, make_engine, pack_folder, payload_dataset, run_cached,
+                                         unpack_folder)
+
+TRAIN = "usv_nmpc.experiments.engine:train_predictor_job"
+TESTS = Path(__file__).resolve().parent
+
+
+def training_jobs(epochs: int = 6) -> list[Job]:
+    """Two MS-MLP and two Seq2Seq fits on a short dataset collected from the built-in plant."""
+    from usv_nmpc.data.collect import collect_dataset
+    from usv_nmpc.models import network_models
+
+    train = dataset_payload(collect_dataset(60.0, seed=3, progress=False))
+    val = dataset_payload(collect_dataset(30.0, seed=4, progress=False))
+    jobs = []
+    for i, model in enumerate(network_models()[:2] * 2):
+        cfg = {"layers": 1, "width": 8, "epochs": epochs, "batch_size": 64, "seed": i}
+        jobs.append(Job(f"{model} H=5 1x8 seed={i}", TRAIN,
+                        {"model": model, "horizon": 5, "config": cfg, "train": train, "val": val}, cost=1.0 + i))
+    return jobs
+
+
+def weights(result: dict, tmp: Path) -> dict[str, bytes]:
+    """The raw tensor bytes of a job's returned model folder, read back through the models API."""
+    from usv_nmpc.models import load_predictor
+
+    folder = unpack_folder(result["artifact"], tmp / result["artifact_hash"][:16])
+    model = load_predictor(folder)
+    assert model.artifact_hash() == result["artifact_hash"]
+    return {k: np.ascontiguousarray(v).tobytes() for k, v in model.numpy_weights().items()}
+
+
+def assert_same(a: dict[str, dict], b: dict[str, dict], tmp: Path) -> None:
+    """Same jobs, same metrics to the last digit, same weight bytes (times excluded)."""
+    assert sorted(a) == sorted(b)
+    for key in a:
+        ra, rb = a[key], b[key]
+        for field in ("config", "history", "artifact_hash"):
+            assert ra[field] == rb[field], (key, field)
+        drop = {"train_time_s"}
+        assert {k: v for k, v in ra["training"].items() if k not in drop} == \
+               {k: v for k, v in rb["training"].items() if k not in drop}, key
+        assert weights(ra, tmp / "a") == weights(rb, tmp / "b"), key
+
+
+@pytest.fixture(scope="module")
+def jobs():
+    return training_jobs()
+
+
+@pytest.fixture(scope="module")
+def reference(jobs):
+    """The jobs run in this process (LocalEngine with one worker)."""
+    return LocalEngine(workers=1).run(jobs, progress=False)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+             log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+# ------------------------------------------------------------------------------------------ engines
+
+
+def test_training_jobs_learn(jobs, reference):
+    assert sorted(reference) == sorted(j.key for j in jobs)
+    for r in reference.values():
+        assert r["training"]["best_val_loss"] < r["training"]["initial_val_loss"]
+    assert len({r["artifact_hash"] for r in reference.values()}) == len(jobs)  # seeds differ -> weights differ
+
+
+def test_process_pool_and_ray_give_identical_results(jobs, reference, ray_cluster, tmp_path):
+    local = LocalEngine(workers=2).run(jobs, progress=False)
+    assert_same(reference, local, tmp_path / "local")
+    returned = []
+    with RayEngine() as ray_engine:  # joins the test's loopback Ray
+        assert ray_engine.workers == 2
+        remote = ray_engine.run(jobs, progress=False, on_result=lambda job, r: returned.append(job.key))
+    assert sorted(returned) == sorted(j.key for j in jobs)
+    assert_same(reference, remote, tmp_path / "ray")
+    assert ray_cluster.is_initialized()  # the engine leaves a Ray it did not start running
+
+
+def _descendants_titled(prefix: bytes) -> list[int]:
+    """PIDs below this process (the test's raylet and its workers) whose title starts with prefix."""
+    parents = {}
+    for p in os.listdir("/proc"):
+        if p.isdigit():
+            try:
+                stat = Path(f"/proc/{p}/stat").read_text()
+                parents[int(p)] = int(stat.rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    me, out = os.getpid(), []
+    for pid in parents:
+        try:
+            title = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if not title.startswith(prefix):
+            continue
+        p = pid
+        while p in parents and p not in (0, 1, me):
+            p = parents[p]
+        if p == me:
+            out.append(pid)
+    return out
+
+
+def test_killed_ray_worker_is_retried_with_identical_results(ray_cluster, tmp_path):
+    jobs = training_jobs(epochs=40)  # long enough to be caught running
+    victim = jobs[0]
+    killed: list[int] = []
+    stop = threading.Event()
+
+    def kill_once():
+        title = ("ray::" + eng._task_name(victim.key)).encode()
+        while not stop.is_set() and not killed:
+            for pid in _descendants_titled(title):
+                time.sleep(0.3)  # let it train a little, then kill it if it is still on the job
+                if pid in _descendants_titled(title):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    return
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_once, daemon=True)
+    killer.start()
+    try:
+        with RayEngine(max_retries=2) as ray_engine:
+            remote = ray_engine.run(jobs, progress=False)
+    finally:
+        stop.set()
+        killer.join(5)
+    assert killed, "the worker running the job was never seen"
+    assert_same(LocalEngine(workers=1).run([victim], progress=False), {victim.key: remote[victim.key]}, tmp_path)
+    assert sorted(remote) == sorted(j.key for j in jobs)
+
+
+def test_failing_job_raises_job_error_naming_it(ray_cluster):
+    bad = Job("bad job", "math:sqrt", {"x": 1})  # sqrt(dict) raises TypeError in the worker
+    for engine in (LocalEngine(workers=1), RayEngine()):
+        with pytest.raises(JobError, match="bad job.*TypeError"):
+            engine.run([bad], progress=False)
+
+
+# ------------------------------------------------------------------------------------------ resume
+
+DRIVER = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_engine import training_jobs
+from usv_nmpc.experiments.engine import JobCache, LocalEngine, run_cached
+run_cached(LocalEngine(workers=1), training_jobs(), JobCache({cache!r}), progress=False)
+"""
+
+
+def test_sigkilled_driver_resumes_with_only_the_missing_jobs(jobs, reference, tmp_path):
+    cache = JobCache(tmp_path / "stage")
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER.format(tests=str(TESTS), cache=str(cache.folder))],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while not cache.keys() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    finished = cache.keys()
+    assert 1 <= len(finished) < len(jobs)
+    rerun: list[str] = []
+    results = run_cached(LocalEngine(workers=1), jobs, cache, progress=False,
+                         on_result=lambda job, r: rerun.append(job.key))
+    assert sorted(rerun) == sorted(j.key for j in jobs if j.key not in finished)
+    assert_same(reference, results, tmp_path / "cmp")
+    again: list[str] = []
+    run_cached(LocalEngine(workers=1), jobs, cache, progress=False, on_result=lambda job, r: again.append(job.key))
+    assert again == []
+
+
+# ------------------------------------------------------------------------------------------ pieces
+
+
+def test_cache_round_trips_bytes_and_floats_exactly(tmp_path):
+    cache = JobCache(tmp_path)
+    blob = os.urandom(1000)
+    result = {"mse": 0.1 + 0.2, "tiny": 5e-324, "nan": float("nan"), "inf": -np.inf, "rows": [(1, 2.5)],
+              "arr": np.array([1.5, np.nan]), "nested": {"a": blob},
+              "artifact": b"x" * 10}
+    assert not cache.done("k 1")
+    cache.put("k 1", result)
+    back = cache.get("k 1")
+    assert cache.done("k 1") and cache.keys() == ["k 1"]
+    assert back["mse"] == 0.1 + 0.2 and back["tiny"] == 5e-324 and np.isnan(back["nan"])
+    assert back["inf"] == -np.inf and back["arr"][0] == 1.5 and np.isnan(back["arr"][1])
+    assert back["rows"] == [[1, 2.5]] and back["nested"]["a"] == blob and back["artifact"] == b"x" * 10
+
+
+def test_cache_entry_with_a_lost_or_altered_side_file_is_not_done(tmp_path):
+    cache = JobCache(tmp_path)
+    cache.put("k", {"artifact": b"weights"})
+    (bin_file,) = tmp_path.glob("*.bin")
+    bin_file.write_bytes(b"weightz")
+    assert not cache.done("k")
+    bin_file.unlink()
+    assert not cache.done("k")
+
+
+def test_pack_folder_is_deterministic_and_unpack_refuses_escaping_paths(tmp_path):
+    src = tmp_path / "model"
+    (src / "sub").mkdir(parents=True)
+    (src / "a.json").write_text("{}")
+    (src / "sub" / "w.bin").write_bytes(b"\x00\x01")
+    first = pack_folder(src)
+    os.utime(src / "a.json", (1, 1))
+    assert pack_folder(src) == first
+    out = unpack_folder(first, tmp_path / "copy")
+    assert (out / "sub" / "w.bin").read_bytes() == b"\x00\x01" and (out / "a.json").read_text() == "{}"
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        info = tarfile.TarInfo("../evil")
+        info.size = 1
+        tar.addfile(info, io.BytesIO(b"x"))
+    with pytest.raises(tarfile.TarError):
+        unpack_folder(buf.getvalue(), tmp_path / "bad")
+    assert not (tmp_path / "evil").exists() and not (tmp_path / "bad").exists()
+
+
+def test_payload_dataset_refuses_changed_content(jobs):
+    d = dict(jobs[0].payload["train"])
+    ds = payload_dataset(d)
+    assert ds.content_hash() == d["hash"]
+    d["nu"] = d["nu"] + 1e-3
+    with pytest.raises(ValueError, match="content hash"):
+        payload_dataset(d)
+
+
+def test_make_engine_names_and_missing_ray(monkeypatch):
+    assert isinstance(make_engine("local", workers=3), LocalEngine) and make_engine("local", workers=3).workers == 3
+    with pytest.raises(ValueError, match="unknown engine 'dask'"):
+        make_engine("dask")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
+    with pytest.raises(EngineError, match=r"pip install 'usv-nmpc\[cluster\]'"):
+        make_engine("ray")
+
+
+def test_duplicate_job_keys_are_refused():
+    job = Job("same", "math:sqrt", {})
+    with pytest.raises(ValueError, match="two jobs share the key 'same'"):
+        LocalEngine(1).run([job, job], progress=False)
