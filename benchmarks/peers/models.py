@@ -1,0 +1,68 @@
+"""The models a benchmark flies: trained ones from a folder, else stand-ins with the thesis's shapes.
+
+Folders as `benchmarks/bench_velocity_nmpc.py` finds them: <model>-H<H> (`usv-nmpc train`) or
+<model>_H<H> (the pipeline's neural stage), each with a model.json. Stand-ins: Fossen with the
+thesis's Table 4.2 parameters; random-weight networks of the thesis's shapes (tests' doubles:
+same OCP size and cost, not the same closed-loop behaviour). Names come from the registry.
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+
+def _doubles():
+    """The random-weight stand-ins: tests/doubles.py (formerly usv_nmpc.control.synthetic)."""
+    import sys
+
+    tests = Path(__file__).resolve().parents[2] / "tests"
+    if str(tests) not in sys.path:
+        sys.path.append(str(tests))  # tests/ is not installed: import it from the work tree
+    errors = []
+    for mod in ("doubles", "usv_nmpc.control.synthetic"):
+        try:
+            m = importlib.import_module(mod)
+        except ImportError as exc:
+            errors.append(f"{mod}: {exc}")
+            continue
+        if hasattr(m, "random_seq2seq"):
+            return m
+    raise ImportError("no random-weight stand-ins (" + "; ".join(errors) + ")")
+
+
+def stand_in(name: str, H: int):
+    """(model, source) for `name` without a trained folder, or None if there is no stand-in for it."""
+    from usv_nmpc.models.registry import predictor_class
+
+    cls = predictor_class(name)
+    if hasattr(cls, "thesis"):  # physics model with thesis parameters (Fossen, Table 4.2)
+        return cls.thesis(), "thesis parameters (Table 4.2)"
+    d = _doubles()
+    maker = getattr(d, f"random_{name}", None)
+    if maker is None:
+        return None
+    model = maker(H) if name == "msmlp" else maker()
+    return model, "random weights, thesis shapes"
+
+
+def find_models(H: int, models_dir: Path | None, names: list[str] | None = None) -> tuple[dict, list[str]]:
+    """{name: (model, source)} for horizon H, and notes on the models left out."""
+    from usv_nmpc.models import load_predictor
+    from usv_nmpc.models.registry import available_models
+
+    out, notes = {}, []
+    for name in names or available_models():
+        folders = [] if models_dir is None else [models_dir / f"{name}-H{H}", models_dir / f"{name}_H{H}"]
+        folder = next((f for f in folders if (f / "model.json").is_file()), None)
+        if folder is not None:
+            out[name] = (load_predictor(folder), str(folder))
+            continue
+        got = stand_in(name, H)
+        if got is None:
+            notes.append(f"{name} H={H}: no trained folder{' in ' + str(models_dir) if models_dir else ''} "
+                         f"and no stand-in: skipped")
+            continue
+        if models_dir is not None:
+            notes.append(f"{name} H={H}: no trained folder in {models_dir}: {got[1]} stand-in")
+        out[name] = got
+    return out, notes
