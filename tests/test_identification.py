@@ -10,7 +10,8 @@ from usv_nmpc.cli import main as cli_main
 from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
 from usv_nmpc.data.collect import collect_dataset
 from usv_nmpc.data.dataset import Dataset, write_dataset
-from usv_nmpc.experiments import identification as ident
+from usv_nmpc.experiments import evaluation, identification as ident, identification_figures, sweep
+from usv_nmpc.experiments import jobs as job_runner
 from usv_nmpc.models.base import load_predictor
 from usv_nmpc.models.fossen import FossenModel
 
@@ -54,7 +55,7 @@ def test_evaluate_models_ranks_perfect_model_first_on_common_windows(true_model)
     long_hist = _LongHistoryFossen(dict(THESIS_FOSSEN_PARAMS), vel_history=5, thrust_history=4)
     models = {"perfect": true_model, "worse": worse, "long": long_hist, "fixed": _FixedHorizon(dict(THESIS_FOSSEN_PARAMS))}
 
-    mse = ident.evaluate_models(models, val, horizons=(5, 12))
+    mse = evaluation.evaluate_models(models, val, horizons=(5, 12))
     assert set(mse) == {"5", "12"}
     assert "fixed" not in mse["5"] and "fixed" in mse["12"]  # a fixed-horizon model only at its H
     for H in ("5", "12"):
@@ -63,7 +64,7 @@ def test_evaluate_models_ranks_perfect_model_first_on_common_windows(true_model)
         assert mse[H]["worse"] > 1e-4
     assert mse["12"]["worse"] > mse["5"]["worse"]  # recursive errors grow with the horizon
 
-    ev = ident.evaluate_horizon({"perfect": true_model, "worse": worse, "long": long_hist}, val, 12)
+    ev = evaluation.evaluate_horizon({"perfect": true_model, "worse": worse, "long": long_hist}, val, 12)
     # One set of windows for all: its start is set by the longest history (5 velocities -> k >= 4).
     assert ev.n_windows == len(val) - 1 - 12 - 4 + 1
     assert all(p.shape == (ev.n_windows, 12, 3) for p in ev.predictions.values())
@@ -75,18 +76,18 @@ def test_evaluate_models_ranks_perfect_model_first_on_common_windows(true_model)
 def test_evaluate_rejects_a_model_at_a_horizon_it_was_not_trained_for(true_model):
     val = _fossen_record(true_model, 100, seed=1)
     with pytest.raises(ValueError, match="trained for H = 12"):
-        ident.evaluate_horizon({"fixed": _FixedHorizon(dict(THESIS_FOSSEN_PARAMS))}, val, 5)
+        evaluation.evaluate_horizon({"fixed": _FixedHorizon(dict(THESIS_FOSSEN_PARAMS))}, val, 5)
 
 
 def test_figures_are_written(true_model, tmp_path):
     val = _fossen_record(true_model, 400, seed=2)
     worse = FossenModel({**THESIS_FOSSEN_PARAMS, "alpha1": 0.9})
-    ev = ident.evaluate_horizon({"fossen": true_model, "msmlp": worse}, val, 20)
-    paths = ident.horizon_figures(ev, val, tmp_path, seed=4)
+    ev = evaluation.evaluate_horizon({"fossen": true_model, "msmlp": worse}, val, 20)
+    paths = identification_figures.horizon_figures(ev, val, tmp_path, seed=4)
     assert [p.name for p in paths] == ["rmse_growth_H20.png", "segment_H20.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
     # The same seed picks the same segment; the anchors lie inside the record.
-    a, b = ident.segment_anchors(ev, seed=4), ident.segment_anchors(ev, seed=4)
+    a, b = identification_figures.segment_anchors(ev, seed=4), identification_figures.segment_anchors(ev, seed=4)
     assert a[0] == b[0] and np.array_equal(a[2], b[2]) and len(a[2]) >= 2
     assert ev.windows.anchor[a[2]].max() + 20 < len(val)
 
@@ -107,7 +108,7 @@ def test_train_and_evaluate_cli(plant_data, tmp_path, capsys):
                    "--no-progress", "--out", str(out)])
     assert rc == 0
     model = load_predictor(out)
-    assert model.name == "msmlp" and ident.model_horizon(model) == 5
+    assert model.name == "msmlp" and evaluation.model_horizon(model) == 5
     assert model.config.layers == 1 and model.config.width == 8 and model.config.epochs == 2
     assert "validation MSE(H=5)" in capsys.readouterr().out
 
@@ -136,28 +137,30 @@ def test_train_and_evaluate_cli(plant_data, tmp_path, capsys):
 def test_evaluate_cli_reports_a_bad_model_folder(plant_data, tmp_path, capsys):
     _, val_csv, _, _ = plant_data
     rc = cli_main(["evaluate", "--val", str(val_csv), "--models", str(tmp_path), "--horizons", "5"])
-    assert rc == 1
+    assert rc == 2  # a user error: one line, exit 2
     assert "not a model folder" in capsys.readouterr().err
 
 
 def test_sweep_on_a_2x1_grid_in_worker_processes(plant_data, tmp_path):
     _, _, train, val = plant_data
-    res = ident.run_sweep(train, val, horizons=[5], widths=[8, 16], layers=[1], models=("msmlp", "seq2seq"),
+    res = sweep.run_sweep(train, val, horizons=[5], widths=[8, 16], layers=[1], models=("msmlp", "seq2seq"),
                           epochs=2, seed=0, workers=2, progress=False, out_dir=tmp_path)
     for m in ("msmlp", "seq2seq"):
         grid = np.asarray(res["mse"][m]["5"])
         assert grid.shape == (1, 2) and np.all(np.isfinite(grid)) and np.all(grid > 0)
     assert res["figures"] == ["sweep_H5.png"] and (tmp_path / "sweep_H5.png").stat().st_size > 10_000
     # Seeded jobs: the same job in this process gives the same number as in the worker.
-    again = ident.run_sweep(train, val, horizons=[5], widths=[8], layers=[1], models=("msmlp",), epochs=2,
+    again = sweep.run_sweep(train, val, horizons=[5], widths=[8], layers=[1], models=("msmlp",), epochs=2,
                             seed=0, workers=1, progress=False)
     assert again["mse"]["msmlp"]["5"][0][0] == pytest.approx(res["mse"]["msmlp"]["5"][0][0], rel=1e-9)
 
 
-def test_schedule_is_compressed_with_the_epochs():
-    assert ident.schedule_for("msmlp", 1000) == {"epochs": 1000, "lr_step_epochs": 100}
-    assert ident.schedule_for("seq2seq", 500) == {"epochs": 500, "lr_step_epochs": 50}
-    assert ident.schedule_for("msmlp", 20)["lr_step_epochs"] == ident.MIN_LR_STEP  # short runs keep their step
+def test_an_epochs_override_compresses_the_learning_rate_schedule(plant_data):
+    _, _, train, val = plant_data
+    m = job_runner.train_model("msmlp", train, val, 5, layers=1, width=8, epochs=20, torch_threads=1)
+    assert m.config.epochs == 20 and m.config.lr_step_epochs == 10  # 100 of 1000 -> 2, but never below 10
+    m = job_runner.train_model("msmlp", train, val, 5, scale_schedule=False, layers=1, width=8, epochs=2, torch_threads=1)
+    assert m.config.lr_step_epochs == 100  # the default schedule
 
 
 def test_stages_run_end_to_end_in_quick_mode(plant_data, tmp_path):
@@ -189,7 +192,7 @@ def test_stages_run_end_to_end_in_quick_mode(plant_data, tmp_path):
 
     neural = results["neural"]
     for key in ("msmlp_H5", "seq2seq_H5", "msmlp_H5_noisy", "seq2seq_H5_noisy"):
-        assert ident.model_horizon(load_predictor(ctx.path("neural", key))) == 5
+        assert evaluation.model_horizon(load_predictor(ctx.path("neural", key))) == 5
     res = results["identification"]
     assert set(res["identification_mse"]["5"]) == {"fossen", "msmlp", "seq2seq"}
     assert set(res["noisy_models_clean_val_mse"]["5"]) == {"msmlp", "seq2seq"}
@@ -215,10 +218,10 @@ def test_group_by_horizon_names_repeated_models_by_folder(true_model):
 
     fixed = _FixedHorizon(dict(THESIS_FOSSEN_PARAMS))
     pairs = [(Path("a/run1"), fixed), (Path("b/run2"), fixed), (Path("f/fossen"), true_model)]
-    groups, skipped = ident.group_by_horizon(pairs, [5, 12])
+    groups, skipped = evaluation.group_by_horizon(pairs, [5, 12])
     assert set(groups[5]) == {"fossen"} and not skipped
     assert set(groups[12]) == {"fixed_horizon_fossen (run1)", "fixed_horizon_fossen (run2)", "fossen"}
-    groups, skipped = ident.group_by_horizon(pairs, [5])
+    groups, skipped = evaluation.group_by_horizon(pairs, [5])
     assert set(groups) == {5} and len(skipped) == 2 and "H = 12" in skipped[0]
 
 
@@ -229,4 +232,4 @@ def test_a_failing_job_in_the_pool_names_itself(plant_data):
             {"key": "bad job", "model": "msmlp", "horizon": 5, "config": {"layers": 1, "width": 8, "lr": -1.0},
              "train": train, "val": val}]
     with pytest.raises(RuntimeError, match="bad job.*lr must be > 0"):
-        ident.run_jobs(jobs, workers=2, progress=False)
+        job_runner.run_jobs(jobs, workers=2, progress=False)

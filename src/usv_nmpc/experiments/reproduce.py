@@ -13,9 +13,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .. import __version__
-from ..config import THESIS_FOSSEN_FIT
+from ..config import NOISE_STD
 from ..utils.io import atomic_write_json, atomic_write_text, read_json
 from .pipeline import RunContext, Stage, load_stages, run_stages
+from .study_models import identified_models
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,7 @@ class DataSettings:
     val_duration: float = 180.0  # thesis 4.2: 1800 samples
     train_seed: int = 0
     val_seed: int = 1  # an independent excitation draw (thesis 4.2)
-    noise_std: float = 0.1  # thesis 4.5.3: sigma of the noise-trained models' data
+    noise_std: float = NOISE_STD  # thesis 4.5.3: sigma of the noisy records
 
 
 QUICK_DATA = DataSettings(train_duration=150.0, val_duration=50.0)
@@ -81,41 +82,17 @@ def _data_report(ctx: RunContext, res: dict) -> str:
             + figs)
 
 
-# ---------------------------------------------------------------- fossen
-def _fossen_run(ctx: RunContext, folder: Path) -> dict:
-    from ..data.dataset import read_dataset
-    from ..models.fossen import identify_fossen
-
-    train = read_dataset(ctx.path("data", "train"))
-    val = read_dataset(ctx.path("data", "val"))
-    model, summary = identify_fossen(train, val, progress=ctx.progress)
-    model.save(folder / "fossen")
-    atomic_write_json(folder / "fossen.json", summary)
-    return {"fossen": summary, "model_dir": "fossen"}
-
-
-def _fossen_report(ctx: RunContext, res: dict) -> str:
-    from ..models.fossen import format_fossen_tables
-
-    return "## Fossen identification (thesis 4.3, Tables 4.2 and 4.3)\n\n" + format_fossen_tables(res["fossen"])
-
-
 def base_stages() -> list[Stage]:
     return [
         Stage("data", "collect identification data from the built-in Heron", _data_run,
               settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__}, report=_data_report,
               summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=4.0),
-        Stage("fossen", "identify the discrete Fossen model (eq. 3.1)", _fossen_run, requires=("data",),
-              publish=lambda results, res: results.__setitem__("fossen", res["fossen"]),
-              report=_fossen_report, weight=1.0,
-              summary=lambda r: "fit train u/v/r = " + " / ".join(f"{r['fossen']['fit_train'][k]:.1f} %" for k in "uvr")
-              + f" (thesis {THESIS_FOSSEN_FIT['u']} / {THESIS_FOSSEN_FIT['v']} / {THESIS_FOSSEN_FIT['r']} %)"),
     ]
 
 
 # Later stages come from their own modules, each exposing `stages() -> list[Stage]`, in study order.
 STAGE_MODULES = (
-    "usv_nmpc.experiments.identification",  # neural training, Table 4.5, sweeps, latency study
+    "usv_nmpc.experiments.identification",  # identified models, neural training, Table 4.5, sweeps, latency
     "usv_nmpc.experiments.velocity",  # Tables 4.6-4.8
     "usv_nmpc.experiments.position",  # Tables 4.9-4.11
 )
@@ -150,12 +127,21 @@ def build_report(ctx: RunContext, all_stages: list[Stage], results: dict) -> str
     return "\n".join(parts)
 
 
-# Stages repeated for every extra seed of --seeds (the sweeps and the latency study are run once).
-SEEDED_STAGES = ("data", "fossen", "neural", "identification", "velocity", "position")
-# results.json keys summarised as mean +- std over seeds.
-SEED_SUMMARY_KEYS = ("fossen", "identification_mse", "velocity", "position")
-SEED_TABLE_PREFIXES = ("fossen.fit_", "fossen.mse_train", "fossen.mse_val", "identification_mse.", "velocity.fit.",
-                       "velocity.noisy_fit.", "position.star.completion_s.", "position.s.")
+# Stages repeated for every extra seed of --seeds (the sweeps and the latency study are run once),
+# results.json keys summarised as mean +- std over seeds, and the rows of that table. Each
+# identified model's stage and results.json block carry its name.
+def seeded_stages() -> tuple[str, ...]:
+    return ("data", *identified_models(), "neural", "identification", "velocity", "position")
+
+
+def seed_summary_keys() -> tuple[str, ...]:
+    return (*identified_models(), "identification_mse", "velocity", "position")
+
+
+def seed_table_prefixes() -> tuple[str, ...]:
+    fixed = tuple(f"{m}.{k}" for m in identified_models() for k in ("fit_", "mse_train", "mse_val"))
+    return (*fixed, "identification_mse.", "velocity.fit.", "velocity.noisy_fit.", "position.star.completion_s.",
+            "position.s.")
 
 
 def _leaves(obj, prefix=""):
@@ -172,7 +158,7 @@ def seed_statistics(docs: list[dict]) -> dict:
     """{"n", "seeds", "mean": {path: m}, "std": {path: s}} over the numeric leaves that every seed has."""
     import numpy as np
 
-    per = [dict(_leaves({k: d[k] for k in SEED_SUMMARY_KEYS if k in d})) for d in docs]
+    per = [dict(_leaves({k: d[k] for k in seed_summary_keys() if k in d})) for d in docs]
     common = [p for p in per[0] if all(p in q for q in per[1:])]
     vals = {p: np.array([q[p] for q in per]) for p in common}
     return {"n": len(docs), "mean": {p: float(np.mean(v)) for p, v in vals.items()},
@@ -185,7 +171,7 @@ def format_seed_table(stats: dict) -> str:
             "The thesis reports single runs; here data, initialization and noise were drawn again for each "
             "seed (`--seeds`). Rows are the results.json paths.\n", "| quantity | mean ± std |", "|---|---|"]
     for p in stats["mean"]:
-        if not p.startswith(SEED_TABLE_PREFIXES) or ".timing_ms." in p:
+        if not p.startswith(seed_table_prefixes()) or ".timing_ms." in p:
             continue
         rows.append(f"| `{p}` | {stats['mean'][p]:.4g} ± {stats['std'][p]:.2g} |")
     return "\n".join(rows) + "\n"
@@ -203,7 +189,7 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
         docs = [doc]
         for k in range(1, seeds):
             print(f"=== seed {k} of {seeds - 1} extra ===", file=sys.stderr, flush=True)
-            keep = [s for s in SEEDED_STAGES if not only or s in only]
+            keep = [s for s in seeded_stages() if not only or s in only]
             docs.append(_reproduce_one(Path(out), quick, dict(opts, seed=opts["seed"] + k), keep, write=False))
         doc = _reproduce_one(Path(out), quick, opts, only, write=True, seed_stats=seed_statistics(docs))
     doc["wall_time_s"] = round(time.perf_counter() - t0, 1)

@@ -2,8 +2,8 @@
 
 Tasks (references in control/references.py):
 - "yaw" (4.5.1) and "surge" (4.5.2): two halves with different biases, noiseless, H in {5, 12, 20};
-- "noisy-surge" and "noisy-yaw" (4.5.3): sigma = 0.1 on the measured (u, v, r), H = 20, models
-  trained on noisy data.
+- "noisy-surge" and "noisy-yaw" (4.5.3): sigma = config.NOISE_STD on the measured (u, v, r), H = 20,
+  the noise-trained networks (the identified models fly as they are).
 Run length: the thesis does not state it. Its figures show several periods of the 0.3 Hz / 0.2 Hz
 sinusoids in each half; we use 40 s for the two-half tasks (20 s = 6 periods per half) and 30 s for
 the noisy ones (6 periods).
@@ -19,16 +19,16 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import HORIZONS, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS
+from ..config import HORIZONS, NOISE_STD, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS, TS
 from ..control import references as refs
-from ..control.loop import ClosedLoopLog, RtiController, run_closed_loop
-from ..control.ocp import VelocityOcpOptions
-from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
-
+from ..control.controller import RtiController
+from ..control.loop import ClosedLoopLog, run_closed_loop
+from ..control.options import VelocityOcpOptions
 from ..models.metrics import fit_percent
-
-MODEL_ORDER = ("fossen", "msmlp", "seq2seq")
-NOISE_STD = 0.1  # sigma of the velocity measurement noise, 4.5.3
+from ..models.registry import color, label
+from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ..utils.progress import progress_bar
+from .study_models import identified_models, load_identified, load_networks, study_horizons, study_models
 
 
 @dataclass(frozen=True)
@@ -89,31 +89,29 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
 
 
 # ------------------------------------------------------------------------------------ figures
-_COLORS = {"fossen": "tab:blue", "msmlp": "tab:orange", "seq2seq": "tab:green"}
 
 
 def plot_velocity(logs: dict[str, ClosedLoopLog], title: str, noisy: bool = False) -> bytes:
     """Figs. 4.14-4.23 style: (u, v, r) vs the reference and the thrusts (F1, F2), models overlaid -> PNG."""
     import io
 
-    import matplotlib
+    from .plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
     labels = ("u [m/s]", "v [m/s]", "r [rad/s]", "F1 (left) [N]", "F2 (right) [N]")
     first = next(iter(logs.values()))
     for j in range(3):
         axes[j].plot(first.t, first.ref[:, j], "k--", lw=1.5, label="reference")
-    for name, log in logs.items():
-        col = _COLORS.get(name, None)
+    for k, (name, log) in enumerate(logs.items()):
+        col = color(name, k)
         for j in range(3):
             if noisy:
                 axes[j].plot(log.t, log.nu[:, j], color=col, lw=0.5, alpha=0.3)
-            axes[j].plot(log.t, log.true_nu[:, j], color=col, lw=1.2, label=f"{name}" + (" (true)" if noisy else ""))
+            axes[j].plot(log.t, log.true_nu[:, j], color=col, lw=1.2,
+                         label=label(name) + (" (true)" if noisy else ""))
         for j in range(2):
-            axes[3 + j].step(log.t, log.tau[:, j], where="post", color=col, lw=1.0, label=name)
+            axes[3 + j].step(log.t, log.tau[:, j], where="post", color=col, lw=1.0, label=label(name))
     for ax, lab in zip(axes, labels):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
@@ -141,8 +139,8 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
                        horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20) -> dict:
     """All of 4.5: yaw and surge at each H with `models[H][name]`, noisy tasks at H = 20 with `noisy_models`.
 
-    models: {H (int or str): {"fossen": Predictor, "msmlp": ..., "seq2seq": ...}};
-    noisy_models: {"fossen": ..., "msmlp": ..., "seq2seq": ...} (H = 20). Missing entries are skipped.
+    models: {H (int or str): {name: Predictor}}; noisy_models: {name: Predictor} (H = 20). Models run
+    in the study's order (`study_models`), any other name after them.
     Writes per-run log CSVs, figures and velocity.json under out_dir; returns the summary dict
     {"timing_ms", "fit", "noisy_fit", "qp_failures", "figures", "durations_s"}.
     """
@@ -154,23 +152,15 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
     for H in horizons:
         hm = models.get(H, models.get(str(H), {}))
         for task in ("yaw", "surge"):
-            for name in MODEL_ORDER:
-                if name in hm:
-                    jobs.append((task, H, name, hm[name]))
+            for name in _ordered(hm):
+                jobs.append((task, H, name, hm[name]))
     for task in ("noisy-surge", "noisy-yaw"):
-        for name in MODEL_ORDER:
-            if name in noisy_models:
-                jobs.append((task, noisy_horizon, name, noisy_models[name]))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        import sys
-
-        bar = tqdm(total=len(jobs), desc="velocity NMPC runs", unit="run", disable=not sys.stderr.isatty())
+        for name in _ordered(noisy_models):
+            jobs.append((task, noisy_horizon, name, noisy_models[name]))
+    bar = progress_bar(total=len(jobs), desc="velocity NMPC runs", unit="run", enabled=progress, leave=True)
     groups: dict[tuple[str, int], dict[str, ClosedLoopLog]] = {}
     for task, H, name, model in jobs:
-        if bar is not None:
-            bar.set_postfix_str(f"{task} H={H} {name}")
+        bar.set_postfix_str(f"{task} H={H} {name}")
         log, met = run_velocity_task(model, task, H, seed=seed, duration=dur[task])
         run_dir = out / f"{task}_H{H}" / name
         write_run(run_dir, log, met)
@@ -186,18 +176,29 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
             res["fit"][task].setdefault(h, {})[name] = met["fit"]
         else:
             res["noisy_fit"][task.split("-")[1]][name] = met["fit"]
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+    bar.close()
     for (task, H), logs in groups.items():
         noisy = task.startswith("noisy")
-        png = plot_velocity(logs, f"{task} tracking, H = {H} ({H * 0.1:.1f} s)", noisy=noisy)
+        png = plot_velocity(logs, f"{task} tracking, H = {H} ({H * TS:.1f} s)", noisy=noisy)
         rel = f"fig_{task}_H{H}.png"
         atomic_write_bytes(out / rel, png)
         res["figures"].append(rel)
     atomic_write_json(out / "velocity.json", res)
     return res
+
+
+def _ordered(names) -> list[str]:
+    """Names in the study's model order, unknown names after them."""
+    order = study_models()
+    return [n for n in order if n in names] + [n for n in names if n not in order]
+
+
+def _result_models(result: dict) -> list[str]:
+    seen = {n for h in result.get("timing_ms", {}).values() for n in h}
+    seen |= {n for t in result.get("fit", {}).values() for h in t.values() for n in h}
+    seen |= {n for t in result.get("noisy_fit", {}).values() for n in t}
+    return _ordered(seen)
 
 
 def _f(x, fmt="{:.3f}"):
@@ -206,32 +207,33 @@ def _f(x, fmt="{:.3f}"):
 
 def format_velocity_tables(result: dict) -> str:
     """Markdown Tables 4.6-4.8, ours beside the thesis's."""
+    names = _result_models(result)
     lines = ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
              "(preparation + solve) vs thesis mean / max.", "",
              "| model | H | ours mean | ours median | ours max | ours prep mean | ours solve mean | thesis mean "
              "| thesis max |", "|---|---|---|---|---|---|---|---|---|"]
     for h in sorted(result.get("timing_ms", {}), key=int):
-        for name in MODEL_ORDER:
+        for name in names:
             t = result["timing_ms"][h].get(name)
             if t is None:
                 continue
             th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
-            lines.append(f"| {name} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
+            lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
                          f"{_f(t['solve_mean'])} | {_f(th[0])} | {_f(th[1])} |")
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
-              "figures 4.14-4.19):", "", "| task | H | " + " | ".join(MODEL_ORDER) + " |",
-              "|---|---|" + "---|" * len(MODEL_ORDER)]
+              "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
+              "|---|---|" + "---|" * len(names)]
     for task in ("yaw", "surge"):
         for h in sorted(result.get("fit", {}).get(task, {}), key=int):
             row = result["fit"][task][h]
-            lines.append(f"| {task} | {h} | " + " | ".join(_f(row.get(n), "{:.2f}") for n in MODEL_ORDER) + " |")
+            lines.append(f"| {task} | {h} | " + " | ".join(_f(row.get(n), "{:.2f}") for n in names) + " |")
     for task, tab in (("surge", "4.7"), ("yaw", "4.8")):
         win = "t >= 2 s" if task == "surge" else "whole run"
-        lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = 0.1, H = 20, "
+        lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = {NOISE_STD}, H = 20, "
                   f"{win}):", "", "| model | ours | thesis |", "|---|---|---|"]
-        for name in MODEL_ORDER:
+        for name in names:
             ours = result.get("noisy_fit", {}).get(task, {}).get(name)
-            lines.append(f"| {name} | {_f(ours, '{:.2f}')} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
+            lines.append(f"| {label(name)} | {_f(ours, '{:.2f}')} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
     fails = result.get("qp_failures", {})
     total = sum(v for t in fails.values() for h in t.values() for v in h.values())
     lines += ["", f"QP failures / non-finite solutions replaced by the shifted previous plan: {total} in all runs."]
@@ -243,26 +245,21 @@ QUICK_DURATION_S = 12.0  # --quick: a few reference periods per task, enough to 
 
 
 def velocity_settings(ctx) -> dict:
-    from .identification import _horizons
-
-    horizons = _horizons(ctx)
+    horizons = study_horizons(ctx)
     dur = {k: (QUICK_DURATION_S if ctx.quick else t.duration) for k, t in TASKS.items()}
     return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
             "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R}
 
 
 def _run_velocity(ctx, folder: Path) -> dict:
-    from ..models import load_predictor
-    from .identification import _load_neural
-
     s = velocity_settings(ctx)
-    fossen = load_predictor(ctx.path("fossen", "model_dir"))
-    nets, noisy = _load_neural(ctx), _load_neural(ctx, noisy=True)
-    models = {H: {"fossen": fossen} | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
+    fixed = load_identified(ctx)
+    nets, noisy = load_networks(ctx), load_networks(ctx, noisy=True)
+    models = {H: dict(fixed) | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
               for H in s["horizons"]}
-    # The thesis does not retrain Fossen on noisy data (4.5.3): the same model flies the noisy tasks.
-    noisy_models = {"fossen": fossen} | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
-                                         if str(s["noisy_horizon"]) in hs}
+    # The thesis does not retrain the physics model on noisy data (4.5.3): it flies the noisy tasks as is.
+    noisy_models = dict(fixed) | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
+                                  if str(s["noisy_horizon"]) in hs}
     return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
                               duration=s["durations_s"], noisy_horizon=s["noisy_horizon"])
 
@@ -277,7 +274,7 @@ def _report_velocity(ctx, res: dict) -> str:
 
 
 def _summary_velocity(res: dict) -> str:
-    parts = [f"noisy {task} fit " + ", ".join(f"{m} {v:.1f} %" for m, v in res["noisy_fit"][task].items())
+    parts = [f"noisy {task} fit " + ", ".join(f"{label(m)} {v:.1f} %" for m, v in res["noisy_fit"][task].items())
              for task in ("surge", "yaw") if res["noisy_fit"].get(task)]
     return "; ".join(parts)
 
@@ -286,7 +283,7 @@ def stages() -> list:
     from .pipeline import Stage
 
     return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
-                  settings=velocity_settings, requires=("fossen", "neural"),
+                  settings=velocity_settings, requires=(*identified_models(), "neural"),
                   publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
                       "timing_ms", "fit", "noisy_fit", "qp_failures")}),
                   report=_report_velocity, summary=_summary_velocity, weight=100.0)]

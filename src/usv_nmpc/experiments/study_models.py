@@ -1,0 +1,84 @@
+"""Which models the study runs and how they are found, all read from the model registry.
+
+Networks (ModelInfo.is_network) are trained by epochs over a horizon in the "neural" stage;
+every other registered model is identified once in a stage of its own name (e.g. the physics
+model's stage). A newly registered model therefore appears in every stage, table and figure.
+"""
+from __future__ import annotations
+
+from ..config import HORIZONS
+from ..models import registry
+from ..models.base import Predictor, load_predictor
+from .thesis_study import EPOCH_BUDGETS
+
+
+def study_models() -> list[str]:
+    """Every registered model, in table order (Table 4.5 columns)."""
+    return registry.available_models()
+
+
+def networks() -> list[str]:
+    return registry.network_models()
+
+
+def identified_models() -> list[str]:
+    """Models that are not trained by epochs: each is identified in a stage named after it."""
+    return [m for m in study_models() if not registry.model_info(m).is_network]
+
+
+def selected_architectures() -> dict[str, dict]:
+    """Thesis 4.4.3's selected architecture of every network, from its ModelInfo."""
+    return {m: dict(registry.model_info(m).architecture) for m in networks()}
+
+
+def default_epochs(name: str) -> int:
+    info = registry.model_info(name)
+    if info.default_epochs is not None:
+        return int(info.default_epochs)
+    return int(registry.predictor_class(name).config_cls().epochs)
+
+
+def thesis_epochs(name: str) -> int:
+    info = registry.model_info(name)
+    return int(info.thesis_epochs if info.thesis_epochs is not None else default_epochs(name))
+
+
+def budget_epochs(budget: str, names=None) -> dict[str, int]:
+    """Epochs per network for one of the study's budgets (thesis_study.EPOCH_BUDGETS).
+
+    A network the budget does not list trains for its default epochs times the smallest fraction
+    any listed network gets (the budget was set by the dearest model), at least 1.
+    """
+    table = EPOCH_BUDGETS[budget]
+    names = networks() if names is None else list(names)
+    listed = {m: e for m, e in table.items() if m in registry.available_models()}
+    frac = min((e / default_epochs(m) for m, e in listed.items()), default=1.0)
+    return {m: int(table[m]) if m in table else max(1, int(round(frac * default_epochs(m)))) for m in names}
+
+
+def study_horizons(ctx) -> list[int]:
+    """The horizons of a run: H = 5 only in a quick run, else Table 4.5's."""
+    return [5] if ctx.quick else list(HORIZONS)
+
+
+def load_identified(ctx) -> dict[str, Predictor]:
+    """{name: model} of every identified (non-network) model whose stage ran."""
+    out = {}
+    for m in identified_models():
+        try:
+            out[m] = load_predictor(ctx.path(m, "model_dir"))
+        except KeyError:  # its stage is not part of this run
+            continue
+    return out
+
+
+def load_networks(ctx, noisy: bool = False) -> dict[str, dict[str, Predictor]]:
+    """{model: {"H": Predictor}} of the neural stage (clean, or noise-trained)."""
+    res = ctx.result("neural")
+    group = res["noisy_models" if noisy else "models"]
+    return {m: {H: load_predictor(ctx.stage_dir("neural") / d) for H, d in hs.items()} for m, hs in group.items()}
+
+
+def network_dirs(ctx, noisy: bool = False) -> dict[str, dict[str, str]]:
+    """{model: {"H": folder name}} of the neural stage, without loading."""
+    return dict(ctx.result("neural")["noisy_models" if noisy else "models"])
