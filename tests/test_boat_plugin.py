@@ -17,7 +17,7 @@ import pytest
 
 from usv_nmpc.config import THRUST_MAX, THRUST_MIN
 from usv_nmpc.data.collect import check_output, collect, collect_dataset, write_collected
-from usv_nmpc.data.dataset import DatasetError
+from usv_nmpc.utils.errors import OutputError, UsageError
 from usv_nmpc.data.excitation import ExcitationConfig, generate_excitation
 from usv_nmpc.plant import (
     HERON_LIMITS,
@@ -159,7 +159,7 @@ def test_entry_point_to_a_missing_module_names_the_entry_point(monkeypatch):
     with pytest.raises(PlantSpecError, match=r"entry point in usv_nmpc.plants -> ghost_boats_h7.sim:Boat\): "
                                              r"module 'ghost_boats_h7' not found") as err:
         make_plant("ghostboat")
-    assert isinstance(err.value, ValueError)
+    assert isinstance(err.value, UsageError) and isinstance(err.value, ValueError)  # the cli: one line, exit 2
 
 
 @pytest.mark.parametrize("spec", ["wss://boat:9090", "ws://", "ws://boat:port"])
@@ -309,12 +309,12 @@ def test_collect_accepts_a_plant_without_limits_with_a_warning():
 
 def test_out_that_is_a_folder_is_refused_before_work_and_leaves_nothing(tmp_path):
     (tmp_path / "d.csv").mkdir()
-    with pytest.raises(DatasetError, match=r"d.csv: is a folder"):
+    with pytest.raises(OutputError, match=r"d.csv: is a folder"):
         check_output(tmp_path / "d.csv")
-    with pytest.raises(DatasetError, match=r"must name a .csv file"):
+    with pytest.raises(OutputError, match=r"must name a .csv file"):
         check_output(tmp_path)
     ds = collect_dataset(1.0, 0, progress=False)
-    with pytest.raises(DatasetError):
+    with pytest.raises(OutputError):
         write_collected(tmp_path / "d.csv", ds)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.csv"]  # no orphan d.json
 
@@ -346,11 +346,11 @@ def test_a_failed_csv_write_leaves_no_orphan_sidecar(tmp_path, monkeypatch):
 def test_user_files_at_out_are_not_overwritten(tmp_path):
     ds = collect_dataset(1.0, 0, progress=False)
     (tmp_path / "mine.json").write_text('{"my": "notes"}')
-    with pytest.raises(DatasetError, match=r"mine.json: exists and is not a dataset sidecar"):
+    with pytest.raises(OutputError, match=r"mine.json: exists and is not a dataset sidecar"):
         write_collected(tmp_path / "mine.csv", ds)
     assert (tmp_path / "mine.json").read_text() == '{"my": "notes"}' and not (tmp_path / "mine.csv").exists()
     (tmp_path / "table.csv").write_text("a,b\n1,2\n")
-    with pytest.raises(DatasetError, match=r"table.csv: exists and has no usv-nmpc sidecar"):
+    with pytest.raises(OutputError, match=r"table.csv: exists and has no usv-nmpc sidecar"):
         write_collected(tmp_path / "table.csv", ds)
     assert (tmp_path / "table.csv").read_text() == "a,b\n1,2\n"
     write_collected(tmp_path / "table.csv", ds, force=True)

@@ -130,6 +130,33 @@ def plant_address(text: str) -> str:
     return text
 
 
+def plant_spec(text: str) -> str:
+    """Any of the four plant forms (plant/factory.py); a name must be registered, ws:// well formed."""
+    from ..plant.factory import available_plants
+
+    text = text.strip()
+    if text == "builtin" or "://" in text:
+        return plant_address(text)
+    if ":" in text:
+        mod, _, attr = text.partition(":")
+        if not (all(p.isidentifier() for p in mod.split(".")) and all(p.isidentifier() for p in attr.split("."))):
+            raise Invalid(f"expected package.module:factory, got {text!r}")
+        return text
+    names = available_plants()
+    if text not in names:
+        raise Invalid(f"no plant {text!r} is registered (registered: {', '.join(sorted(names))}); expected 'builtin', "
+                      "ws://HOST:PORT, package.module:factory or a registered name")
+    return text
+
+
+def add_plant(p: argparse.ArgumentParser, what: str = "the boat to drive") -> None:
+    """--plant SPEC and --plant-arg KEY=VALUE (repeatable), resolved by plant.factory.make_plant."""
+    from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP
+
+    p.add_argument("--plant", default="builtin", metavar="PLANT", type=plant_spec, help=f"{what}: {PLANT_HELP}")
+    p.add_argument("--plant-arg", action="append", default=[], metavar="KEY=VALUE", help=PLANT_ARG_HELP)
+
+
 def add_force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace the output even if it is not usv-nmpc's own earlier output (default: refuse)")
@@ -141,5 +168,5 @@ def require_output(path: Path, force: bool, what: str = "--out") -> Path:
 
 
 __all__ = ["finite_float", "positive_float", "nonneg_float", "fraction", "positive_int", "nonneg_int", "port",
-           "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "add_force",
+           "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "plant_spec", "add_plant", "add_force",
            "require_output"]

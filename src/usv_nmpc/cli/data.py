@@ -5,8 +5,7 @@ import argparse
 from pathlib import Path
 
 from ..config import NU_MAX, NU_MIN, NU_NAMES, TS
-from ..utils.errors import OutputError
-from .args import add_force, existing_file, nonneg_float, nonneg_int, output_csv, positive_float
+from .args import add_force, add_plant, existing_file, nonneg_float, nonneg_int, output_csv, positive_float
 
 
 def _range_summary(ds) -> str:
@@ -16,15 +15,6 @@ def _range_summary(ds) -> str:
         col = ds.nu[:, i]
         parts.append(f"{name} [{col.min():.2f}, {col.max():.2f}] (Tab. 4.4 [{NU_MIN[i]:.2f}, {NU_MAX[i]:.2f}])")
     return ", ".join(parts)
-
-
-def _check_out(out: Path, force: bool) -> None:
-    """An existing CSV is replaced only if it is our dataset (its sidecar beside it) or with --force."""
-    from ..data.dataset import sidecar_path
-
-    if out.exists() and not force and not sidecar_path(out).is_file():
-        raise OutputError(f"--out {out} exists and is not a usv-nmpc dataset (no {sidecar_path(out).name} "
-                          f"beside it); choose a new name, or pass --force to replace it")
 
 
 def _bag_path(text: str) -> Path:
@@ -39,10 +29,11 @@ def _bag_path(text: str) -> Path:
 
 
 def cmd_collect(args) -> int:
-    from ..data.dataset import write_dataset
+    from ..data.collect import check_output, write_collected
+    from ..plant.factory import parse_plant_args
 
-    out = Path(args.out)
-    _check_out(out, args.force)
+    # Before any work: an --out that is a folder, or holds a user's file (not our dataset), is refused.
+    out = check_output(Path(args.out), force=args.force)
     if args.from_bag is not None:
         return _collect_from_bag(args, out)
     from ..data.collect import collect_dataset
@@ -51,8 +42,9 @@ def cmd_collect(args) -> int:
     if args.latency is not None:
         plant_kwargs["latency"] = args.latency
     ds = collect_dataset(args.duration, args.seed, noise_std=args.noise_std, plant_kwargs=plant_kwargs,
+                         plant=args.plant, plant_args=parse_plant_args(args.plant_arg),
                          progress=not args.no_progress)
-    write_dataset(out, ds)
+    write_collected(out, ds, force=args.force)
     print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s, seed {args.seed}; {_range_summary(ds)}")
     if args.plot:
         from ..data.figures import plot_dataset
@@ -66,11 +58,11 @@ def cmd_collect(args) -> int:
 def _collect_from_bag(args, out: Path) -> int:
     """`collect --from-bag FILE`: a recorded ROS bag (ROS 1 .bag or ROS 2 folder) to a dataset."""
     from ..data.bags import BagConfig, read_bag
-    from ..data.dataset import write_dataset
+    from ..data.collect import write_collected
 
     cfg = BagConfig(odom_topic=args.odom_topic, pose_topic=args.pose_topic, cmd_topic=args.cmd_topic)
     ds = read_bag(args.from_bag, cfg)
-    write_dataset(out, ds)
+    write_collected(out, ds, force=args.force)
     src = ds.meta["commands"]["topic"]
     print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s from {args.from_bag} "
           f"(commands {src if isinstance(src, str) else ' + '.join(src)}, odometry {cfg.odom_topic}); "
@@ -99,7 +91,7 @@ def cmd_dataset_check(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "collect", help="excite the plant with a random event sequence and write a dataset (thesis 4.2)",
-        description="Run the built-in Heron plant on a seeded event-based thrust sequence (sinusoids, chirps, "
+        description="Run a plant (the built-in Heron by default, or --plant) on a seeded event-based thrust sequence (sinusoids, chirps, "
                     "constants, breaks), synchronize odometry onto the command stamps, and write CSV + JSON "
                     "sidecar. The same seed gives a byte-identical file.")
     p.add_argument("--duration", type=positive_float, default=764.1,
@@ -113,6 +105,7 @@ def register(subparsers) -> None:
                    help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
     p.add_argument("--latency", type=nonneg_float, default=None,
                    help="actuation latency of the plant [s] (default: the plant's, 0.05 s)")
+    add_plant(p, "the boat to excite")
     p.add_argument("--plot", default=None, metavar="PNG", help="also save a snapshot figure (thesis Fig. 4.3 style)")
     p.add_argument("--plot-window", type=positive_float, default=150.0, metavar="S",
                    help="length of the plotted window from the start [s] (default 150)")

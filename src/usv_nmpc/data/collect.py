@@ -19,6 +19,7 @@ import numpy as np
 
 from ..config import DATASET_COLUMNS, TS
 from ..plant.base import Observation, PlantOutputError, check_observation, plant_limits
+from ..utils.errors import OutputError
 from ..utils.io import atomic_write_bytes, read_json
 from .dataset import Dataset, DatasetError, sidecar_path, write_dataset
 from .excitation import ExcitationConfig, event_schedule, generate_events, play
@@ -354,32 +355,32 @@ def _is_our_sidecar(path: Path) -> bool:
 def check_output(path: str | os.PathLike, *, force: bool = False) -> Path:
     """Check before any work that `path` can take a dataset (CSV + its .json sidecar); return it.
 
-    Refused with a DatasetError naming the path: a name not ending in .csv, a folder at the CSV
+    Refused with an OutputError naming the path: a name not ending in .csv, a folder at the CSV
     or sidecar path, a folder that is missing its writable parent, and (unless `force`) an
     existing CSV or JSON there that is not a dataset we wrote (our sidecar is how we recognise it).
     """
     path = Path(path)
     side = sidecar_path(path)
     if path.suffix.lower() != ".csv":
-        raise DatasetError(f"{path}: the output must name a .csv file (the sidecar goes next to it as .json)")
+        raise OutputError(f"{path}: the output must name a .csv file (the sidecar goes next to it as .json)")
     for p, what in ((path, "dataset CSV"), (side, "dataset sidecar")):
         if p.is_dir():
-            raise DatasetError(f"{p}: is a folder; expected a path for the {what} (e.g. {p / 'data.csv'})")
+            raise OutputError(f"{p}: is a folder; expected a path for the {what} (e.g. {p / 'data.csv'})")
     parent = path.parent
     anc = parent
     while not anc.exists() and anc != anc.parent:
         anc = anc.parent
     if not anc.is_dir():
-        raise DatasetError(f"{path}: {anc} is a file, not a folder")
+        raise OutputError(f"{path}: {anc} is a file, not a folder")
     if not os.access(anc, os.W_OK | os.X_OK):
-        raise DatasetError(f"{path}: folder {anc} is not writable")
+        raise OutputError(f"{path}: folder {anc} is not writable")
     if not force:
         ours = side.is_file() and _is_our_sidecar(side)
         if side.exists() and not ours:
-            raise DatasetError(f"{side}: exists and is not a dataset sidecar written by usv-nmpc; "
+            raise OutputError(f"{side}: exists and is not a dataset sidecar written by usv-nmpc; "
                                "not overwriting it (move it, or use --force)")
         if path.exists() and not ours:
-            raise DatasetError(f"{path}: exists and has no usv-nmpc sidecar, so it is not our earlier output; "
+            raise OutputError(f"{path}: exists and has no usv-nmpc sidecar, so it is not our earlier output; "
                                "not overwriting it (move it, or use --force)")
     return path
 

@@ -13,6 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
+from ..utils.errors import DataError
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,7 @@ def check_observation(obs, step: int | None = None, prev_t: float | None = None)
         raise PlantOutputError(f"plant {where}: time stamp went backwards, t={t:.6g} s after t={prev_t:.6g} s")
 
 
-class PlantOutputError(ValueError):
+class PlantOutputError(DataError):
     """A plant handed back something unusable (NaN, wrong shape, time going backwards)."""
 
 

@@ -22,6 +22,8 @@ import typing
 from importlib.metadata import entry_points
 from typing import Any, Callable, Iterable, Mapping
 
+from ..utils.errors import UsageError
+
 ENTRY_POINT_GROUP = "usv_nmpc.plants"
 FORMS = ("builtin", "ws://HOST:PORT", "package.module:factory", f"a name registered under {ENTRY_POINT_GROUP}")
 PLANT_HELP = ("'builtin' (the in-process Heron simulation, default), ws://HOST:PORT (a boat behind rosbridge), "
@@ -33,7 +35,7 @@ PLANT_ARG_HELP = "a plant setting KEY=VALUE (repeatable), passed to the plant's 
 _SIM_ONLY = ("noise_std", "latency", "disturbance", "params", "odom_phase", "initial_eta", "initial_nu")
 
 
-class PlantSpecError(ValueError):
+class PlantSpecError(UsageError):
     """A plant spec that cannot be resolved; `form` names which of the four forms it was read as."""
 
     def __init__(self, spec: str, form: str, why: str):
@@ -41,7 +43,7 @@ class PlantSpecError(ValueError):
         super().__init__(f"plant {spec!r} ({form}): {why}")
 
 
-class PlantArgError(ValueError):
+class PlantArgError(UsageError):
     """A --plant-arg that is malformed, unknown to the plant's factory, or of the wrong type."""
 
 
