@@ -50,3 +50,128 @@ def test_model_mission_dataset_and_results_readers_refuse_broken_json(tmp_path):
     (out / "results.json").write_text(BROKEN)
     with pytest.raises(ValueError, match=r"results\.json: not valid JSON"):
         rebuild_report(out)
+
+
+# ---- output safety (issue 16.1, 16.7, 16.8) ---------------------------------------------------
+import json
+import os
+import subprocess
+import sys
+
+from usv_nmpc.utils.errors import OutputError
+from usv_nmpc.utils.io import (OUTPUT_MARKER, atomic_directory, atomic_write_json, check_output_dir,
+                               clean_stale_partials, dumps_json)
+
+
+def _write_run(folder, text="new"):
+    with atomic_directory(folder) as stage:
+        (stage / "result.txt").write_text(text)
+        (stage / "sub").mkdir()
+        (stage / "sub" / "x.csv").write_text("1\n")
+
+
+def test_a_folder_with_a_user_file_is_never_replaced(tmp_path):
+    project = tmp_path / "project"
+    project.mkdir()
+    (project / "thesis.tex").write_text("years of work")
+    with pytest.raises(OutputError, match=r"project holds files usv-nmpc did not write \(thesis\.tex\).*--force"):
+        _write_run(project)
+    assert (project / "thesis.tex").read_text() == "years of work"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["project"]  # no staging folder left behind
+
+
+def test_our_own_earlier_output_is_replaced_and_an_added_file_protects_it(tmp_path):
+    out = tmp_path / "run"
+    _write_run(out, "first")
+    assert json.loads((out / OUTPUT_MARKER).read_text())["entries"] == ["result.txt", "sub", "sub/x.csv"]
+    _write_run(out, "second")  # our own output: replaced
+    assert (out / "result.txt").read_text() == "second"
+    (out / "sub" / "my_notes.txt").write_text("mine")  # the user adds a file to our folder
+    with pytest.raises(OutputError, match=r"sub/my_notes\.txt"):
+        _write_run(out, "third")
+    assert (out / "sub" / "my_notes.txt").read_text() == "mine"
+    assert (out / "result.txt").read_text() == "second"
+
+
+def test_force_replaces_deliberately_and_an_empty_folder_needs_no_force(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    _write_run(out)  # empty: nothing to lose
+    (out / "keep.txt").write_text("x")
+    with atomic_directory(out, force=True) as stage:
+        (stage / "result.txt").write_text("forced")
+    assert sorted(p.name for p in out.iterdir()) == sorted([OUTPUT_MARKER, "result.txt"])
+
+
+def test_an_existing_file_is_never_turned_into_a_folder(tmp_path):
+    f = tmp_path / "data.csv"
+    f.write_text("t,u\n")
+    for force in (False, True):
+        with pytest.raises(OutputError, match=r"data\.csv is an existing file, not a folder"):
+            _write_run(f) if not force else atomic_directory(f, force=True).__enter__()
+    assert f.read_text() == "t,u\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data.csv"]
+
+
+def test_unusable_output_paths_are_refused_before_any_work(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OutputError, match=r"is not a folder"):
+        check_output_dir(tmp_path / "file" / "out")
+    if os.geteuid() != 0:  # root may write anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        try:
+            with pytest.raises(OutputError, match=r"permission denied"):
+                check_output_dir(ro / "new")
+        finally:
+            ro.chmod(0o755)
+    assert check_output_dir(tmp_path / "a" / "b" / "c") == tmp_path / "a" / "b" / "c"  # creatable
+
+
+def test_every_json_we_write_is_strict(tmp_path):
+    doc = {"fit": float("nan"), "t": np.array([1.0, np.inf]), "n": np.float64(-np.inf), "ok": np.int64(3)}
+    text = dumps_json(doc)
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict constant {c}")) == {
+        "fit": None, "t": [1.0, None], "n": None, "ok": 3}
+    atomic_write_json(tmp_path / "m.json", doc)
+    assert "NaN" not in (tmp_path / "m.json").read_text() and "Infinity" not in (tmp_path / "m.json").read_text()
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_partial_whose_process_is_gone_is_removed_a_live_one_kept(tmp_path):
+    dead = tmp_path / f".fossen-abc.pid{_dead_pid()}.x1y2.partial"
+    live = tmp_path / f".neural-def.pid{os.getpid()}.q9.partial"
+    for d in (dead, live):
+        d.mkdir()
+        (d / "half.pt").write_text("")
+    finished = tmp_path / "fossen-abc"
+    finished.mkdir()
+    assert clean_stale_partials(tmp_path) == [dead]
+    assert not dead.exists() and live.exists() and finished.exists()
+
+
+def test_a_kill_between_the_two_renames_puts_the_old_version_back(tmp_path):
+    old = tmp_path / f".run.old-{_dead_pid()}"
+    old.mkdir()
+    (old / "result.txt").write_text("previous")
+    clean_stale_partials(tmp_path)
+    assert (tmp_path / "run" / "result.txt").read_text() == "previous"
+
+
+def test_the_stage_runner_cleans_partials_of_a_killed_run(tmp_path):
+    from usv_nmpc.experiments.pipeline import RunContext, Stage, run_stages
+
+    stages = tmp_path / "stages"
+    stages.mkdir()
+    left = stages / f".data-123456789abc.pid{_dead_pid()}.zz.partial"
+    left.mkdir()
+    res = run_stages(RunContext(out=tmp_path), [Stage("data", "data", run=lambda ctx, folder: {"rows": 1})])
+    assert res["data"] == {"rows": 1}
+    assert not left.exists()
+    assert not [p for p in stages.iterdir() if p.name.endswith(".partial")]

@@ -50,10 +50,13 @@ def _on_signal(signum, frame):
 
 
 def _error_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
-    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
-        text = f"{exc.filename}: {text}"
-    return text
+    """The first line of the message; an OSError without "[Errno N]" and with the file it names."""
+    text = str(exc)
+    if isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror
+        if exc.filename is not None and str(exc.filename) not in text:
+            text = f"{exc.filename}: {text}"
+    return " ".join(text.split("\n")[0].split()) or type(exc).__name__
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,9 +14,10 @@ from pathlib import Path
 
 from ..config import NOISE_STD, TS
 from ..models import available_models
+from ..models.metrics import format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
-from .args import (EXIT_DEGRADED, add_force, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
+from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
                    positive_float, positive_int, require_output)
 from .modelpaths import find_model, load_model
 
@@ -43,10 +44,11 @@ def _warn_realtime(what: str, timing: dict) -> None:
               f"the loop is no longer real-time (a shorter --horizon is faster)", file=sys.stderr)
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", default="builtin", metavar="PLANT", type=plant_address,
-                   help="where the boat is: 'builtin' (default) or ws://HOST:PORT for a boat behind rosbridge "
-                        "(Gazebo, a real Heron, `usv-nmpc serve-sim`)")
+def _add_run_options(p: argparse.ArgumentParser, plant: bool = True) -> None:
+    if plant:
+        p.add_argument("--plant", default="builtin", metavar="PLANT", type=plant_address,
+                       help="where the boat is: 'builtin' (default) or ws://HOST:PORT for a boat behind rosbridge "
+                            "(Gazebo, a real Heron, `usv-nmpc serve-sim`)")
     p.add_argument("--max-stale", type=fraction, default=0.05, metavar="F",
                    help="fraction of steps with stale observations above which the run is degraded (exit 3; "
                         "default 0.05)")
@@ -79,16 +81,18 @@ def _add_velocity(sub) -> None:
                    help="thrust weights (default 0.5 0.5, Section 4.5)")
     p.add_argument("--Qf", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
                    help="terminal weights (default Q)")
-    _add_run_options(p)
+    _add_run_options(p, plant=False)
+    add_plant(p, "the boat to control")
     p.set_defaults(func=_run_velocity)
 
 
 def _run_velocity(args: argparse.Namespace) -> int:
-    from ..control.ocp import VelocityOcpOptions
+    from ..control.options import VelocityOcpOptions
     from ..experiments.velocity import get_task, plot_velocity, run_velocity_task, write_run
-    from ..plant.factory import make_plant
+    from ..plant.factory import make_plant, parse_plant_args
 
     out = require_output(args.out, args.force)
+    parse_plant_args(args.plant_arg)  # a malformed --plant-arg fails here, before anything is loaded or built
     task = get_task(args.task)
     if args.duration is not None and args.duration < TS:
         raise UsageError(f"argument --duration: expected at least one step of Ts = {TS:g} s, got {args.duration:g}")
@@ -96,8 +100,10 @@ def _run_velocity(args: argparse.Namespace) -> int:
     kw = {k: v for k, v in (("Q", args.Q), ("R", args.R), ("Qf", args.Qf)) if v is not None}
     opts = VelocityOcpOptions(horizon=args.horizon, **kw)  # validates the weights before any build
     sigma = task.noise_std if args.noise_std is None else float(args.noise_std)
-    remote = args.plant != "builtin"
-    plant = make_plant(args.plant) if remote else make_plant("builtin", seed=args.seed, noise_std=sigma)
+    if args.plant.startswith("ws://"):  # a real boat: no seed, its noise is its own
+        plant = make_plant(args.plant, args.plant_arg)
+    else:
+        plant = make_plant(args.plant, args.plant_arg, seed=args.seed, noise_std=sigma)
     t0 = time.perf_counter()
     try:
         log, metrics = run_velocity_task(model, task, args.horizon, seed=args.seed, options=opts,
@@ -122,9 +128,7 @@ def _run_velocity(args: argparse.Namespace) -> int:
     with atomic_directory(out, force=args.force) as stage:
         write_run(stage, log, metrics, png)
     t = metrics["timing_ms"]
-    fit = metrics["fit"]
-    print(f"{task.name} H={args.horizon} {args.model} ({source}): fit "
-          f"{'undefined' if fit is None or fit != fit else f'{fit:.2f} %'}, "
+    print(f"{task.name} H={args.horizon} {args.model} ({source}): fit {format_fit(metrics['fit'])}, "
           f"time per update {t['mean']:.3f} ms mean / {t['max']:.3f} ms max "
           f"(prep {t['prep_mean']:.3f}, solve {t['solve_mean']:.3f}), QP failures {metrics['qp_failures']}, "
           f"stale steps {metrics['stale_steps']} of {steps}, "
@@ -185,9 +189,8 @@ def _run_position(args: argparse.Namespace) -> int:
             atomic_write_json(metrics_file, saved)
     for name, m in doc["metrics"].items():
         extra = (f", mean dist {m['mean_dist']:.3f} m, max {m['max_dist']:.3f} m" if "mean_dist" in m else "")
-        fit = m.get("fit")
         if "mean_dist" in m:
-            extra += f", fit {fit:.2f} %" if isinstance(fit, float) and fit == fit else ", fit undefined"
+            extra += f", fit {format_fit(m.get('fit'))}"
         comp = f" in {m['completion_s']:.1f} s" if m["completion_s"] is not None else f" ({m['message']})"
         print(f"{mission.name} / {name}: {m['status']}{comp}; time per update mean "
               f"{m['timing_ms']['mean']:.3f} ms, max {m['timing_ms']['max']:.3f} ms{extra}")

@@ -71,9 +71,11 @@ def _collect_from_bag(args, out: Path) -> int:
 
 
 def cmd_dataset_check(args) -> int:
-    from ..data.dataset import read_dataset
+    import sys
 
-    ds = read_dataset(args.file)
+    from ..data.dataset import check_dataset
+
+    ds, report = check_dataset(args.file)  # a record that cannot identify a model: ExcitationError (exit 2)
     meta = ds.meta or {}
     extra = [f"{key} {meta[key]}" for key in ("seed", "noise_std") if key in meta]
     if isinstance(meta.get("plant"), dict) and "class" in meta["plant"]:
@@ -85,6 +87,8 @@ def cmd_dataset_check(args) -> int:
           + (f" ({', '.join(extra)})" if extra else "")
           + f"; F_left [{tau[:, 0].min():.2f}, {tau[:, 0].max():.2f}] N, "
             f"F_right [{tau[:, 1].min():.2f}, {tau[:, 1].max():.2f}] N; {_range_summary(ds)}")
+    for w in report.warnings:
+        print(f"usv-nmpc: warning: {args.file}: {w}", file=sys.stderr)
     return 0
 
 

@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..utils.errors import OutputError
+from ..utils.errors import OutputError, UsageError
 from ..utils.io import check_output_dir
 from .args import add_force, existing_dir, nonneg_int, output_dir, positive_float, positive_int
 
@@ -29,6 +29,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     _check_study_dir(out, args.force)
+    if args.only:
+        from ..experiments.reproduce import stages
+
+        names = [s.name for s in stages()]
+        unknown = sorted(set(args.only) - set(names))
+        if unknown:
+            raise UsageError(f"argument --only: unknown stage(s) {', '.join(unknown)}; stages are {', '.join(names)}")
     opts = {"progress": not args.no_progress and sys.stderr.isatty(), "full_sweep": args.full_sweep,
             "thesis_epochs": args.thesis_epochs, "epochs_scale": args.epochs_scale, "seed": args.seed,
             "workers": args.workers, "gif": args.gif}

@@ -69,6 +69,8 @@ def _run_identify_fossen(args: argparse.Namespace) -> int:
           f"({summary['method'].get('criterion')}, weighting {args.weighting})")
     print()
     print(format_fossen_tables(summary))
+    for w in summary.get("warnings", []):
+        print(f"usv-nmpc: warning: {args.train}: {w}", file=sys.stderr)
     print(f"wrote {out / (model.name + '.json')} and {out / model.name}/")
     return 0
 
