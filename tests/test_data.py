@@ -263,7 +263,7 @@ def test_cli_dataset_check(tmp_path, capsys):
     assert "OK, 50 rows" in capsys.readouterr().out
     bad = tmp_path / "bad.csv"
     bad.write_text(path.read_text().replace("t,F_left", "t,F_lft", 1))
-    assert main(["dataset", "inspect", str(bad)]) == 1
+    assert main(["dataset", "inspect", str(bad)]) == 2  # a user error: one line, exit 2
     err = capsys.readouterr().err
     assert "bad.csv" in err and "F_left" in err
 
