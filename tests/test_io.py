@@ -175,3 +175,17 @@ def test_the_stage_runner_cleans_partials_of_a_killed_run(tmp_path):
     assert res["data"] == {"rows": 1}
     assert not left.exists()
     assert not [p for p in stages.iterdir() if p.name.endswith(".partial")]
+
+
+def test_a_killed_solver_build_is_removed_and_never_loaded(tmp_path):
+    from usv_nmpc.control.acados_env import BUILDING, clean_stale_builds
+
+    builds = tmp_path / "solvers" / "builds"
+    killed, running, complete = (builds / f"abc-{n}" for n in ("killed", "running", "complete"))
+    for d in (killed, running, complete):
+        d.mkdir(parents=True)
+        (d / "libacados_ocp_solver_x.so").write_bytes(b"half")
+    (killed / BUILDING).write_text(str(_dead_pid()))
+    (running / BUILDING).write_text(str(os.getpid()))
+    assert clean_stale_builds(builds) == [killed]
+    assert running.exists() and complete.exists()
