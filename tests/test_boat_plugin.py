@@ -361,3 +361,21 @@ def test_user_files_at_out_are_not_overwritten(tmp_path):
 def test_heron_params_default_limits_follow_damping():
     assert plant_limits(HeronPlant(params=HeronParams(Iz=12.0))) == HERON_LIMITS
     assert plant_limits(HeronPlant(params=HeronParams(N_rr=-6.0))).r is None
+
+
+def test_cli_collect_drives_the_plugin(twinboat, tmp_path, capsys):
+    from usv_nmpc.cli import main
+
+    out = tmp_path / "twin.csv"
+    assert main(["collect", "--plant", "twinboat", "--plant-arg", "noise_std=0", "--duration", "60", "--seed", "2",
+                 "--out", str(out), "--no-progress"]) == 0
+    tau = np.loadtxt(out, delimiter=",", skiprows=1)[:, 1:3]
+    assert tau.max() > THRUST_MAX and tau.min() < THRUST_MIN
+    assert json.loads(out.with_suffix(".json").read_text())["plant_limits"]["name"] == "TwinBoat"
+    capsys.readouterr()
+    assert main(["collect", "--plant", "twinboat", "--plant-arg", "mass=3", "--duration", "1",
+                 "--out", str(tmp_path / "x.csv"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["usv-nmpc: error: plant 'twinboat': unknown setting(s) ['mass']; it takes "
+                   "['noise_std', 'seed', 'substeps']"]
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.json").exists()
