@@ -339,7 +339,7 @@ def test_a_degraded_run_says_so_is_marked_and_exits_3(tmp_path, monkeypatch, cap
     assert rc == code, err
     text = (out / "metrics.json").read_text()
     metrics = json.loads(text)  # strict JSON: the NaN fit is null
-    assert metrics["fit"] is None and "NaN" not in text
+    assert metrics["fit"] is None and "NaN" not in text and metrics["fit_note"].startswith("undefined")
     assert metrics["degraded"]["degraded"] is (code == 3)
     if code == 3:
         assert "usv-nmpc: degraded run:" in err

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..config import NOISE_STD, TS
 from ..models import available_models
-from ..models.metrics import format_fit
+from ..models.metrics import fit_defined, fit_note, format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
 from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
@@ -114,6 +114,8 @@ def _run_velocity(args: argparse.Namespace) -> int:
         if callable(close):
             close()
     steps = len(log.t)
+    if not fit_defined(metrics.get("fit")) and "fit_note" not in metrics:
+        metrics["fit_note"] = fit_note("the reference over the fit window")
     metrics["plant"] = args.plant
     metrics["stale_steps"] = int(getattr(log, "stale_steps", 0))
     metrics["stale_fraction"] = metrics["stale_steps"] / max(steps, 1)
