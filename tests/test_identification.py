@@ -12,8 +12,28 @@ from usv_nmpc.data.collect import collect_dataset
 from usv_nmpc.data.dataset import Dataset, write_dataset
 from usv_nmpc.experiments import evaluation, identification as ident, identification_figures, sweep
 from usv_nmpc.experiments import jobs as job_runner
+from usv_nmpc.experiments.tables import format_mse_table
 from usv_nmpc.models.base import load_predictor
 from usv_nmpc.models.fossen import FossenModel
+
+
+from usv_nmpc.models.msmlp import MSMLP
+from usv_nmpc.models.registry import ModelInfo, available_models, register, unregister
+
+
+class _DummyNet(MSMLP):
+    """A user's network, registered like a plugin: the study must pick it up with no other edit."""
+
+    name = "dummy_net"
+    info = ModelInfo(label="Dummy Net", color="tab:purple", is_network=True, default_epochs=1000,
+                     architecture={"layers": 1, "width": 8}, order=15)
+
+
+@pytest.fixture
+def dummy_net():
+    register(_DummyNet)
+    yield _DummyNet.name
+    unregister(_DummyNet.name)
 
 
 def _fossen_record(model: FossenModel, n: int, seed: int) -> Dataset:
@@ -100,6 +120,7 @@ def plant_data(tmp_path_factory):
     return write_dataset(d / "train.csv", train), write_dataset(d / "val.csv", val), train, val
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_cli(plant_data, tmp_path, capsys):
     train_csv, val_csv, _, _ = plant_data
     out = tmp_path / "msmlp-H5"
@@ -141,6 +162,7 @@ def test_evaluate_cli_reports_a_bad_model_folder(plant_data, tmp_path, capsys):
     assert "not a model folder" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sweep_on_a_2x1_grid_in_worker_processes(plant_data, tmp_path):
     _, _, train, val = plant_data
     res = sweep.run_sweep(train, val, horizons=[5], widths=[8, 16], layers=[1], models=("msmlp", "seq2seq"),
@@ -163,7 +185,9 @@ def test_an_epochs_override_compresses_the_learning_rate_schedule(plant_data):
     assert m.config.lr_step_epochs == 100  # the default schedule
 
 
-def test_stages_run_end_to_end_in_quick_mode(plant_data, tmp_path):
+@pytest.mark.slow
+def test_stages_run_end_to_end_in_quick_mode_with_a_registered_network(plant_data, tmp_path, dummy_net):
+    """A network registered through the registry alone is trained, evaluated and tabulated."""
     from usv_nmpc.experiments.pipeline import RunContext, Stage, run_stages
 
     _, _, train, val = plant_data
@@ -187,20 +211,28 @@ def test_stages_run_end_to_end_in_quick_mode(plant_data, tmp_path):
              stages["neural"], stages["identification"]]
     ctx = RunContext(out=tmp_path, quick=True, options={"progress": False, "workers": 1, "epochs_scale": 0.05})
     s = ident.neural_settings(ctx)
-    assert s["epochs"] == {"msmlp": 10, "seq2seq": 5} and s["horizons"] == [5]
+    # The dummy is not in the study's budgets: its default 1000 epochs x the smallest listed fraction
+    # (Seq2Seq 100 of 2000) = 50, x epochs_scale 0.05 = 2.
+    assert s["epochs"] == {"msmlp": 10, "seq2seq": 5, dummy_net: 2} and s["horizons"] == [5]
+    assert s["architectures"][dummy_net] == {"layers": 1, "width": 8}
+    assert "Dummy Net" in stages["neural"].title
     results = run_stages(ctx, chain)
 
     neural = results["neural"]
-    for key in ("msmlp_H5", "seq2seq_H5", "msmlp_H5_noisy", "seq2seq_H5_noisy"):
+    for key in ("msmlp_H5", "seq2seq_H5", "msmlp_H5_noisy", "seq2seq_H5_noisy", "dummy_net_H5", "dummy_net_H5_noisy"):
         assert evaluation.model_horizon(load_predictor(ctx.path("neural", key))) == 5
     res = results["identification"]
-    assert set(res["identification_mse"]["5"]) == {"fossen", "msmlp", "seq2seq"}
-    assert set(res["noisy_models_clean_val_mse"]["5"]) == {"msmlp", "seq2seq"}
+    assert set(res["identification_mse"]["5"]) == {"fossen", "msmlp", "seq2seq", dummy_net}
+    assert set(res["noisy_models_clean_val_mse"]["5"]) == {"msmlp", "seq2seq", dummy_net}
     doc = {}
     stages["identification"].publish(doc, res)
     assert doc["identification_mse"] == res["identification_mse"]
     md = stages["identification"].report(ctx, res)
     assert "| H = 5 |" in md and "0.000123" in md  # ours beside the thesis
+    head = next(line for line in md.splitlines() if line.startswith("| Horizon"))
+    # Table 4.5's columns in registry order; the dummy has no thesis column.
+    assert head.index("Seq2Seq LSTM ours") < head.index("Dummy Net ours") < head.index("MS-MLP ours")
+    assert "Dummy Net thesis" not in head
     for f in res["figures"]:
         assert (ctx.stage_dir("identification") / f).is_file() and f in md
     assert neural["training"]["msmlp_H5"]["epochs"] == 10
@@ -211,6 +243,20 @@ def test_stages_run_end_to_end_in_quick_mode(plant_data, tmp_path):
     k1 = stage_key(ctx, stages["neural"])
     ctx.options["epochs_scale"] = 0.1
     assert stage_key(ctx, stages["neural"]) != k1
+
+
+def test_a_registered_network_is_in_every_study_list(dummy_net):
+    from usv_nmpc.experiments import study_models
+    from usv_nmpc.experiments.pipeline import RunContext
+
+    assert dummy_net in available_models() and dummy_net in study_models.networks()
+    assert dummy_net not in study_models.identified_models()
+    assert study_models.budget_epochs("neural", ["msmlp", "seq2seq", dummy_net]) == {
+        "msmlp": 1000, "seq2seq": 500, dummy_net: 250}  # 1000 x (500 / 2000)
+    ctx = RunContext(out=None, quick=False, options={})
+    assert dummy_net in ident.sweep_settings(ctx)["epochs"] and dummy_net in ident.latency_settings(ctx)["epochs"]
+    table = format_mse_table({"5": {"fossen": 1e-3, dummy_net: 2e-4}})
+    assert "Dummy Net ours" in table and "0.000200" in table
 
 
 def test_group_by_horizon_names_repeated_models_by_folder(true_model):
@@ -225,6 +271,7 @@ def test_group_by_horizon_names_repeated_models_by_folder(true_model):
     assert set(groups) == {5} and len(skipped) == 2 and "H = 12" in skipped[0]
 
 
+@pytest.mark.slow
 def test_a_failing_job_in_the_pool_names_itself(plant_data):
     _, _, train, val = plant_data
     jobs = [{"key": "good job", "model": "msmlp", "horizon": 5, "config": {"layers": 1, "width": 8, "epochs": 200},

@@ -25,6 +25,46 @@ def _numbers(obj, path=""):
             yield from _numbers(v, f"{path}[{i}]")
 
 
+def test_report_html_embeds_figures_and_renders_tables(tmp_path):
+    from usv_nmpc.experiments.report_html import markdown_to_html
+
+    (tmp_path / "stages").mkdir()
+    png = b"\x89PNG\r\n\x1a\n" + b"\0" * 16
+    (tmp_path / "stages" / "fig.png").write_bytes(png)
+    md = ("# Report\n\n> **Quick run** (`--quick`)\n\n| model | MSE |\n|---|---:|\n| Fossen | 0.001331 |\n\n"
+          "![fig.png](stages/fig.png)\n\n*What to look at.*\n\n![gone.png](stages/gone.png)\n")
+    html = markdown_to_html(md, tmp_path)
+    import base64
+
+    assert f'src="data:image/png;base64,{base64.b64encode(png).decode()}"' in html  # embedded, not linked
+    assert 'src="stages/gone.png"' in html  # a missing figure stays a (broken) link, not an error
+    assert '<td style="text-align: right;">0.001331</td>' in html and "<th>model</th>" in html
+    assert "<blockquote>" in html and "<strong>Quick run</strong>" in html and "<code>--quick</code>" in html
+    assert "<em>What to look at.</em>" in html
+
+
+def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
+    from usv_nmpc.experiments import reproduce
+    from usv_nmpc.models.fossen import FossenModel
+    from usv_nmpc.models.registry import ModelInfo, register, unregister
+
+    class DummyPhysics(FossenModel):
+        name = "dummy_physics"
+        info = ModelInfo(label="Dummy physics", color="tab:brown", order=40, horizon_free=True)
+
+    register(DummyPhysics)
+    try:
+        stages = {s.name: s for s in reproduce.stages()}
+        names = list(stages)
+        assert names.index("fossen") < names.index("dummy_physics") < names.index("neural")
+        for later in ("identification", "velocity", "position"):
+            assert "dummy_physics" in stages[later].requires
+        assert "dummy_physics" in reproduce.seeded_stages()
+        assert "dummy_physics.fit_" in reproduce.seed_table_prefixes()
+    finally:
+        unregister("dummy_physics")
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
@@ -32,6 +72,7 @@ def quick_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
     doc = json.loads((quick_run / "results.json").read_text())
     assert doc["quick"] is True
@@ -56,6 +97,7 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
     assert "stages/" not in html.split("<body>")[1].split("src=")[1][:20]  # images are embedded, not linked
 
 
+@pytest.mark.slow
 def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
     assert main(["reproduce", "--out", str(quick_run), "--quick", "--no-progress"]) == 0
@@ -73,6 +115,7 @@ def _copy_without(run: Path, dest: Path, stage: str) -> Path:
     return dest
 
 
+@pytest.mark.slow
 def test_unreadable_dataset_fails_its_stage_with_what_and_what_to_do(quick_run, tmp_path, capsys):
     out = _copy_without(quick_run, tmp_path / "study", "fossen")
     train = next((out / "stages").glob("data-*/train.csv"))
@@ -86,6 +129,7 @@ def test_unreadable_dataset_fails_its_stage_with_what_and_what_to_do(quick_run, 
     assert not list((out / "stages").glob("fossen-*"))  # no half-written stage folder
 
 
+@pytest.mark.slow
 def test_missing_compiler_fails_the_control_stage_with_what_to_install(quick_run, tmp_path):
     out = _copy_without(quick_run, tmp_path / "study", "velocity")
     bin_dir = tmp_path / "bin"  # a PATH with python but no compiler
