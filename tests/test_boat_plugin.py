@@ -92,7 +92,7 @@ def test_twinboat_cross_damping_couples_sway_into_yaw(twinboat):
     """The N_v v term: a drifting boat with no thrust and no yaw rate starts turning (Heron: it does not)."""
     boat = make_plant("twinboat")
     boat.reset()
-    boat.s[1] = 1.0  # sway 1 m/s
+    boat._s[1] = 1.0  # sway 1 m/s (the example keeps its state in _s)
     r = boat.step((0.0, 0.0)).true_nu[2]
     assert r < -1e-3
     heron = HeronPlant(initial_nu=(0.0, 1.0, 0.0), latency=0.0)

@@ -2,6 +2,7 @@
 
 A plant needs `ts`, `reset()` and `step((F_left, F_right))` returning an Observation; `limits` is
 optional but lets usv-nmpc scale excitation, normalization and NMPC bounds to the boat.
+Full ahead (2 x 50 N) settles at u = 3.30 m/s, where X_u u + X_uu |u| u balances 100 N.
 """
 import math
 
@@ -36,23 +37,23 @@ class TwinBoat:
                          (cmd[0] - fl) / self.lag, (cmd[1] - fr) / self.lag])
 
     def _obs(self, info):
-        nu = self.s[:3] + self.rng.normal(0.0, self.noise_std, 3) if self.noise_std > 0 else self.s[:3].copy()
-        return Observation(t=round(self.k * self.ts, 9), nu=nu, eta=self.s[3:6].copy(),
-                           true_nu=self.s[:3].copy(), true_eta=self.s[3:6].copy(), info=info)
+        nu = self._s[:3] + self._rng.normal(0.0, self.noise_std, 3) if self.noise_std > 0 else self._s[:3].copy()
+        return Observation(t=round(self._k * self.ts, 9), nu=nu, eta=self._s[3:6].copy(),
+                           true_nu=self._s[:3].copy(), true_eta=self._s[3:6].copy(), info=info)
 
     def reset(self) -> Observation:
-        self.k, self.s = 0, np.zeros(8)  # (u, v, r, x, y, psi, F_left, F_right)
-        self.rng = np.random.default_rng(self.seed)
+        self._k, self._s = 0, np.zeros(8)  # (u, v, r, x, y, psi, F_left, F_right)
+        self._rng = np.random.default_rng(self.seed)
         return self._obs({})
 
     def step(self, tau) -> Observation:
         cmd = check_thrust(tau, -F_MAX, F_MAX)
-        h, s = self.ts / self.substeps, self.s
+        h, s = self.ts / self.substeps, self._s
         for _ in range(self.substeps):  # RK4
             k1 = self._deriv(s, cmd)
             k2 = self._deriv(s + 0.5 * h * k1, cmd)
             k3 = self._deriv(s + 0.5 * h * k2, cmd)
             k4 = self._deriv(s + h * k3, cmd)
             s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t_cmd, self.s, self.k = round(self.k * self.ts, 9), s, self.k + 1
+        t_cmd, self._s, self._k = round(self._k * self.ts, 9), s, self._k + 1
         return self._obs({"cmd_time": t_cmd, "thrust_delivered": s[6:8].copy()})
