@@ -15,15 +15,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the random-weight stand-ins (tests/doubles.py)
+
 from usv_nmpc.config import THESIS_STAR_TIMING_MS
 from usv_nmpc.control.missions import s_mission, star_mission
-from usv_nmpc.control.position_ocp import run_mission
-from usv_nmpc.experiments.position import _find_model, controller_for
+from usv_nmpc.control.mission_run import run_mission
+from usv_nmpc.cli.modelpaths import find_model  # the CLI's model-folder conventions
+from usv_nmpc.experiments.position import controller_for
 from usv_nmpc.plant.heron import HeronPlant
 
 H = 20  # thesis 4.6
@@ -31,8 +35,8 @@ H = 20  # thesis 4.6
 
 def models(model_dir: Path | None) -> dict:
     if model_dir is not None:
-        return {n: _find_model(n, model_dir, H, noisy=True)[0] for n in ("fossen", "msmlp", "seq2seq")}
-    from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq
+        return {n: find_model(n, model_dir, H, noisy=True)[0] for n in ("fossen", "msmlp", "seq2seq")}
+    from doubles import random_msmlp, random_seq2seq
     from usv_nmpc.models.fossen import FossenModel
 
     return {"fossen": FossenModel.thesis(), "msmlp": random_msmlp(H), "seq2seq": random_seq2seq()}

@@ -7,7 +7,7 @@ Per model and horizon: a noiseless yaw-rate tracking run (4.5.1) on the built-in
 update = preparation (x0 incl. the Seq2Seq encoder pass, references, warm start) + SQP_RTI solve.
 Models: Fossen with the thesis's Table 4.2 parameters; MS-MLP and Seq2Seq from --model-dir
 (folders msmlp-H<H> / seq2seq-H<H>, or the neural stage's msmlp_H<H> / seq2seq_H<H>) if present, else random-weight stand-ins with the thesis's
-shapes (control/synthetic.py: same OCP size and cost, not the same closed-loop behaviour).
+shapes (tests/doubles.py: same OCP size and cost, not the same closed-loop behaviour).
 --cold builds into a fresh temporary cache to time cold builds (default: the user cache).
 A second table splits the median update into Python preparation (x0 incl. the encoder, references,
 warm start), acados's linearization (model + cost evaluation, time_lin), condensing (HPIPM full
@@ -30,12 +30,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "tests"))  # the random-weight stand-ins (tests/doubles.py)
 
 TARGET_MS = {"fossen": 0.3, "msmlp": 1.0, "seq2seq": 1.0}
 
 
 def get_models(H: int, model_dir: Path | None):
-    from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq
+    from doubles import random_msmlp, random_seq2seq  # tests/doubles.py, on sys.path above
     from usv_nmpc.models import load_predictor
     from usv_nmpc.models.fossen import FossenModel
 
@@ -116,8 +117,9 @@ def main(argv=None) -> int:
         os.environ["USV_NMPC_CACHE"] = tempfile.mkdtemp(prefix="usv-bench-cache-")
 
     from usv_nmpc.config import THESIS_VEL_TIMING_MS
-    from usv_nmpc.control.loop import RtiController, run_closed_loop
-    from usv_nmpc.control.ocp import VelocityOcpOptions
+    from usv_nmpc.control.controller import RtiController
+    from usv_nmpc.control.loop import run_closed_loop
+    from usv_nmpc.control.options import VelocityOcpOptions
     from usv_nmpc.control.references import yaw_task
     from usv_nmpc.plant.heron import HeronPlant
 

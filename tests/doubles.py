@@ -1,9 +1,10 @@
-"""Random-weight stand-ins with the thesis's network shapes, for tests and benchmarks of the OCPs.
+"""Test doubles: random-weight stand-ins with the thesis's network shapes, for the OCP tests and
+the benchmarks (which put tests/ on sys.path and `import doubles`).
 
 They produce `Transition`s exactly as trained models would (the OCP code sees nothing else):
 - `random_seq2seq(H)`: encoder/decoder LSTM, hidden 32, 1 layer, MLP head 32 (3.2.4, 4.4.3);
-  recursive, x = [nu, h, c], analytic Jacobian in extra["jacobian"] and its C twin in
-  extra["c_fun_jac"] (analytic=False: plain AD; c_code=False: the MX Jacobian only).
+  recursive, x = [nu, h, c], analytic Jacobian in hooks.jacobian and the C step from
+  hooks.lstm_step (analytic=False: plain AD; c_code=False: the MX Jacobian only).
 - `random_msmlp(H)`: 2 x 64 tanh MLP on [nu_hist (5x3), tau_hist (4x2), plan (2H)] -> 3H with the
   residual on nu_k (3.2.2); condensed.
 Weights are drawn with a seed; they are scaled to keep rollouts bounded, not to be accurate.
@@ -12,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN
-from ..models.base import Transition
-from ..utils.io import sha256_json
-from ..models.lstm_jacobian import decoder_c_source, decoder_transition
+from usv_nmpc.config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN
+from usv_nmpc.models.base import CodegenHooks, LstmStep, Transition
+from usv_nmpc.models.lstm_jacobian import decoder_transition
+from usv_nmpc.utils.io import sha256_json
 
 _TAU_MID, _TAU_HALF = (TAU_MAX + TAU_MIN) / 2, (TAU_MAX - TAU_MIN) / 2  # min-max to [-1, 1], Table 4.4
 _NU_MID, _NU_HALF = (NU_MAX + NU_MIN) / 2, (NU_MAX - NU_MIN) / 2
@@ -60,17 +61,14 @@ class SyntheticModel:
 
     def _seq2seq_transition(self):
         w = self.w
-        x, u, x_next, nu, jac = decoder_transition(
-            w["dec_W_ih"], w["dec_W_hh"], w["dec_b"], np.zeros_like(w["dec_b"]),
-            [(w["head_W1"], w["head_b1"]), (w["head_W2"], w["head_b2"])], "tanh",
-            _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF)
-        extra = {"jacobian": jac} if self.analytic else {}
-        if self.analytic and self.c_code:
-            extra["c_fun_jac"] = lambda name, jac_layout=None: decoder_c_source(
-                name, w["dec_W_ih"], w["dec_W_hh"], w["dec_b"], np.zeros_like(w["dec_b"]),
-                [(w["head_W1"], w["head_b1"]), (w["head_W2"], w["head_b2"])], "tanh",
-                _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF, jac_layout=jac_layout)
-        return Transition("recursive", x, u, x_next, nu, self._encode, name=self.name, extra=extra)
+        step = LstmStep(w["dec_W_ih"], w["dec_W_hh"], w["dec_b"], np.zeros_like(w["dec_b"]),
+                        ((w["head_W1"], w["head_b1"]), (w["head_W2"], w["head_b2"])), "tanh",
+                        _TAU_MID, _TAU_HALF, _NU_MID, _NU_HALF)
+        x, u, x_next, nu, jac = decoder_transition(step)
+        hooks = CodegenHooks()
+        if self.analytic:
+            hooks = CodegenHooks(jacobian=jac, lstm_step=step if self.c_code else None)
+        return Transition("recursive", x, u, x_next, nu, self._encode, name=self.name, hooks=hooks)
 
     # ---- MS-MLP ----------------------------------------------------------------------------
     def _msmlp_transition(self, H):
@@ -135,7 +133,7 @@ def untrained_seq2seq(seed: int = 0, width: int = 8, head_hidden: int = 6):
     untrained weights: for checking fast paths against the model class itself without training."""
     import torch
 
-    from ..models.seq2seq import Seq2Seq
+    from usv_nmpc.models.seq2seq import Seq2Seq
 
     torch.manual_seed(seed)
     m = Seq2Seq(width=width, head_hidden=head_hidden, epochs=1)

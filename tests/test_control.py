@@ -14,9 +14,12 @@ import pytest
 
 from usv_nmpc.control import acados_env
 from usv_nmpc.control import references as refs
-from usv_nmpc.control.loop import RtiController, run_closed_loop
-from usv_nmpc.control.ocp import VelocityOcpOptions, build_velocity_ocp
-from usv_nmpc.control.synthetic import random_msmlp, random_seq2seq, untrained_seq2seq
+from usv_nmpc.control.controller import RtiController
+from usv_nmpc.control.loop import run_closed_loop
+from usv_nmpc.control.options import VelocityOcpOptions
+from usv_nmpc.control.velocity_ocp import build_velocity_ocp
+from usv_nmpc.codegen.sources import model_step_source
+from doubles import random_msmlp, random_seq2seq, untrained_seq2seq
 from usv_nmpc.models.fossen import FossenModel
 
 H = 10
@@ -197,7 +200,7 @@ def test_analytic_lstm_jacobian_matches_automatic_differentiation():
     import casadi as ca
 
     tr = random_seq2seq(seed=3).transition(5)
-    J = tr.extra["jacobian"]
+    J = tr.hooks.jacobian
     Jad = ca.jacobian(tr.x_next, ca.vertcat(tr.x, tr.u))
     f = ca.Function("f", [tr.x, tr.u], [J, Jad])
     rng = np.random.default_rng(0)
@@ -245,7 +248,7 @@ def test_cli_missing_model_folder_is_a_clear_error(tmp_path, capsys):
 
     rc = main(["control", "velocity", "--task", "yaw", "--model", "msmlp", "--horizon", "5",
                "--model-dir", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
-    assert rc == 1
+    assert rc == 2  # a user error: one line, exit 2
     assert "no msmlp model folder" in capsys.readouterr().err
 
 
@@ -297,8 +300,8 @@ def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
     else:
         m = untrained_seq2seq()
         tr, tr_ad = m.transition(5), m.transition(5, analytic_jacobian=False)
-    assert "c_fun_jac" in tr.extra and "c_fun_jac" not in tr_ad.extra
-    call = _compile_c_function(tr.extra["c_fun_jac"]("fj"), "fj", tmp_path)
+    assert model_step_source(tr.hooks) is not None and model_step_source(tr_ad.hooks) is None
+    call = _compile_c_function(model_step_source(tr.hooks)("fj"), "fj", tmp_path)
     ux = ca.vertcat(tr_ad.u, tr_ad.x)
     f = ca.Function("f", [tr_ad.x, tr_ad.u], [tr_ad.x_next, ca.jacobian(tr_ad.x_next, ux)])
     nx = tr.x.shape[0]
@@ -314,7 +317,7 @@ def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
 def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
     """The C step/Jacobian + C encoder + N3-nx2 condensing solver gives the thrusts of plain CasADi AD,
     the NumPy encoder and acados's own condensing."""
-    from usv_nmpc.control.ocp import CInitialState
+    from usv_nmpc.codegen.x0 import CInitialState
 
     Hs = 6
     m = untrained_seq2seq(seed=5)
@@ -322,7 +325,7 @@ def test_c_fast_path_and_condensing_give_the_ad_closed_loop(solver_cache):
     plain = RtiController(m, VelocityOcpOptions(horizon=Hs, hpipm_cond_alg=0, c_stage_io=False),
                           transition=m.transition(Hs, analytic_jacobian=False))
     assert fast.ocp.handle.meta["key_obj"].get("c_fun_jac") and "c_fun_jac" not in plain.ocp.handle.meta["key_obj"]
-    assert isinstance(fast._init_state, CInitialState) and plain.ocp.initial_state is None
+    assert isinstance(fast._init_state, CInitialState) and plain.ocp.compiled_x0 is None
     assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
     rng = np.random.default_rng(2)
     for _ in range(3):  # the compiled encoder is the model's

@@ -15,7 +15,7 @@ import pytest
 from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
 from usv_nmpc.control.missions import (Arc, Limits, Line, PathMission, Track, WaypointMission, load_mission,
                                        s_mission, save_mission, star_mission)
-from usv_nmpc.control.synthetic import untrained_seq2seq
+from doubles import untrained_seq2seq
 from usv_nmpc.experiments.position import path_metrics, run_metrics
 from usv_nmpc.plant.base import Observation
 
@@ -40,13 +40,14 @@ def fossen():
 
 @pytest.fixture(scope="module")
 def controller(fossen):
-    from usv_nmpc.control.position_ocp import PositionController, PositionOcpOptions
+    from usv_nmpc.control.options import PositionOcpOptions
+    from usv_nmpc.control.position_controller import PositionController
 
     return PositionController(fossen, PositionOcpOptions(horizon=20))
 
 
 def _fly(controller, mission, noise_std=0.0, plant=None):
-    from usv_nmpc.control.position_ocp import run_mission
+    from usv_nmpc.control.mission_run import run_mission
     from usv_nmpc.plant.heron import HeronPlant
 
     plant = plant or HeronPlant(seed=0, noise_std=noise_std, initial_eta=mission.start)
@@ -57,7 +58,7 @@ def _fly(controller, mission, noise_std=0.0, plant=None):
 
 def test_recursive_pose_rollout_is_the_midpoint_update_of_the_model(fossen):
     """x_pos = [eta; nu]: the pose follows eqs. (3.23-3.24) on the model's own velocity prediction."""
-    from usv_nmpc.control.position_ocp import midpoint_pose, pose_model
+    from usv_nmpc.control.pose import midpoint_pose, pose_model
 
     H = 6
     pm = pose_model(fossen.transition(H), H, TS)
@@ -78,8 +79,8 @@ def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
     """MS-MLP form: y = [y_k .. y_{k+H-1} (9 each); h_x(eta_{k+H}, nu_{k+H})] built from nu_horizon."""
     import casadi as ca
 
-    from usv_nmpc.control.position_ocp import NY, NY_X, midpoint_pose, pose_model
-    from usv_nmpc.control.synthetic import random_msmlp
+    from usv_nmpc.control.pose import NY, NY_X, midpoint_pose, pose_model
+    from doubles import random_msmlp
 
     H = 4
     model = random_msmlp(H, width=8)
@@ -135,14 +136,12 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     model C step that writes its Jacobian in place (jac_layout) and one that does not (copied)."""
     import casadi as ca
 
-    from usv_nmpc.control.position_ocp import NP, pose_model
-    from usv_nmpc.control.synthetic import random_seq2seq
+    from usv_nmpc.control.pose import NP, pose_model
+    from doubles import random_seq2seq
 
     tr = random_seq2seq(seed=3).transition(5) if source == "synthetic" else untrained_seq2seq(1).transition(5)
-    if source == "seq2seq-copy":  # a model C step without the layout argument
-        tr.extra["c_fun_jac"] = (lambda f: lambda name: f(name))(tr.extra["c_fun_jac"])
-    direct = source != "seq2seq-copy"
-    pm = pose_model(tr, 5, TS)
+    direct = source != "seq2seq-copy"  # else: the model's C step written through a workspace, then copied
+    pm = pose_model(tr, 5, TS, in_place=direct)
     assert pm.c_fun_jac is not None and pm.jac_xu is not None
     src = pm.c_fun_jac("pstep")
     assert ("memcpy(col + " not in src) == direct  # in place: no copy of the model's Jacobian columns
@@ -166,7 +165,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
 
 
 def test_models_without_a_c_step_keep_the_mx_path(fossen):
-    from usv_nmpc.control.position_ocp import pose_model
+    from usv_nmpc.control.pose import pose_model
 
     assert pose_model(fossen.transition(5), 5, TS).c_fun_jac is None
 
@@ -174,18 +173,20 @@ def test_models_without_a_c_step_keep_the_mx_path(fossen):
 def test_c_position_solver_gives_the_mx_closed_loop():
     """Seq2Seq position NMPC with the C stage function, C encoder and N3-nx2 condensing gives the thrusts
     of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's own condensing."""
-    from usv_nmpc.control.ocp import CInitialState
-    from usv_nmpc.control.position_ocp import NP, PositionController, PositionOcpOptions
+    from usv_nmpc.codegen.x0 import CInitialState
+    from usv_nmpc.control.missions import STAR_Q, STAR_R
+    from usv_nmpc.control.options import PositionOcpOptions
+    from usv_nmpc.control.pose import NP
+    from usv_nmpc.control.position_controller import PositionController
 
     H = 6
     m = untrained_seq2seq(seed=5)
-    fast = PositionController(m, PositionOcpOptions(horizon=H))
-    plain = PositionController(m, PositionOcpOptions(horizon=H, acados_extra={"hpipm_cond_alg": 0,
-                                                                                "c_stage_io": False}),
+    fast = PositionController(m, PositionOcpOptions(horizon=H, Q=STAR_Q, R=STAR_R))
+    plain = PositionController(m, PositionOcpOptions(horizon=H, Q=STAR_Q, R=STAR_R, hpipm_cond_alg=0, c_stage_io=False),
                                transition=m.transition(H, c_code=False))
     key_fast, key_plain = fast.ocp.handle.meta["key_obj"], plain.ocp.handle.meta["key_obj"]
     assert key_fast.get("c_fun_jac") and key_fast.get("c_initial_state") and "c_fun_jac" not in key_plain
-    assert isinstance(fast.ocp.c_initial_state, CInitialState) and plain.ocp.c_initial_state is None
+    assert isinstance(fast.ocp.compiled_x0, CInitialState) and plain.ocp.compiled_x0 is None
     assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
     fast.reset()
     plain.reset()
@@ -280,7 +281,7 @@ def test_cli_bad_map_file_is_a_clear_error(tmp_path, capsys):
     f = tmp_path / "bad.json"
     f.write_text(json.dumps({"type": "waypoints", "waypoints": "north"}))
     rc = main(["control", "position", "--map", str(f), "--out", str(tmp_path / "o")])
-    assert rc == 1
+    assert rc == 2  # a user error: one line, exit 2
     assert "bad.json" in capsys.readouterr().err
 
 

@@ -206,11 +206,11 @@ def _stop(proc: subprocess.Popen) -> None:
 
 @pytest.fixture(scope="module")
 def fossen_controller():
-    """The velocity NMPC (control.loop.RtiController) around the thesis Table 4.2 Fossen model."""
+    """The velocity NMPC (control.controller.RtiController) around the thesis Table 4.2 Fossen model."""
     pytest.importorskip("casadi")
     from usv_nmpc.config import THESIS_FOSSEN_PARAMS
-    from usv_nmpc.control.loop import RtiController
-    from usv_nmpc.control.ocp import VelocityOcpOptions
+    from usv_nmpc.control.controller import RtiController
+    from usv_nmpc.control.options import VelocityOcpOptions
     from usv_nmpc.models.fossen import FossenModel
 
     return RtiController(FossenModel(dict(THESIS_FOSSEN_PARAMS)), VelocityOcpOptions(horizon=10))

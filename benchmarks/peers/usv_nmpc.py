@@ -18,8 +18,8 @@ def make_controller(model, H: int, qp_solver: str = "FULL_CONDENSING_HPIPM", con
         from usv_nmpc.control.controller import RtiController
         from usv_nmpc.control.options import VelocityOcpOptions
     except ImportError:
-        from usv_nmpc.control.loop import RtiController
-        from usv_nmpc.control.ocp import VelocityOcpOptions
+        from usv_nmpc.control.controller import RtiController
+        from usv_nmpc.control.options import VelocityOcpOptions
 
     if cond_N is not None:
         raise ValueError("usv-nmpc's VelocityOcpOptions has no qp_solver_cond_N (acados's default N is used)")

@@ -63,7 +63,7 @@ USV_NMPC_LOCAL int custom_update_function({cap}* capsule, double* data, int data
 USV_NMPC_LOCAL int custom_update_terminate_function({cap}* capsule);
 #endif
 """
-    source = f"""/* usv_nmpc: per-stage data of one RTI update in one call (control/stage_io.py) */
+    source = f"""/* usv_nmpc: per-stage data of one RTI update in one call (codegen/stage_io.py) */
 #include <string.h>
 #include "acados_c/ocp_nlp_interface.h"
 #include "{HEADER}"

@@ -1,153 +1,69 @@
-"""The real-time velocity NMPC loop at Ts = 0.1 s (thesis 2.2.5, 3.3, Appendix A).
+"""The one closed loop at Ts = 0.1 s: measure, update the controller, apply, log (thesis 2.2.5, 3.3).
 
-Per update: measure; prepare (x0 = Transition.initial_state(nu_hist, tau_hist) — the Seq2Seq
-encoder pass —, the reference window, the warm start = previous solution shifted by one); one
-SQP_RTI step; apply the first input; log. A QP failure (status != 0) or a non-finite solution
-never reaches the thrusters: the shifted previous plan is applied instead (zero thrust if there
-is none) and the event is counted.
+`run_loop` drives a plant with a controller; what a kind of run adds (its reference, what it
+logs, when it ends) is a `LoopTask`. Velocity tracking (`run_closed_loop`, `VelocityTracking`)
+is one; a position mission (control/mission_run.py) another. A stale observation (a plant's
+info["stale"]: odometry stopped, link down) is never acted on: the task decides what to log and
+the loop applies zero thrust. The garbage collector is off in the loop: no collector pauses
+inside timed updates (reference counting still frees).
 """
 from __future__ import annotations
 
 import gc
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from ..config import TS
-from ..models.base import Predictor, Transition
-from .ocp import VelocityOcp, VelocityOcpOptions, build_velocity_ocp
-
-
-@dataclass
-class UpdateTiming:
-    """Per-update wall times [s]."""
-
-    prep: list = field(default_factory=list)
-    solve: list = field(default_factory=list)
-
-    def summary_ms(self, skip: int = 1) -> dict:
-        """Mean/max in ms; the first `skip` updates (cold start, page faults) are left out."""
-        p = np.asarray(self.prep[skip:] or self.prep) * 1e3
-        s = np.asarray(self.solve[skip:] or self.solve) * 1e3
-        if p.size == 0:
-            return {"mean": float("nan"), "median": float("nan"), "max": float("nan"), "prep_mean": float("nan"),
-                    "prep_max": float("nan"), "solve_mean": float("nan"), "solve_max": float("nan"), "n": 0}
-        tot = p + s
-        # The median shows the solver without the 10-100 ms preemptions a shared machine adds to mean and max.
-        return {"mean": float(tot.mean()), "median": float(np.median(tot)), "max": float(tot.max()),
-                "prep_mean": float(p.mean()),
-                "prep_max": float(p.max()), "solve_mean": float(s.mean()), "solve_max": float(s.max()),
-                "n": int(tot.size)}
-
-
-class RtiController:
-    """Velocity NMPC around one predictor; call it with each new measurement.
-
-    controller = RtiController(model, VelocityOcpOptions(horizon=20))
-    controller.reset()
-    tau = controller(obs.nu, ref_window)  # ref_window (H+1, 3) = nu_ref[k .. k+H]
-    """
-
-    def __init__(self, model: Predictor, options: VelocityOcpOptions | None = None, sqp: bool = False,
-                 transition: Transition | None = None):
-        self.options = options or VelocityOcpOptions()
-        H = self.options.horizon
-        self.model = model
-        self.transition = transition if transition is not None else model.transition(H)
-        self.ocp: VelocityOcp = self._build_ocp(sqp)
-        self.horizon = H
-        self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
-        self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
-        # a compiled x0 map offered by the OCP (e.g. the Seq2Seq encoder in C), else the model's own
-        self._init_state = getattr(self.ocp, "initial_state", None) or self.transition.initial_state
-        self._ok_status = (0, 2) if sqp else (0,)  # a full SQP may stop at its iteration limit (2) usefully
-        self.reset()
-
-    ref_width = 3  # columns of the reference window (position NMPC: 7, control/position_ocp.py)
-
-    def _build_ocp(self, sqp: bool):
-        """The compiled OCP the loop drives (a subclass may build another one with the same calls)."""
-        return build_velocity_ocp(self.transition, self.options, self.model.artifact_hash(), sqp=sqp)
-
-    @property
-    def build_seconds(self) -> float:
-        return self.ocp.handle.seconds
-
-    def reset(self) -> None:
-        self.ocp.reset()
-        self._nu_hist: np.ndarray | None = None
-        self._tau_hist = np.zeros((self.n_thr, 2))
-        self._plan: np.ndarray | None = None
-        self._last_tau = np.zeros(2)
-        self.failures = {"qp_status": 0, "non_finite": 0, "bad_measurement": 0}
-        self.timing = UpdateTiming()
-        self.statuses: list[int] = []
-
-    @property
-    def failure_count(self) -> int:
-        return sum(self.failures.values())
-
-    def _fallback(self) -> np.ndarray:
-        """The previous plan shifted by one step (zero thrust if there is none)."""
-        if self._plan is None:
-            return np.zeros((self.horizon, 2))
-        return np.vstack([self._plan[1:], self._plan[-1:]])
-
-    def _push(self, tau: np.ndarray) -> None:
-        if self.n_thr:
-            self._tau_hist = np.vstack([self._tau_hist[1:], tau[None, :]])
-        self._last_tau = tau
-
-    def __call__(self, nu_measured, ref_window) -> np.ndarray:
-        """One update: returns (F_left, F_right) [N] to hold for the next Ts."""
-        t0 = time.perf_counter()
-        nu = np.asarray(nu_measured, dtype=float).reshape(3)
-        ref = np.asarray(ref_window, dtype=float)
-        if ref.shape != (self.horizon + 1, self.ref_width):
-            raise ValueError(f"reference window must be (H+1, {self.ref_width}) = ({self.horizon + 1}, "
-                             f"{self.ref_width}), got {ref.shape}")
-        if not np.all(np.isfinite(nu)):
-            # no usable measurement: keep the plan, never feed NaN to the solver
-            self.failures["bad_measurement"] += 1
-            plan = self._fallback()
-            self._plan = plan
-            self.timing.prep.append(time.perf_counter() - t0)
-            self.timing.solve.append(0.0)
-            self.statuses.append(-1)
-            self._push(plan[0])
-            return plan[0].copy()
-        if self._nu_hist is None:  # start: pad with the first measurement (and zero thrust)
-            self._nu_hist = np.tile(nu, (self.n_vel, 1))
-        else:
-            self._nu_hist = np.vstack([self._nu_hist[1:], nu[None, :]])
-        x0 = np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel()
-        guess = None if self._plan is None else np.vstack([self._plan[1:], self._plan[-1:]])
-        self.ocp.prepare(x0, ref, guess)
-        t1 = time.perf_counter()
-        status, plan = self.ocp.solve()
-        t2 = time.perf_counter()
-        self.statuses.append(status)
-        if status not in self._ok_status or not np.all(np.isfinite(plan)):
-            self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
-            plan = self._fallback()
-            self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
-            self.ocp.forget_states()
-        lo, hi = self.options.thrust_min, self.options.thrust_max
-        plan = np.clip(plan, lo, hi)  # QP bounds hold up to solver tolerance; the plant checks them exactly
-        self._plan = plan
-        tau = plan[0].copy()
-        self._push(tau)
-        self.timing.prep.append(t1 - t0)
-        self.timing.solve.append(t2 - t1)
-        return tau
-
-    @property
-    def plan(self) -> np.ndarray | None:
-        return None if self._plan is None else self._plan.copy()
-
+from ..utils.progress import progress_bar
 
 STALE_STATUS = -2  # status column of an update skipped on a stale observation (plant.rosbridge)
+
+
+def is_stale(obs) -> bool:
+    return isinstance(obs.info, dict) and bool(obs.info.get("stale"))
+
+
+class LoopTask(Protocol):
+    """What one kind of closed-loop run adds to `run_loop`."""
+
+    max_steps: int | None  # for the progress bar
+
+    def start(self, controller, ts: float) -> None:
+        """Before the plant is reset (the controller has been reset)."""
+
+    def act(self, controller, t: float, obs) -> np.ndarray | None:
+        """A fresh observation at t [s from the start]: the thrust to apply, or None to stop."""
+
+    def on_stale(self, t: float, obs) -> np.ndarray | None:
+        """A stale observation: the thrust to apply (zero), or None to stop."""
+
+
+def run_loop(plant, controller, task: LoopTask, *, progress: bool = False, desc: str = "closed loop"):
+    """Drive `plant` with `controller` until the task stops; returns (last observation, plant time
+    of the first observation: a remote boat's clock does not start at 0)."""
+    ts = float(getattr(plant, "ts", TS))
+    controller.reset()
+    task.start(controller, ts)
+    obs = plant.reset()
+    t_start = float(obs.t)
+    bar = progress_bar(total=task.max_steps, desc=desc, unit="step", enabled=progress)
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        while True:
+            t = float(obs.t) - t_start
+            tau = task.on_stale(t, obs) if is_stale(obs) else task.act(controller, t, obs)
+            if tau is None:
+                break
+            obs = plant.step(tau)
+            bar.update(1)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+        bar.close()
+    return obs, t_start
 
 
 @dataclass
@@ -178,57 +94,58 @@ class ClosedLoopLog:
         return "\n".join(lines) + "\n"
 
 
-def run_closed_loop(plant, controller: RtiController, reference, duration: float, progress: bool = False) -> ClosedLoopLog:
-    """Drive `plant` with `controller` for `duration` s.
+class VelocityTracking:
+    """Velocity-reference tracking for `duration` s: the task of `run_closed_loop`."""
+
+    def __init__(self, reference, duration: float):
+        self.reference, self.duration = reference, float(duration)
+        self.max_steps = None
+
+    def start(self, controller, ts: float) -> None:
+        self.ts, self.H = ts, controller.horizon
+        self.n = self.max_steps = int(round(self.duration / ts))
+        self.k = 0
+        self.stale_steps = 0
+        self.rows: dict[str, list] = {k: [] for k in ("t", "nu", "true_nu", "eta", "tau", "ref", "prep", "solve",
+                                                      "status")}
+        self.controller = controller
+
+    def _log(self, t, obs, window, tau, prep, solve, status) -> np.ndarray:
+        r = self.rows
+        for k, v in (("t", t), ("nu", obs.nu), ("true_nu", obs.true_nu), ("eta", obs.true_eta), ("tau", tau),
+                     ("ref", window[0]), ("prep", prep), ("solve", solve), ("status", status)):
+            r[k].append(v)
+        self.k += 1
+        return tau
+
+    def act(self, controller, t, obs):
+        if self.k >= self.n:
+            return None
+        window = self.reference.window(t, self.H, self.ts)
+        tau = controller(obs.nu, window)
+        return self._log(t, obs, window, tau, controller.timing.prep[-1], controller.timing.solve[-1],
+                         controller.statuses[-1])
+
+    def on_stale(self, t, obs):
+        if self.k >= self.n:
+            return None
+        self.stale_steps += 1  # no fresh state: never act on it -- zero thrust, no solve
+        return self._log(t, obs, self.reference.window(t, self.H, self.ts), np.zeros(2), 0.0, 0.0, STALE_STATUS)
+
+    def result(self) -> ClosedLoopLog:
+        r, c = self.rows, self.controller
+        return ClosedLoopLog(
+            t=np.asarray(r["t"]), nu=np.asarray(r["nu"]), true_nu=np.asarray(r["true_nu"]), eta=np.asarray(r["eta"]),
+            tau=np.asarray(r["tau"]), ref=np.asarray(r["ref"]), prep_s=np.asarray(r["prep"]),
+            solve_s=np.asarray(r["solve"]), status=np.asarray(r["status"]), failures=dict(c.failures),
+            timing_ms=c.timing.summary_ms(), stale_steps=self.stale_steps)
+
+
+def run_closed_loop(plant, controller, reference, duration: float, progress: bool = False) -> ClosedLoopLog:
+    """Drive `plant` with `controller` (an RtiController) for `duration` s.
 
     reference: a `references.Reference` (callable window(t_k, H) -> (H+1, 3) and at(t) -> (N, 3)).
     """
-    ts = float(getattr(plant, "ts", TS))
-    n = int(round(duration / ts))
-    H = controller.horizon
-    controller.reset()
-    obs = plant.reset()
-    t_start = float(obs.t)  # a remote boat's odometry clock does not start at 0
-    T, NU, TNU, ETA, TAU, REF = [], [], [], [], [], []
-    PREP, SOLVE, STATUS = [], [], []
-    stale_steps = 0
-    it = range(n)
-    if progress:
-        from tqdm import tqdm
-
-        import sys
-
-        it = tqdm(it, desc="closed loop", unit="step", leave=False, disable=not sys.stderr.isatty())
-    gc_was_enabled = gc.isenabled()
-    gc.disable()  # real-time loop: no collector pauses inside timed updates (refcounting still frees)
-    try:
-        for _ in it:
-            t_k = float(obs.t) - t_start
-            window = reference.window(t_k, H, ts)
-            if isinstance(obs.info, dict) and obs.info.get("stale"):
-                # No fresh state (odometry stopped, link down): never act on it -- zero thrust, no solve.
-                tau = np.zeros(2)
-                stale_steps += 1
-                PREP.append(0.0)
-                SOLVE.append(0.0)
-                STATUS.append(STALE_STATUS)
-            else:
-                tau = controller(obs.nu, window)
-                PREP.append(controller.timing.prep[-1])
-                SOLVE.append(controller.timing.solve[-1])
-                STATUS.append(controller.statuses[-1])
-            T.append(t_k)
-            NU.append(obs.nu)
-            TNU.append(obs.true_nu)
-            ETA.append(obs.true_eta)
-            TAU.append(tau)
-            REF.append(window[0])
-            obs = plant.step(tau)
-    finally:
-        if gc_was_enabled:
-            gc.enable()
-    return ClosedLoopLog(
-        t=np.asarray(T), nu=np.asarray(NU), true_nu=np.asarray(TNU), eta=np.asarray(ETA), tau=np.asarray(TAU),
-        ref=np.asarray(REF), prep_s=np.asarray(PREP), solve_s=np.asarray(SOLVE), status=np.asarray(STATUS),
-        failures=dict(controller.failures), timing_ms=controller.timing.summary_ms(), stale_steps=stale_steps,
-    )
+    task = VelocityTracking(reference, duration)
+    run_loop(plant, controller, task, progress=progress, desc="closed loop")
+    return task.result()

@@ -36,6 +36,7 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from ..utils.angles import wrap_angle
 from ..utils.io import read_json
 from .weights import check_weights
 
@@ -46,11 +47,6 @@ S_Q = (400.0, 400.0, 250.0, 250.0, 400.0, 0.1, 0.1)
 S_R = (0.2, 0.2)
 
 _CONTINUITY_TOL = 1e-3  # [m] gap allowed between consecutive segments
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
 # ------------------------------------------------------------------------------- track geometry

@@ -23,6 +23,7 @@ from ..utils.errors import OutputError
 from ..utils.io import atomic_write_bytes, read_json
 from .dataset import Dataset, DatasetError, sidecar_path, write_dataset
 from .excitation import ExcitationConfig, event_schedule, generate_events, play
+from ..utils.angles import wrap_angle  # noqa: F401  (re-exported: data.collect.wrap_angle)
 
 ODOM_COLUMNS = ("t", "u", "v", "r", "x", "y", "psi")
 CMD_COLUMNS = ("t_cmd", "F_left", "F_right")
@@ -133,11 +134,6 @@ def _has_truth(obs: Observation) -> bool:
     if isinstance(obs.info, dict) and obs.info.get("odom_true") is not None:
         return True
     return bool(np.all(np.isfinite(np.asarray(obs.true_nu, float))))
-
-
-def wrap_angle(a):
-    """Map angles to [-pi, pi)."""
-    return (np.asarray(a, float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def interpolate_odometry(odom: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -36,6 +36,53 @@ def load_predictor(path: str | Path) -> "Predictor":
     return predictor_class(name).load(path)
 
 
+@dataclass(frozen=True, eq=False)
+class LstmStep:
+    """x_next as one 1-layer LSTM decoder step and its MLP head (PyTorch nn.LSTM / nn.Linear
+    conventions, gates (i, f, g, o)), with the normalization of tau in and nu out: what
+    codegen/lstm.py needs to write the step and its Jacobian as C. x = [nu; h; c], u = tau."""
+
+    W_ih: np.ndarray  # (4n, 2)
+    W_hh: np.ndarray  # (4n, n)
+    b_ih: np.ndarray  # (4n,)
+    b_hh: np.ndarray  # (4n,)
+    head: tuple  # ((W1, b1), (W2, b2), ...) Linear layers, the activation between consecutive ones
+    head_activation: str = "tanh"
+    tau_mean: tuple = (0.0, 0.0)
+    tau_scale: tuple = (1.0, 1.0)
+    nu_mean: tuple = (0.0, 0.0, 0.0)
+    nu_scale: tuple = (1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class LstmEncoder:
+    """initial_state as one 1-layer LSTM encoder pass from zero state over `history` rows
+    (nu_t, tau_{t-1}) normalized by (in_mean, in_scale), x0 = [nu_k; h; c] (eq. 3.16)."""
+
+    W_ih: np.ndarray  # (4n, 5)
+    W_hh: np.ndarray  # (4n, n)
+    b_ih: np.ndarray
+    b_hh: np.ndarray
+    in_mean: tuple  # 5 values: (u, v, r, F_left, F_right)
+    in_scale: tuple
+    history: int  # rows of nu_hist and of tau_hist
+
+
+@dataclass(frozen=True, eq=False)
+class CodegenHooks:
+    """What a model offers the code generation beyond its MX expressions (all optional: a model
+    without hooks goes through CasADi's AD and code generation, and just works).
+
+    jacobian: MX d x_next / d [x; u] (nx x (nx + nu)) in the Transition's own symbols, compiled
+        instead of CasADi's AD of x_next (e.g. the analytic LSTM-cell Jacobian).
+    lstm_step / lstm_encoder: x_next / initial_state in a form codegen writes as hand-written C
+        (the per-stage dynamics call and the preparation's x0)."""
+
+    jacobian: object | None = None
+    lstm_step: LstmStep | None = None
+    lstm_encoder: LstmEncoder | None = None
+
+
 @dataclass
 class Transition:
     """A predictor written in CasADi MX for an OCP, with physical units in and out.
@@ -48,6 +95,7 @@ class Transition:
     initial_state maps the measured histories to x0 in the preparation step (for the Seq2Seq this
         is the encoder pass); it takes nu_hist (vel_history, 3) ending at nu_k and tau_hist
         (thrust_history, 2) = tau_{k-n} ... tau_{k-1}.
+    hooks: optional code-generation hooks (`CodegenHooks`), read by codegen/ only.
     """
 
     structure: Literal["recursive", "condensed"]
@@ -59,7 +107,7 @@ class Transition:
     nu_horizon: object | None = None  # casadi.MX (3H,), condensed only
     horizon: int | None = None  # condensed only: the H the model was trained for
     name: str = "model"
-    extra: dict = field(default_factory=dict)  # e.g. custom Jacobian helpers
+    hooks: CodegenHooks = field(default_factory=CodegenHooks)
 
 
 class Predictor(ABC):

@@ -477,7 +477,7 @@ class FossenModel(Predictor):
         return Transition(
             structure="recursive", x=nu, u=tau, x_next=nxt, nu=nu,
             initial_state=lambda nu_hist, tau_hist: np.asarray(nu_hist, float).reshape(-1, 3)[-1].copy(),
-            name=self.name, extra={"params": dict(self.params)},
+            name=self.name,
         )
 
     # ---- artifacts -----------------------------------------------------------------------------

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..config import H_VEL
 from .registry import ModelInfo
-from .base import Transition, register
+from .base import CodegenHooks, LstmEncoder, LstmStep, Transition, register
 from .neural import NeuralPredictor, check_training_fields, dm, mx_sigmoid
 
 
@@ -264,12 +264,11 @@ class Seq2Seq(NeuralPredictor):
     def transition(self, horizon: int, *, analytic_jacobian: bool = True, c_code: bool = True) -> Transition:
         """Recursive form (3.17-3.18): x = [nu; h; c], u = tau, x+ = [f_head_vel(h+); h+; c+].
 
-        With one LSTM layer and `analytic_jacobian`, extra["jacobian"] holds d x+ / d [x; u] in
+        With one LSTM layer and `analytic_jacobian`, hooks.jacobian holds d x+ / d [x; u] in
         closed form (models/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
         instead of CasADi's AD (cheaper per RTI step). Deeper decoders are left to AD.
-        With `c_code` too, extra["c_fun_jac"] writes the same step + Jacobian as hand-written C
-        (lstm_jacobian.decoder_c_source), which the OCP compiles for the hot per-stage call, and
-        extra["c_initial_state"] the encoder pass in C (lstm_jacobian.encoder_c_source) for x0.
+        With `c_code` too, hooks.lstm_step / lstm_encoder carry the weights from which codegen/
+        writes the step + Jacobian (the hot per-stage call) and the encoder pass (x0) as C.
         """
         import casadi as ca
 
@@ -284,47 +283,35 @@ class Seq2Seq(NeuralPredictor):
         h_next, c_next = fns["f_dec"].call([u, x[3:3 + m], x[3 + m:]], True, False)
         nu_next = fns["f_head_vel"].call([h_next], True, False)[0]
         x_next = ca.vertcat(nu_next, h_next, c_next)
-        extra = dict(fns)
+        hooks = CodegenHooks()
         if analytic_jacobian and self.config.layers == 1:
-            extra["jacobian"] = self._analytic_jacobian(x, u)
-            if c_code:
-                extra["c_fun_jac"] = self._decoder_c_source
-                extra["c_initial_state"] = {"source": self._encoder_c_source, "vel_history": self.vel_history,
-                                            "thrust_history": self.thrust_history}
+            step = self._lstm_step()
+            hooks = CodegenHooks(jacobian=self._analytic_jacobian(step, x, u), lstm_step=step if c_code else None,
+                                 lstm_encoder=self._lstm_encoder() if c_code else None)
         return Transition(structure="recursive", x=x, u=u, x_next=x_next, nu=x[:3],
-                          initial_state=self.initial_state, name=self.name, extra=extra)
+                          initial_state=self.initial_state, name=self.name, hooks=hooks)
 
-    def _decoder_c_source(self, function_name: str, jac_layout: tuple[int, int] | None = None) -> str:
-        """C source of the single-layer decoder step + head and its Jacobian (OCP fast path);
-        jac_layout: see lstm_jacobian.decoder_c_source."""
-        from .lstm_jacobian import decoder_c_source
-
+    def _lstm_step(self) -> LstmStep:
+        """The single-layer decoder step + head with its normalization (for the analytic Jacobian and C)."""
         w, nm = self.numpy_weights(), self.normalization
-        return decoder_c_source(
-            function_name, w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
-            w["decoder.bias_hh_l0"], [(w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])],
-            "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma,
-            jac_layout=jac_layout)
+        return LstmStep(w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
+                        w["decoder.bias_hh_l0"], ((w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])),
+                        "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
 
-    def _encoder_c_source(self, function_name: str) -> str:
-        """C source of x0 = [nu_k; h; c] (the single-layer encoder pass) for the preparation step."""
-        from .lstm_jacobian import encoder_c_source
-
+    def _lstm_encoder(self) -> LstmEncoder:
+        """The single-layer encoder pass x0 = [nu_k; h; c] (for its C twin in the preparation step)."""
         w, nm = self.numpy_weights(), self.normalization
         mu = np.concatenate([nm.nu.mu, nm.tau.mu]).astype(float)
         sg = np.concatenate([nm.nu.sigma, nm.tau.sigma]).astype(float)
-        return encoder_c_source(function_name, w["encoder.weight_ih_l0"], w["encoder.weight_hh_l0"],
-                                w["encoder.bias_ih_l0"], w["encoder.bias_hh_l0"], mu, sg, self.config.history)
+        return LstmEncoder(w["encoder.weight_ih_l0"], w["encoder.weight_hh_l0"], w["encoder.bias_ih_l0"],
+                           w["encoder.bias_hh_l0"], mu, sg, int(self.config.history))
 
-    def _analytic_jacobian(self, x, u):
+    @staticmethod
+    def _analytic_jacobian(step: LstmStep, x, u):
         """d x_next / d [x; u] of the single-layer decoder step + head, as an MX expression in x, u."""
         import casadi as ca
 
         from .lstm_jacobian import decoder_transition
 
-        w, nm = self.numpy_weights(), self.normalization
-        xs, us, _, _, jac = decoder_transition(
-            w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"], w["decoder.bias_hh_l0"],
-            [(w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])], "tanh",
-            tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
+        xs, us, _, _, jac = decoder_transition(step)
         return ca.Function("seq2seq_jacobian", [xs, us], [jac]).call([x, u], True, False)[0]

@@ -1,0 +1,146 @@
+"""What acados_template 0.2 offers no extension point for, in one place.
+
+- `template_generation`: while acados_template generates a solver, its discrete-dynamics and
+  NONLINEAR_LS cost generators are swapped for ours (and its CasADi-version warning silenced: the
+  wheel pins CasADi 3.6.7 itself). Why: acados_template always generates CasADi's AD Jacobian of
+  `disc_dyn_expr` and exact Hessians of dynamics and cost (even under Gauss-Newton, where they are
+  never evaluated); ours compile a model's own Jacobian (`CodegenHooks.jacobian`) or hand-written C
+  step, and structural zeros for the Hessians (less code to compile). Its `dyn_ext_fun_type =
+  "generic"` route takes functions of another ABI (blasfeo arguments) and is not used here: moving
+  the per-stage call onto it changes the hot path and is measured work of its own (issue #14).
+  The swap is scoped to one generation (a context manager), never left in place.
+- `patch_cond_alg`: HPIPM's full-condensing algorithm, which acados 0.2 fixes to "N2-nx3", set in
+  the generated solver C (no option exists).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+
+
+class CodegenError(RuntimeError):
+    """The generated code does not have the layout a patch expects."""
+
+
+def discrete_dynamics_generator(jac_xu, c_fun_jac=None, c_initial_state=None):
+    """Replacement for acados_template's discrete-dynamics code generation (same function names).
+
+    c_fun_jac: optional callable (function_name) -> C source of `<name>_dyn_disc_phi_fun_jac`
+    (CasADi ABI: (x, u, p) -> (x_next, (d x_next / d [u; x])^T)) written instead of CasADi's code for it.
+    c_initial_state: optional callable (function_name) -> C source of `<name>_initial_state`, appended
+    to that file (the template's Makefile compiles a fixed list of sources) and called by
+    codegen.x0.CInitialState in the preparation.
+    """
+    import casadi as ca
+
+    def generate(model, opts):
+        x, u, p = model.x, model.u, model.p
+        phi = model.disc_dyn_expr
+        nx, nu = x.shape[0], u.shape[0]
+        if jac_xu is None:
+            jac_ux_T = ca.jacobian(phi, ca.vertcat(u, x)).T
+        else:  # given as d phi / d [x; u]: acados wants (d phi / d [u; x])^T
+            jac_ux_T = ca.horzcat(jac_xu[:, nx:], jac_xu[:, :nx]).T
+        lam = ca.MX.sym("lam", nx, 1)
+        hess = ca.MX(nu + nx, nu + nx)  # Gauss-Newton never evaluates it
+        model_dir = os.path.join(opts["code_export_directory"], f"{model.name}_model")
+        os.makedirs(model_dir, exist_ok=True)
+        cwd = os.getcwd()
+        os.chdir(model_dir)
+        try:
+            co = dict(mex=False, casadi_int="int", casadi_real="double")
+            n = model.name
+            ca.Function(f"{n}_dyn_disc_phi_fun", [x, u, p], [phi]).generate(f"{n}_dyn_disc_phi_fun", co)
+            if c_fun_jac is None:
+                ca.Function(f"{n}_dyn_disc_phi_fun_jac", [x, u, p], [phi, jac_ux_T]).generate(
+                    f"{n}_dyn_disc_phi_fun_jac", co)
+            else:
+                with open(f"{n}_dyn_disc_phi_fun_jac.c", "w") as fh:
+                    fh.write(c_fun_jac(f"{n}_dyn_disc_phi_fun_jac"))
+            if c_initial_state is not None:
+                with open(f"{n}_dyn_disc_phi_fun_jac.c", "a") as fh:
+                    fh.write(c_initial_state(f"{n}_initial_state"))
+            ca.Function(f"{n}_dyn_disc_phi_fun_jac_hess", [x, u, lam, p], [phi, jac_ux_T, hess]).generate(
+                f"{n}_dyn_disc_phi_fun_jac_hess", co)
+        finally:
+            os.chdir(cwd)
+
+    return generate
+
+
+def nls_cost_generator(model, cost_name, stage_type, opts):
+    """acados_template's NONLINEAR_LS code generation without the (unused under GN) Hessian."""
+    import casadi as ca
+
+    x, z, p, u = model.x, model.z, model.p, model.u
+    if stage_type == "terminal":
+        middle, u, y_expr = "_cost_y_e", ca.MX.sym("u", 0, 0), model.cost_y_expr_e
+    elif stage_type == "initial":
+        middle, y_expr = "_cost_y_0", model.cost_y_expr_0
+    else:
+        middle, y_expr = "_cost_y", model.cost_y_expr
+    cost_dir = os.path.join(opts["code_export_directory"], f"{model.name}_cost")
+    os.makedirs(cost_dir, exist_ok=True)
+    ny = y_expr.shape[0]
+    ux = ca.vertcat(u, x)
+    jac = ca.jacobian(y_expr, ux).T
+    y = ca.MX.sym("y", ny, 1)
+    cwd = os.getcwd()
+    os.chdir(cost_dir)
+    try:
+        co = dict(mex=False, casadi_int="int", casadi_real="double")
+        base = cost_name + middle
+        ca.Function(base + "_fun", [x, u, z, p], [y_expr]).generate(base + "_fun", co)
+        ca.Function(base + "_fun_jac_ut_xt", [x, u, z, p], [y_expr, jac, ca.jacobian(y_expr, z)]).generate(
+            base + "_fun_jac_ut_xt", co)
+        nux = ux.shape[0]
+        ca.Function(base + "_hess", [x, u, z, y, p], [ca.MX(nux, nux)]).generate(base + "_hess", co)
+    finally:
+        os.chdir(cwd)
+
+
+COND_ALG_MARK = "/* usv_nmpc: HPIPM condensing algorithm */"
+
+
+def patch_cond_alg(code_dir: str, model_name: str, cond_alg: int) -> None:
+    """Make the generated solver set HPIPM's full-condensing algorithm (not exposed by acados 0.2).
+
+    The call goes between acados's option set-up and the solver creation (the condensing workspace
+    size depends on the algorithm). The path to HPIPM's argument struct is typed through acados's
+    own headers: SQP and SQP_RTI options both start with `ocp_nlp_opts *`, whose xcond QP options
+    hold the full-condensing options, whose first field is HPIPM's d_cond_qp_arg.
+    """
+    path = os.path.join(code_dir, f"acados_solver_{model_name}.c")
+    with open(path) as fh:
+        src = fh.read()
+    call = f"    {model_name}_acados_create_6_set_opts(capsule);\n"
+    if src.count(call) != 1 or '#include "acados_c/ocp_nlp_interface.h"' not in src:
+        raise CodegenError(f"{path}: unexpected generated solver layout; cannot set the condensing "
+                           f"algorithm (use the OCP option hpipm_cond_alg=0)")
+    inc = ('#include "acados_c/ocp_nlp_interface.h"\n' + COND_ALG_MARK + "\n"
+           '#include "acados/ocp_nlp/ocp_nlp_common.h"\n#include "acados/ocp_qp/ocp_qp_xcond_solver.h"\n'
+           '#include "acados/ocp_qp/ocp_qp_full_condensing.h"\n#include "hpipm/include/hpipm_d_cond.h"\n')
+    patch = (call + "    {  " + COND_ALG_MARK + "\n"
+             "        ocp_nlp_opts *nlp_o = *(ocp_nlp_opts **) capsule->nlp_opts;\n"
+             "        ocp_qp_full_condensing_opts *fc = nlp_o->qp_solver_opts->xcond_opts;\n"
+             f"        d_cond_qp_arg_set_cond_alg({int(cond_alg)}, fc->hpipm_cond_opts);\n    }}\n")
+    src = src.replace('#include "acados_c/ocp_nlp_interface.h"\n', inc, 1).replace(call, patch, 1)
+    with open(path, "w") as fh:
+        fh.write(src)
+
+
+@contextlib.contextmanager
+def template_generation(jac_xu=None, gauss_newton: bool = True, c_fun_jac=None, c_initial_state=None):
+    """acados_template's generation with our dynamics / cost generators (Gauss-Newton only; see the
+    module docstring); restored on exit."""
+    import acados.acados_template.acados_ocp_solver as aos
+
+    saved = aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version
+    aos.check_casadi_version = lambda: None
+    if gauss_newton:
+        aos.generate_c_code_discrete_dynamics = discrete_dynamics_generator(jac_xu, c_fun_jac, c_initial_state)
+        aos.generate_c_code_nls_cost = nls_cost_generator
+    try:
+        yield
+    finally:
+        aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version = saved

@@ -1,0 +1,94 @@
+"""What one solver adds to acados's generated code (`SolverCode`) and the generation with it.
+
+Both OCP builders (velocity, position) describe their additions as a `SolverCode` and pass
+`generate_solver(code)` to control.acados_env.get_solver as its generation hook; the same object
+gives the part of the solver cache key that the additions change (`cache_key`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from . import acados_patches, stage_io
+from .sources import X0Source
+
+CODEGEN = 4  # bump when the generated code changes in a way the other key parts do not show
+
+
+@dataclass(frozen=True)
+class StageDims:
+    """Dimensions of the one-call stage I/O (codegen/stage_io.py): H stages, state nx, input nu,
+    stage output ny of which the first ny_x are referenced (the rest: inputs, reference 0)."""
+
+    N: int
+    nx: int
+    nu: int
+    ny: int
+    ny_x: int
+
+
+@dataclass(frozen=True)
+class SolverCode:
+    """The extensions of one solver's generated code.
+
+    jacobian: MX d x_next / d [x; u] in the acados model's symbols (else CasADi's AD).
+    step_source: (function_name) -> C of `<name>_dyn_disc_phi_fun_jac` (value + transposed Jacobian,
+        CasADi ABI), replacing CasADi's code of the per-stage hot function.
+    x0: the compiled x0 map (appended to the step's C file, so it needs step_source).
+    gauss_newton: our derivative generation applies (the C step and the custom Jacobian cover
+        value + Jacobian only, not exact Hessians).
+    cond_alg: HPIPM full-condensing algorithm (0 "N2-nx3", acados's fixed choice; 1 "N3-nx2").
+    stage_io: dimensions of the custom_update stage I/O, or None.
+    """
+
+    jacobian: object | None = None
+    step_source: Callable[[str], str] | None = None
+    x0: X0Source | None = None
+    gauss_newton: bool = True
+    cond_alg: int | None = None
+    stage_io: StageDims | None = None
+
+    def __post_init__(self):
+        if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
+            raise ValueError("the C step and x0 map need Gauss-Newton (they carry no exact Hessian)")
+        if self.x0 is not None and self.step_source is None:
+            raise ValueError("the compiled x0 map is appended to the C step's file: give step_source too")
+
+    def cache_key(self) -> dict:
+        """What these additions change in the compiled solver (sources by their text)."""
+        from ..utils.io import sha256_json
+
+        key = {"codegen": CODEGEN, "custom_jacobian": self.jacobian is not None,
+               "stage_io": stage_io.CODEGEN if self.stage_io is not None else 0}
+        if self.step_source is not None:
+            key["c_fun_jac"] = sha256_json({"src": self.step_source("f")})[:20]  # a fixed name: the code itself
+        if self.x0 is not None:
+            key["c_initial_state"] = sha256_json({"src": self.x0.source("f0"), "nv": self.x0.vel_history,
+                                                  "nt": self.x0.thrust_history})[:20]
+        return key
+
+
+def x0_symbol(model_name: str) -> str:
+    """Name of the compiled x0 function in the solver library."""
+    return f"{model_name}_initial_state"
+
+
+def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
+    """The generation hook (ocp, json_file) for acados_env.get_solver: acados_template's generation
+    (`template_generate`, i.e. AcadosOcpSolver.generate) with these additions."""
+
+    def hook(ocp, json_file):
+        if code.stage_io is not None:
+            stage_io.enable(ocp)  # acados's custom_update extension point
+        x0_src = None if code.x0 is None else code.x0.source
+        gn = code.gauss_newton and ocp.solver_options.hessian_approx == "GAUSS_NEWTON"
+        with acados_patches.template_generation(code.jacobian, gn, code.step_source, x0_src):
+            template_generate(ocp, json_file=json_file)
+        if code.cond_alg and ocp.solver_options.qp_solver == "FULL_CONDENSING_HPIPM":
+            acados_patches.patch_cond_alg(ocp.code_export_directory, ocp.model.name, code.cond_alg)
+        if code.stage_io is not None:
+            d = code.stage_io
+            stage_io.write_sources(ocp.code_export_directory, ocp.model.name,
+                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x))
+
+    return hook

@@ -1,0 +1,147 @@
+"""The real-time NMPC update at Ts = 0.1 s (thesis 2.2.5, 3.3, Appendix A): `RtiController`
+around one predictor and a compiled OCP (velocity here; the position NMPC subclasses it)."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..models.base import Predictor, Transition
+from .options import VelocityOcpOptions
+from .velocity_ocp import VelocityOcp, build_velocity_ocp
+
+
+@dataclass
+class UpdateTiming:
+    """Per-update wall times [s]."""
+
+    prep: list = field(default_factory=list)
+    solve: list = field(default_factory=list)
+
+    def summary_ms(self, skip: int = 1) -> dict:
+        """Mean/max in ms; the first `skip` updates (cold start, page faults) are left out."""
+        p = np.asarray(self.prep[skip:] or self.prep) * 1e3
+        s = np.asarray(self.solve[skip:] or self.solve) * 1e3
+        if p.size == 0:
+            return {"mean": float("nan"), "median": float("nan"), "max": float("nan"), "prep_mean": float("nan"),
+                    "prep_max": float("nan"), "solve_mean": float("nan"), "solve_max": float("nan"), "n": 0}
+        tot = p + s
+        # The median shows the solver without the 10-100 ms preemptions a shared machine adds to mean and max.
+        return {"mean": float(tot.mean()), "median": float(np.median(tot)), "max": float(tot.max()),
+                "prep_mean": float(p.mean()),
+                "prep_max": float(p.max()), "solve_mean": float(s.mean()), "solve_max": float(s.max()),
+                "n": int(tot.size)}
+
+
+class RtiController:
+    """Velocity NMPC around one predictor; call it with each new measurement.
+
+    controller = RtiController(model, VelocityOcpOptions(horizon=20))
+    controller.reset()
+    tau = controller(obs.nu, ref_window)  # ref_window (H+1, 3) = nu_ref[k .. k+H]
+
+    Per update: x0 = the compiled x0 map of the OCP when it has one (e.g. the Seq2Seq encoder in
+    C), else Transition.initial_state(nu_hist, tau_hist); the reference window; the warm start =
+    previous solution shifted by one; one SQP_RTI step. A QP failure (status != 0) or a non-finite
+    solution never reaches the thrusters: the shifted previous plan is applied instead (zero thrust
+    if there is none) and the event is counted.
+    """
+
+    def __init__(self, model: Predictor, options: VelocityOcpOptions | None = None, sqp: bool = False,
+                 transition: Transition | None = None):
+        self.options = options or VelocityOcpOptions()
+        H = self.options.horizon
+        self.model = model
+        self.transition = transition if transition is not None else model.transition(H)
+        self.ocp: VelocityOcp = self._build_ocp(sqp)
+        self.horizon = H
+        self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
+        self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
+        # the model's x0: compiled into the OCP's solver when it offers one, else the Transition's own
+        self.model_x0 = self.ocp.compiled_x0 or self.transition.initial_state
+        self._init_state = self.model_x0
+        self._ok_status = (0, 2) if sqp else (0,)  # a full SQP may stop at its iteration limit (2) usefully
+        self.reset()
+
+    ref_width = 3  # columns of the reference window (position NMPC: 7, control/position_controller.py)
+
+    def _build_ocp(self, sqp: bool):
+        """The compiled OCP the loop drives (a subclass may build another one with the same calls)."""
+        return build_velocity_ocp(self.transition, self.options, self.model.artifact_hash(), sqp=sqp)
+
+    @property
+    def build_seconds(self) -> float:
+        return self.ocp.handle.seconds
+
+    def reset(self) -> None:
+        self.ocp.reset()
+        self._nu_hist: np.ndarray | None = None
+        self._tau_hist = np.zeros((self.n_thr, 2))
+        self._plan: np.ndarray | None = None
+        self._last_tau = np.zeros(2)
+        self.failures = {"qp_status": 0, "non_finite": 0, "bad_measurement": 0}
+        self.timing = UpdateTiming()
+        self.statuses: list[int] = []
+
+    @property
+    def failure_count(self) -> int:
+        return sum(self.failures.values())
+
+    def _fallback(self) -> np.ndarray:
+        """The previous plan shifted by one step (zero thrust if there is none)."""
+        if self._plan is None:
+            return np.zeros((self.horizon, 2))
+        return np.vstack([self._plan[1:], self._plan[-1:]])
+
+    def _push(self, tau: np.ndarray) -> None:
+        if self.n_thr:
+            self._tau_hist = np.vstack([self._tau_hist[1:], tau[None, :]])
+        self._last_tau = tau
+
+    def __call__(self, nu_measured, ref_window) -> np.ndarray:
+        """One update: returns (F_left, F_right) [N] to hold for the next Ts."""
+        t0 = time.perf_counter()
+        nu = np.asarray(nu_measured, dtype=float).reshape(3)
+        ref = np.asarray(ref_window, dtype=float)
+        if ref.shape != (self.horizon + 1, self.ref_width):
+            raise ValueError(f"reference window must be (H+1, {self.ref_width}) = ({self.horizon + 1}, "
+                             f"{self.ref_width}), got {ref.shape}")
+        if not np.all(np.isfinite(nu)):
+            # no usable measurement: keep the plan, never feed NaN to the solver
+            self.failures["bad_measurement"] += 1
+            plan = self._fallback()
+            self._plan = plan
+            self.timing.prep.append(time.perf_counter() - t0)
+            self.timing.solve.append(0.0)
+            self.statuses.append(-1)
+            self._push(plan[0])
+            return plan[0].copy()
+        if self._nu_hist is None:  # start: pad with the first measurement (and zero thrust)
+            self._nu_hist = np.tile(nu, (self.n_vel, 1))
+        else:
+            self._nu_hist = np.vstack([self._nu_hist[1:], nu[None, :]])
+        x0 = np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel()
+        guess = None if self._plan is None else np.vstack([self._plan[1:], self._plan[-1:]])
+        self.ocp.prepare(x0, ref, guess)
+        t1 = time.perf_counter()
+        status, plan = self.ocp.solve()
+        t2 = time.perf_counter()
+        self.statuses.append(status)
+        if status not in self._ok_status or not np.all(np.isfinite(plan)):
+            self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
+            plan = self._fallback()
+            self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
+            self.ocp.forget_states()
+        lo, hi = self.options.thrust_min, self.options.thrust_max
+        plan = np.clip(plan, lo, hi)  # QP bounds hold up to solver tolerance; the plant checks them exactly
+        self._plan = plan
+        tau = plan[0].copy()
+        self._push(tau)
+        self.timing.prep.append(t1 - t0)
+        self.timing.solve.append(t2 - t1)
+        return tau
+
+    @property
+    def plan(self) -> np.ndarray | None:
+        return None if self._plan is None else self._plan.copy()

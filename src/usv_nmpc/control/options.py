@@ -1,0 +1,126 @@
+"""Settings of the NMPCs: one acados set-up (Appendix A) shared by the velocity and position OCPs."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import ClassVar, Sequence
+
+from ..config import THRUST_MAX, THRUST_MIN, TS
+from .weights import check_weights
+
+NY_X = 7  # position output h_x: x, y, cos psi, sin psi, u, v, r (eq. 3.21)
+
+
+@dataclass
+class AcadosOptions:
+    """The acados solver settings both OCPs use; defaults are the thesis's (Appendix A)."""
+
+    horizon: int = 20  # H [steps of Ts]
+    thrust_min: float = THRUST_MIN  # -19.88 N, Table 4.1 (both thrusters, eq. 3.8)
+    thrust_max: float = THRUST_MAX  # 33.6 N, Table 4.1
+    nlp_solver_type: str = "SQP_RTI"  # one SQP step per update (2.2.5, Appendix A)
+    hessian_approx: str = "GAUSS_NEWTON"  # 2.2.5, Appendix A
+    qp_solver: str = "FULL_CONDENSING_HPIPM"  # 2.2.5, Appendix A
+    nlp_solver_max_iter: int = 1  # Appendix A (only read by "SQP", e.g. the converged reference solve)
+    qp_solver_iter_max: int = 50  # acados default; HPIPM IPM iterations per QP
+    tol: float = 1e-4  # stopping tolerance of a full "SQP" solve (not used by RTI); cost scale is Q ~ 1e4
+    sqp_max_iter: int = 30  # iteration cap of the converged reference solve (benchmark only)
+    qp_solver_cond_ric_alg: int = 1  # HPIPM condensing Riccati: 1 square-root (acados default), 0 classical
+    hpipm_cond_alg: int = 1  # HPIPM full condensing: 0 "N2-nx3" (acados's fixed choice), 1 "N3-nx2" (cheaper for nx >> nu)
+    hpipm_mode: str = "BALANCE"  # acados default; HPIPM IPM tuning (SPEED_ABS, SPEED, BALANCE, ROBUST)
+    ext_fun_compile_flags: str = "-O2"  # C flags of the generated model/cost code (acados default)
+    use_cython: bool = True  # Cython wrapper: ~1 us per set/get instead of ~9 us (ctypes)
+    # recursive OCPs: x0, references and warm start in one C call per update (codegen/stage_io.py)
+    # instead of ~4H + 5 wrapper calls (~0.1 ms at H = 20); False keeps the Python set/get path
+    c_stage_io: bool = True
+
+    # fields that do not change the compiled code (the wrapper; the stage I/O is in the codegen key)
+    RUN_TIME: ClassVar[tuple[str, ...]] = ("use_cython", "c_stage_io")
+
+    def __post_init__(self):
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"horizon must be a positive integer number of steps, got {self.horizon!r}")
+        self.horizon = int(self.horizon)
+        if self.hpipm_cond_alg not in (0, 1):
+            raise ValueError(f"hpipm_cond_alg must be 0 (N2-nx3) or 1 (N3-nx2), got {self.hpipm_cond_alg!r}")
+        if self.hpipm_mode not in ("SPEED_ABS", "SPEED", "BALANCE", "ROBUST"):
+            raise ValueError(f"hpipm_mode must be SPEED_ABS, SPEED, BALANCE or ROBUST, got {self.hpipm_mode!r}")
+        if not self.thrust_min < self.thrust_max:
+            raise ValueError(f"thrust bounds must satisfy min < max, got [{self.thrust_min}, {self.thrust_max}] N")
+
+    @property
+    def gauss_newton(self) -> bool:
+        return self.hessian_approx == "GAUSS_NEWTON"
+
+    def solver_key(self) -> dict:
+        """The options that change the compiled solver."""
+        d = asdict(self)
+        for k in self.RUN_TIME:
+            d.pop(k)
+        return d
+
+
+def _check_cost(opts, n_q: int) -> None:
+    for name, n in (("Q", n_q), ("R", 2), ("Qf", n_q)):
+        if getattr(opts, name) is not None:
+            setattr(opts, name, check_weights(getattr(opts, name), n, name))
+    if not opts.stage_cost_scale > 0:
+        raise ValueError(f"stage_cost_scale must be > 0, got {opts.stage_cost_scale!r}")
+
+
+@dataclass
+class VelocityOcpOptions(AcadosOptions):
+    """Settings of the velocity NMPC; defaults are the thesis's. The weights are compiled in."""
+
+    horizon: int = 20  # H: 5, 12, 20 in Table 4.6; 20 for the noisy runs (4.5.3)
+    Q: Sequence[float] = (1e4, 1e4, 1e4)  # (u, v, r) tracking weights, Section 4.5
+    R: Sequence[float] = (0.5, 0.5)  # (F_left, F_right) effort weights, Section 4.5
+    Qf: Sequence[float] | None = None  # terminal weight; None -> Q (eq. 3.5 leaves it to tuning)
+    # Stage costs weigh Ts against the terminal cost, as acados does with the usual tf = H Ts (its
+    # Lagrange term is integrated over each time step); 1.0 gives eq. (3.5) literally. The thesis ran
+    # acados, so this is what its numbers came from; the position NMPC does the same.
+    stage_cost_scale: float = TS
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_cost(self, 3)
+
+    @property
+    def terminal_weight(self) -> tuple[float, ...]:
+        return tuple(self.Q if self.Qf is None else self.Qf)
+
+    def solver_key(self) -> dict:
+        d = super().solver_key()
+        d["Qf"] = self.terminal_weight
+        return d
+
+
+@dataclass
+class PositionOcpOptions(AcadosOptions):
+    """Settings of the position NMPC; defaults are the thesis's. The weights are not compiled in:
+    a mission brings its own (`PositionController.set_weights`); Q / R here only set the solver's
+    initial ones and default to None (then unit weights until a mission sets them)."""
+
+    horizon: int = 20  # H: 20 in every position experiment (4.6)
+    tol: float = 1e-6  # only read by a full "SQP" solve
+    ts: float = TS  # 0.1 s, Delta t of the pose update (3.23-3.24)
+    Q: Sequence[float] | None = None  # (x, y, cos psi, sin psi, u, v, r) stage weights (4.6: per map)
+    R: Sequence[float] | None = None  # (F1, F2) effort weights (4.6: per map)
+    Qf: Sequence[float] | None = None  # terminal weight on h_x (3.25); None -> Q (4.6 leaves it to tuning)
+    # acados multiplies each stage cost by its time step and the terminal cost by 1; with the
+    # horizon's real duration (tf = H Ts, acados's usual set-up) the stages weigh Ts = 0.1 against
+    # the terminal's 1. Eq. (3.25) is written without it; we keep that scaling explicitly (the solver
+    # itself runs with unit steps), since without it the terminal pull is 10x weaker and the S-map
+    # tracking much worse (mean distance 0.86 m vs 0.34 m, Fossen). 1.0 gives eq. (3.25) literally.
+    stage_cost_scale: float = TS
+
+    RUN_TIME: ClassVar[tuple[str, ...]] = AcadosOptions.RUN_TIME + ("Q", "R", "Qf", "stage_cost_scale")
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.ts > 0:
+            raise ValueError(f"ts must be a positive sample time in s, got {self.ts!r}")
+        _check_cost(self, NY_X)
+
+    @property
+    def terminal_weight(self) -> tuple[float, ...] | None:
+        return None if self.Q is None and self.Qf is None else tuple(self.Q if self.Qf is None else self.Qf)

@@ -1,0 +1,71 @@
+"""The position NMPC: the velocity NMPC's RTI update (control/controller.py) around the position OCP."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..models.base import Transition
+from .controller import RtiController
+from .options import PositionOcpOptions
+from .pose import NY_X
+from .position_ocp import PositionOcp, build_position_ocp
+
+
+class PositionController(RtiController):
+    """Position NMPC around one predictor; call it with each new measurement.
+
+    controller = PositionController(model, PositionOcpOptions())
+    controller.set_weights(Q, R, Qf)
+    tau = controller(obs.nu, obs.eta, ref_window)  # ref_window (H+1, 7) = y_x^ref[k .. k+H]
+
+    The update itself (histories, warm start, timing, fallback to the shifted previous plan on a
+    QP failure or a non-finite solution) is `RtiController`'s; only the OCP and x0 differ:
+    x0 = [eta; Transition.initial_state(histories)].
+    """
+
+    ref_width = NY_X
+
+    def __init__(self, model, options: PositionOcpOptions | None = None, transition: Transition | None = None):
+        self._pose = np.zeros(3)
+        super().__init__(model, options or PositionOcpOptions(), transition=transition)
+        inner = self.model_x0  # the compiled x0 map, if any (RtiController)
+        self._init_state = lambda nu_hist, tau_hist: np.concatenate(
+            [self.ocp.pose_state(self._pose), np.asarray(inner(nu_hist, tau_hist), dtype=float).ravel()])
+
+    def _build_ocp(self, sqp: bool) -> PositionOcp:
+        if sqp:
+            raise ValueError("the position NMPC runs SQP_RTI only")
+        return build_position_ocp(self.transition, self.options, self.model.artifact_hash())
+
+    def set_weights(self, Q, R, Qf=None) -> None:
+        self.ocp.set_weights(Q, R, Qf)
+
+    def reset(self) -> None:
+        super().reset()
+        self.cpu_s: list[float] = []  # CPU time of each update [s]: on a shared machine wall time includes waiting
+
+    def cpu_summary_ms(self, skip: int = 1) -> dict:
+        c = np.asarray(self.cpu_s[skip:] or self.cpu_s) * 1e3
+        return {"cpu_mean": float(c.mean()), "cpu_max": float(c.max())} if c.size else {}
+
+    def __call__(self, nu_measured, eta_measured, ref_window) -> np.ndarray:
+        if self.ocp.weights is None:
+            raise ValueError("position NMPC: no cost weights set; call set_weights(Q, R, Qf) (a mission brings "
+                             "its own) or give PositionOcpOptions(Q=..., R=...)")
+        eta = np.asarray(eta_measured, dtype=float).reshape(3)
+        nu = np.asarray(nu_measured, dtype=float).reshape(3)
+        if not np.all(np.isfinite(eta)):
+            nu = np.full(3, np.nan)  # no usable pose: RtiController's bad-measurement path keeps the plan
+        else:
+            self._pose = eta
+        c0 = time.thread_time()
+        tau = super().__call__(nu, ref_window)
+        self.cpu_s.append(time.thread_time() - c0)
+        return tau
+
+    def predicted(self) -> np.ndarray | None:
+        """(H+1, 6) predicted (x, y, psi, u, v, r) of the current plan from the last x0 (for figures)."""
+        if self._plan is None or self.ocp._x0 is None:
+            return None
+        return self.ocp.predicted(self.ocp._x0, self._plan)

@@ -1,0 +1,144 @@
+"""What the velocity and position OCP builders share: the acados set-up of an AcadosOcp, the
+cache key and build of a solver with its codegen additions, the compiled x0 wiring, and the
+solve / read-back calls of a compiled OCP."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..codegen import sources
+from ..codegen.generate import SolverCode, StageDims, generate_solver, x0_symbol
+from ..codegen.acados_patches import CodegenError
+from ..codegen.stage_io import StageIO
+from ..codegen.x0 import CInitialState
+from ..models.base import Transition
+from . import acados_env
+from .options import AcadosOptions
+
+
+def apply_acados_options(ocp, options: AcadosOptions, N: int, sqp: bool) -> None:
+    """The shared acados set-up (Appendix A) on an AcadosOcp with N stages."""
+    so = ocp.solver_options
+    so.integrator_type = "DISCRETE"
+    so.nlp_solver_type = "SQP" if sqp else options.nlp_solver_type
+    so.hessian_approx = options.hessian_approx
+    so.qp_solver = options.qp_solver
+    so.qp_solver_iter_max = options.qp_solver_iter_max
+    so.nlp_solver_max_iter = options.sqp_max_iter if sqp else options.nlp_solver_max_iter
+    so.tol = options.tol
+    so.print_level = 0
+    so.qp_solver_cond_ric_alg = options.qp_solver_cond_ric_alg
+    so.hpipm_mode = options.hpipm_mode
+    so.ext_fun_compile_flags = options.ext_fun_compile_flags
+    so.tf = float(N)  # unit time steps: acados's stage-cost scaling by dt is then a no-op (eq. 3.5)
+    ocp.dims.N = N
+
+
+def linear_output(nu_expr, x, u):
+    """If nu(x) is linear in x, the constant matrix d nu / d x; else None."""
+    import casadi as ca
+
+    J = ca.jacobian(nu_expr, x)
+    if ca.depends_on(J, ca.vertcat(x, u)):
+        return None
+    Jnum = ca.Function("J", [x, u], [J])(np.zeros(x.shape[0]), np.zeros(u.shape[0]))
+    off = ca.Function("o", [x, u], [nu_expr - ca.mtimes(J, x)])(np.zeros(x.shape[0]), np.zeros(u.shape[0]))
+    if np.any(np.abs(np.asarray(off)) > 0):
+        return None  # affine with an offset: keep NONLINEAR_LS
+    return np.asarray(Jnum, dtype=float)
+
+
+def model_x0_source(tr: Transition, options: AcadosOptions, has_step: bool) -> sources.X0Source | None:
+    """The compiled x0 map a recursive OCP gets: the model's C x0 when it also has the C step
+    (the x0 C goes into the step's file) and the solver runs Gauss-Newton."""
+    if not (has_step and options.gauss_newton and tr.structure == "recursive"):
+        return None
+    return sources.x0_source(tr.hooks)
+
+
+def solver_key(ocp: str, tr: Transition, options: AcadosOptions, model_hash: str, code: SolverCode,
+               sqp: bool = False, **shape) -> dict:
+    """The one cache key of a compiled OCP: which OCP, the model (artifact hash, structure, name,
+    sizes in `shape`), the compiled options and the codegen additions."""
+    return {"ocp": ocp, "model": model_hash, "structure": tr.structure, "name": tr.name, **shape,
+            "options": options.solver_key(), "sqp": bool(sqp), **code.cache_key()}
+
+
+@dataclass
+class Built:
+    """A loaded solver with its one-call stage I/O and compiled x0 map (when it has them)."""
+
+    handle: acados_env.SolverHandle
+    io: StageIO | None
+    x0: CInitialState | None
+
+
+def build_solver(key: dict, make_ocp: Callable[[str], object], options: AcadosOptions, code: SolverCode,
+                 n_model_x: int, fallback_x0: Callable) -> Built:
+    """Compile (or load from the cache) the solver with its codegen additions; wire the stage I/O
+    and the compiled x0 map (n_model_x states of the model, fallback: the Transition's own x0)."""
+
+    def hook(ocp, json_file):
+        try:
+            generate_solver(code, acados_env.template().AcadosOcpSolver.generate)(ocp, json_file)
+        except CodegenError as e:
+            raise acados_env.AcadosBuildError(str(e)) from None
+
+    handle = acados_env.get_solver(key, make_ocp, options.use_cython, hook)
+    io = None
+    if code.stage_io is not None:
+        d = code.stage_io
+        io = StageIO(handle.solver, d.N, d.nx, d.nu, d.ny_x)
+    x0 = None
+    if code.x0 is not None:
+        name = handle.meta["model_name"]
+        x0 = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"), x0_symbol(name), n_model_x,
+                           int(code.x0.vel_history), int(code.x0.thrust_history), fallback_x0)
+    return Built(handle, io, x0)
+
+
+def stage_dims(options: AcadosOptions, N: int, nx: int, ny: int, ny_x: int) -> StageDims | None:
+    return StageDims(N=N, nx=nx, nu=2, ny=ny, ny_x=ny_x) if options.c_stage_io else None
+
+
+def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.ndarray, np.ndarray | None]:
+    """One solver call; returns (status, plan (H, 2), state trajectory (H+1, nx) or None if condensed)."""
+    status = int(solver.solve())
+    if structure != "recursive":
+        return status, solver.get(0, "u").reshape(H, 2), None
+    plan = np.empty((H, 2))
+    for i in range(H):
+        plan[i] = solver.get(i, "u")
+    xg = np.empty((H + 1, nx))
+    for i in range(H + 1):
+        xg[i] = solver.get(i, "x")
+    return status, plan, xg
+
+
+class SolveAndRead:
+    """solve / states / forget_states of a compiled OCP, through the one-call C path (`io`) when
+    it has one, else the wrapper's get calls (expects solver, structure, horizon, nx, io,
+    _iterate and _x_guess)."""
+
+    def solve(self) -> tuple[int, np.ndarray]:
+        """One RTI step (or full SQP); returns (status, plan (H, 2))."""
+        if self.io is not None:
+            status = int(self.solver.solve())
+            self._iterate = True
+            return status, self.io.plan()
+        status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
+        if xg is not None:
+            self._x_guess = xg
+        return status, plan
+
+    def states(self) -> np.ndarray | None:
+        """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
+        if self.io is not None:
+            return self.io.states() if self._iterate else None
+        return self._x_guess
+
+    def forget_states(self) -> None:
+        self._x_guess = None
+        self._iterate = False
