@@ -11,7 +11,8 @@ from usv_nmpc.cli import main
 from usv_nmpc.config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN, THRUST_MAX, THRUST_MIN
 from usv_nmpc.data.collect import (add_velocity_noise, collect, collect_dataset, interpolate_odometry,
                                    synchronize, wrap_angle)
-from usv_nmpc.data.dataset import Dataset, DatasetError, read_dataset, write_dataset
+from usv_nmpc.data.dataset import (Dataset, DatasetError, ExcitationError, check_dataset, excitation_report,
+                                   read_dataset, write_dataset)
 from usv_nmpc.data.excitation import (Break, Chirp, Constant, ExcitationConfig, Sinusoid, event_from_dict,
                                       event_to_dict, generate_events, generate_excitation, play)
 from usv_nmpc.data.normalization import Normalization
@@ -294,7 +295,8 @@ def test_dataset_roundtrip(tmp_path):
 
 @pytest.mark.parametrize("row, column, value, message", [
     (7, "u", "nan", "not finite"),
-    (12, "v", "", "not finite"),
+    (12, "v", "", "empty value"),
+    (5, "r", "abc", "value 'abc' is not a number"),  # text is not "not finite" (issue 16.5)
     (9, "t", "0.3", "time step"),  # row 9 repeats an earlier time: not monotonic
     (20, "F_right", "50", "outside the physical range"),
 ])
@@ -313,6 +315,112 @@ def test_dataset_missing_column(tmp_path):
     path.write_text("\n".join(",".join(line.split(",")[:-1]) for line in lines) + "\n")  # drop psi
     with pytest.raises(DatasetError, match=r"small\.csv: row 1 \(header\): missing column\(s\) \['psi'\]"):
         read_dataset(path)
+
+
+def test_dataset_reader_names_directory_truncated_row_and_empty_file(tmp_path):
+    with pytest.raises(DatasetError, match=r"is a directory, expected a dataset CSV file"):
+        read_dataset(tmp_path)
+    with pytest.raises(DatasetError, match=r"no such dataset file"):
+        read_dataset(tmp_path / "missing.csv")
+    path = _small_dataset(tmp_path)
+    lines = path.read_text().splitlines()
+    lines[9] = lines[9].rsplit(",", 2)[0]  # row 10 cut short
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DatasetError, match=r"small\.csv: row 10: 7 values, expected 9") as info:
+        read_dataset(path)
+    assert info.value.row == 10
+    path.write_text("")
+    with pytest.raises(DatasetError, match=r"empty file"):
+        read_dataset(path)
+
+
+def test_dataset_reader_accepts_bom_and_crlf(tmp_path):
+    """A spreadsheet export (BOM, Windows line endings) reads as the same numbers."""
+    path = _small_dataset(tmp_path)
+    ref = read_dataset(path)
+    other = tmp_path / "excel.csv"
+    other.write_bytes(b"\xef\xbb\xbf" + path.read_text().replace("\n", "\r\n").encode())
+    ds = read_dataset(other)
+    np.testing.assert_array_equal(ds.table(), ref.table())
+
+
+# ---------------------------------------------------------------- excitation checks (issue 16.2)
+
+def _record(tau, nu):
+    n = len(tau)
+    return Dataset(t=np.round(np.arange(n) * 0.1, 9), tau=np.asarray(tau, float), nu=np.asarray(nu, float),
+                   eta=np.zeros((n, 3)))
+
+
+def test_excitation_of_the_thesis_collection_has_no_error_or_warning(train_ds):
+    """No false positives: the thesis excitation (and its validation-length record) passes silently."""
+    for ds in (train_ds, collect_dataset(180.0, seed=1, progress=False)):
+        rep = excitation_report(ds)
+        assert rep.ok and rep.errors == [] and rep.warnings == [], rep.warnings + rep.errors
+        assert min(rep.thrust_std.values()) > 10 and rep.moving_fraction > 0.75
+
+
+def test_zero_record_is_an_error_naming_what_is_missing():
+    rep = excitation_report(_record(np.zeros((600, 2)), np.zeros((600, 3))))
+    assert not rep.ok
+    text = "; ".join(rep.errors)
+    assert "F_left and F_right never move" in text and "u, v and r never change" in text
+    assert rep.thrust_std == {"F_left": 0.0, "F_right": 0.0}
+    with pytest.raises(ExcitationError, match=r"rec: cannot identify a model: F_left and F_right never move"):
+        rep.raise_if_errors("rec")
+
+
+def test_one_idle_thruster_is_an_error(train_ds):
+    ds = train_ds.slice(0, 3000)
+    ds.tau = ds.tau.copy()
+    ds.tau[:, 1] = 0.0
+    rep = excitation_report(ds)
+    assert len(rep.errors) == 1 and rep.errors[0].startswith("F_right never moves (thrust std 0 N")
+    assert rep.still == ["F_right"]
+
+
+def test_constant_velocities_and_identical_thrusts_are_errors():
+    k = np.arange(600)
+    tau = np.column_stack([10 + 8 * np.sin(0.03 * k), 10 + 8 * np.sin(0.05 * k)])
+    rep = excitation_report(_record(tau, np.tile([1.2, 0.0, 0.1], (600, 1))))  # odometry stuck
+    assert any("u, v and r never change" in e and "constant 1.2, 0 and 0.1" in e for e in rep.errors)
+    rep = excitation_report(_record(np.column_stack([tau[:, 0], tau[:, 0]]), np.tile([1.2, 0.0, 0.1], (600, 1))))
+    assert any(e.startswith("F_left - F_right never changes") for e in rep.errors)
+
+
+def test_weak_excitation_is_a_warning_naming_the_signal():
+    k = np.arange(600)
+    tau = np.column_stack([10 + 8 * np.sin(0.03 * k), 10 + 0.5 * np.sin(0.05 * k)])  # F_right std 0.35 N
+    nu = np.column_stack([0.8 + 0.5 * np.sin(0.03 * k), 0.3 * np.sin(0.02 * k), 0.01 * np.sin(0.04 * k)])
+    rep = excitation_report(_record(tau, nu))
+    assert rep.ok
+    assert any(w.startswith("F_right barely moves (thrust std 0.35") for w in rep.warnings)
+    assert any(w.startswith("r barely changes (range 0.02 rad/s") for w in rep.warnings)
+    assert rep.weak == ["F_right", "r"]
+    # A boat that drifts most of the time: moving in 10 % of the rows only.
+    nu = np.zeros((600, 3))
+    nu[100:160] = [1.0, 0.2, 0.3]
+    nu[160:] = 0.01 * np.sin(0.1 * k[160:, None])
+    rep = excitation_report(_record(tau, nu))
+    assert rep.moving_fraction == pytest.approx(0.1, abs=0.01)
+    assert any(w.startswith("the boat moves in only 10% of the rows") for w in rep.warnings)
+
+
+def test_check_dataset_refuses_a_record_without_excitation(tmp_path):
+    path = write_dataset(tmp_path / "still.csv", _record(np.zeros((600, 2)), np.zeros((600, 3))))
+    with pytest.raises(ExcitationError, match=r"still\.csv: cannot identify a model: F_left and F_right never move"):
+        check_dataset(path)
+    ok = _small_dataset(tmp_path)
+    ds, rep = check_dataset(ok)
+    assert len(ds) == 50 and rep.ok and any("short" in w for w in rep.warnings)  # 5 s < 30 s
+
+
+def test_cli_dataset_check_fails_on_a_record_without_excitation(tmp_path, capsys):
+    path = write_dataset(tmp_path / "still.csv", _record(np.zeros((600, 2)), np.zeros((600, 3))))
+    assert main(["dataset", "check", str(path)]) != 0
+    captured = capsys.readouterr()
+    assert "OK" not in captured.out
+    assert "still.csv" in captured.err and "F_left and F_right never move" in captured.err
 
 
 def test_plot_dataset(tmp_path, train_ds):

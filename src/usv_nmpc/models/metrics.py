@@ -15,6 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 
+CONSTANT_RTOL = 1e-12  # a reference varying less than this relative to its norm is constant (fit undefined)
+
+
 def _pair(y_ref, y, what: str) -> tuple[np.ndarray, np.ndarray]:
     y_ref = np.asarray(y_ref, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -30,15 +33,31 @@ def fit_percent(y_ref, y, axis: int = 0):
 
     A 1-D pair gives a float; an (N, m) pair gives one fit per column. 100 is a perfect match,
     0 is no better than the reference's own mean, and it is unbounded below. For a constant
-    reference the fit is 100 if the response matches it exactly and -inf otherwise.
+    reference the denominator is zero and the fit is undefined: NaN (see `format_fit`, `fit_note`).
     """
     y_ref, y = _pair(y_ref, y, "fit_percent")
     num = np.linalg.norm(y_ref - y, axis=axis)
     den = np.linalg.norm(y_ref - y_ref.mean(axis=axis, keepdims=True), axis=axis)
+    # Constant up to rounding: the mean of a constant is off by ~1e-16 relative, den is then not 0.
+    constant = den <= CONSTANT_RTOL * np.linalg.norm(y_ref, axis=axis)
     with np.errstate(divide="ignore", invalid="ignore"):
         fit = 100.0 * (1.0 - num / den)
-    fit = np.where(den > 0, fit, np.where(num > 0, -np.inf, 100.0))
+    fit = np.where(constant, np.nan, fit)
     return float(fit) if np.ndim(fit) == 0 else fit
+
+
+def fit_defined(fit) -> bool:
+    return fit is not None and bool(np.isfinite(fit))
+
+
+def format_fit(fit, spec: str = ".2f", unit: str = " %") -> str:
+    """A fit for people: '92.67 %', or 'undefined' (NaN / None: eq. 4.8 on a constant reference)."""
+    return format(float(fit), spec) + unit if fit_defined(fit) else "undefined"
+
+
+def fit_note(what: str = "the reference") -> str:
+    """The reason written beside an undefined (null) fit in JSON."""
+    return f"undefined: {what} is constant, so eq. (4.8) divides by zero"
 
 
 def horizon_mse(pred, target) -> float:

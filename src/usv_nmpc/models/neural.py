@@ -42,7 +42,7 @@ from typing import Callable, ClassVar, Iterator, Sequence
 import numpy as np
 
 from .. import __version__
-from ..data.dataset import Dataset
+from ..data.dataset import Dataset, excitation_report
 from ..data.normalization import Normalization
 from ..data.windows import Windows, make_windows
 from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json, read_json
@@ -309,6 +309,8 @@ class NeuralPredictor(Predictor):
         """Train on a Dataset (or list of records); `val` selects the checkpoint (default: last 20 % of train)."""
         cfg = self.config
         trains = as_datasets(train)
+        excitation = excitation_report(trains)  # a set without excitation cannot teach a model: refuse it
+        excitation.raise_if_errors(f"{self.name} training set")
         train_hash = datasets_hash(trains)
         if val is None:
             train_rec, val_rec = [], []
@@ -346,7 +348,8 @@ class NeuralPredictor(Predictor):
         self._set_net(net)
         self.history = result.history
         self.training = {**result.summary(), "n_train_windows": len(w_train), "n_val_windows": len(w_val),
-                         "validation": validation, "torch_threads": resolve_threads(cfg.torch_threads)}
+                         "validation": validation, "torch_threads": resolve_threads(cfg.torch_threads),
+                         "excitation_warnings": list(excitation.warnings)}
         self.train_hash, self.val_hash = train_hash, val_hash
         return self
 
