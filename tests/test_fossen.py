@@ -15,7 +15,10 @@ from usv_nmpc.models.fossen import (
     PARAM_NAMES, FossenFitConfig, FossenModel, format_fossen_tables, identify_fossen, params_to_vector,
     simulate_theta, vector_to_params,
 )
-from usv_nmpc.models.metrics import fit_percent, horizon_mse, joint_mse
+from usv_nmpc.data.dataset import ExcitationError
+from usv_nmpc.models.fossen import COND_WARN, identifiability
+from usv_nmpc.models.metrics import fit_percent, format_fit, horizon_mse, joint_mse
+from usv_nmpc.utils.io import dumps_json
 
 THESIS = params_to_vector(THESIS_FOSSEN_PARAMS)
 
@@ -62,6 +65,16 @@ def test_fit_percent_perfect_is_100_and_mean_is_0():
         fit_percent(y, y[:-1])
 
 
+def test_fit_on_a_constant_reference_is_undefined_not_100():
+    const = np.full(7641, 1.7)  # its mean is off by rounding: the denominator is ~1e-14, not 0
+    assert math.isnan(fit_percent(const, const)) and math.isnan(fit_percent(const, const + 0.1))
+    y = np.sin(np.linspace(0, 7, 200))
+    cols = fit_percent(np.column_stack([y, np.zeros_like(y)]), np.column_stack([y, np.zeros_like(y)]))
+    assert cols[0] == pytest.approx(100.0) and math.isnan(cols[1])
+    assert format_fit(cols[1]) == "undefined" and format_fit(None) == "undefined"
+    assert format_fit(92.666) == "92.67 %"
+
+
 def test_horizon_mse_is_mean_squared_norm():
     rng = np.random.default_rng(0)
     target = rng.normal(size=(7, 4, 3))
@@ -84,6 +97,7 @@ def test_recovers_parameters_from_noise_free_data(synthetic):
     for state in "uvr":
         assert summary["fit_train"][state] == pytest.approx(100.0, abs=1e-4)
     assert summary["mse_train"] < 1e-12
+    assert summary["warnings"] == []  # a rich record: no excitation warning
 
 
 @pytest.mark.parametrize("weighting", ["none", "std", "noise"])
@@ -122,6 +136,86 @@ def test_fit_reports_validation_and_rejects_bad_data(synthetic):
     bad.nu[17, 1] = np.nan
     with pytest.raises(ValueError, match="sample 17"):
         FossenModel().fit(bad, progress=False)
+
+
+# ---- excitation (issue 16.2) -------------------------------------------------------------------------
+
+
+def _record(tau, nu=None) -> Dataset:
+    n = len(tau)
+    nu = simulate_theta(THESIS, np.zeros(3), tau) if nu is None else nu
+    return Dataset(t=np.round(np.arange(n) * TS, 9), tau=tau, nu=nu, eta=np.zeros((n, 3)))
+
+
+def test_zero_record_is_an_error_not_13_zeros_with_fit_100():
+    zero = _record(np.zeros((1000, 2)), np.zeros((1000, 3)))
+    with pytest.raises(ExcitationError) as info:
+        FossenModel().fit(zero, progress=False)
+    text = str(info.value)
+    assert text.startswith("training dataset cannot identify the Fossen model: F_left and F_right never move")
+    assert "u, v and r never change" in text and "unidentifiable: " + ", ".join(PARAM_NAMES) in text
+
+
+def test_one_idle_thruster_is_an_error_naming_the_thrust_gains(synthetic):
+    tau = synthetic.tau.copy()
+    tau[:, 1] = 0.0  # F_right never commanded: the bag's wrong command topic
+    with pytest.raises(ExcitationError, match=r"F_right never moves \(thrust std 0 N.*unidentifiable: alpha5, gamma5$"):
+        identify_fossen(_record(tau), progress=False)
+
+
+def test_stuck_odometry_is_an_error_naming_the_velocity_parameters(synthetic):
+    stuck = _record(synthetic.tau, np.tile([1.2, 0.0, 0.1], (len(synthetic.tau), 1)))
+    with pytest.raises(ExcitationError, match=r"u, v and r never change .*constant 1\.2, 0 and 0\.1"):
+        FossenModel().fit(stuck, progress=False)
+
+
+def test_differential_thrust_never_used_leaves_sway_and_yaw_unidentifiable(synthetic):
+    same = np.column_stack([synthetic.tau[:, 0], synthetic.tau[:, 0]])  # both thrusters always together
+    with pytest.raises(ExcitationError) as info:
+        FossenModel().fit(_record(same), progress=False)
+    text = str(info.value)
+    assert "F_left - F_right never changes" in text
+    assert text.endswith("unidentifiable: alpha3, alpha4, beta1, beta2, beta3, gamma1, gamma2, gamma3, gamma4, gamma5")
+
+
+def test_weak_excitation_fits_with_a_warning_naming_the_parameters():
+    """Both thrusters in a narrow band around 15 N: u hardly leaves 1.5 m/s, so u and |u|u are nearly
+    collinear (alpha1, alpha2) and the yaw coupling terms are barely excited."""
+    t = np.arange(2000) * TS
+    tau = np.column_stack([15 + np.sin(0.2 * t) + 2 * np.sin(0.05 * t), 15 + np.sin(0.2 * t + 0.5) - 2 * np.sin(0.05 * t)])
+    model, summary = identify_fossen(_record(tau), progress=False)
+    warnings = summary["warnings"]
+    assert "surge parameters alpha1, alpha2 are poorly excited: regressors u, |u|u nearly collinear" in " ".join(warnings)
+    assert any(w.startswith("yaw parameters gamma3, gamma4, gamma5 are poorly excited") for w in warnings)
+    assert summary["excitation"]["regressors"]["surge"]["condition"] > COND_WARN
+    assert summary["excitation"]["regressors"]["sway"]["dependencies"] == []  # sway is fine: not named
+    assert "warnings" in json.loads(dumps_json(summary))
+
+
+def test_undefined_validation_fit_is_reported_as_such(synthetic):
+    """A validation record that never turns: v and r are constant 0, their eq. (4.8) fit is undefined."""
+    t = np.arange(400) * TS
+    straight = _record(np.column_stack([10 + 5 * np.sin(0.1 * t)] * 2))
+    model = FossenModel().fit(synthetic, straight, progress=False)
+    fit_val = model.summary["fit_val"]
+    assert fit_val["u"] == pytest.approx(100.0, abs=1e-3) and math.isnan(fit_val["v"]) and math.isnan(fit_val["r"])
+    assert set(model.summary["fit_val_note"]) == {"v", "r"} and "constant" in model.summary["fit_val_note"]["v"]
+    on_disk = json.loads(dumps_json(model.summary))
+    assert on_disk["fit_val"]["v"] is None and on_disk["fit_val_note"]["r"].startswith("undefined")
+    text = format_fossen_tables(model.summary)
+    assert "nan" not in text.lower() and "| Sway | 100.00 | 85.67 | +14.33 | undefined |" in text
+
+
+def test_cli_identify_refuses_a_record_without_excitation(tmp_path, capsys):
+    from usv_nmpc.cli import main
+
+    write_dataset(tmp_path / "still.csv", _record(np.zeros((1000, 2)), np.zeros((1000, 3))))
+    rc = main(["identify", "fossen", "--train", str(tmp_path / "still.csv"), "--out", str(tmp_path / "out"),
+               "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 2 and not (tmp_path / "out" / "fossen.json").exists()
+    assert "cannot identify the Fossen model: F_left and F_right never move" in captured.err
+    assert "Traceback" not in captured.err and "100" not in captured.out
 
 
 # ---- prediction and CasADi --------------------------------------------------------------------------
@@ -271,3 +365,4 @@ def test_identified_on_heron_plant_lands_near_table_4_2():
     # Yaw is what the plant's latency was tuned on (Table 4.3: 94.09 %).
     assert summary["fit_train"]["r"] == pytest.approx(94.09, abs=3.0)
     assert all(math.isfinite(summary["fit_train"][s]) and summary["fit_train"][s] > 85 for s in "uvr")
+    assert summary["warnings"] == []  # the thesis excitation is rich enough: no false positive

@@ -59,7 +59,8 @@ def _run_identify_fossen(args: argparse.Namespace) -> int:
     model, summary = identify_fossen(train, val, progress=not args.no_progress,
                                      config=FossenFitConfig(weighting=args.weighting))
     elapsed = time.perf_counter() - t0
-    report = {k: summary[k] for k in ("params", "fit_train", "fit_val", "mse_train", "mse_val") if k in summary}
+    report = {k: summary[k] for k in ("params", "fit_train", "fit_val", "mse_train", "mse_val", "fit_train_note",
+                                      "fit_val_note", "warnings", "excitation") if k in summary}
     report.update(train=str(args.train), val=None if val is None else str(args.val),
                   train_hash=model.train_hash, method=summary.get("method", {}))
     with atomic_directory(out, force=args.force) as stage:
