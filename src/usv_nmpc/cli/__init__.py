@@ -61,7 +61,10 @@ def _error_line(exc: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a refused argument (2), --help or --version (0): a return code, like the rest
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
     debug = args.debug or os.environ.get("USV_NMPC_DEBUG") == "1"
     if not getattr(args, "func", None):
         parser.print_help()

@@ -69,7 +69,7 @@ def _add_velocity(sub) -> None:
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--model", required=True, choices=available_models())
     p.add_argument("--horizon", type=positive_int, default=20, help="prediction horizon H in steps of 0.1 s (default 20)")
-    p.add_argument("--model-dir", type=existing_dir, default=None,
+    p.add_argument("--model-dir", type=Path, default=None,  # checked by load_model: its message says how to train one
                    help="model folder (default: models/<model>-H<H>[-noisy]; a model with published thesis "
                         "parameters falls back to them)")
     p.add_argument("--duration", type=positive_float, default=None, help="run length [s] (default 40 / 30 for noisy tasks)")
