@@ -406,6 +406,22 @@ def test_weak_excitation_is_a_warning_naming_the_signal():
     assert any(w.startswith("the boat moves in only 10% of the rows") for w in rep.warnings)
 
 
+def test_network_fit_refuses_a_training_set_without_excitation(train_ds):
+    from usv_nmpc.models.registry import network_models, predictor_class
+
+    idle = train_ds.slice(0, 1000)
+    idle.tau = idle.tau.copy()
+    idle.tau[:, 0] = 0.0
+    names = network_models()
+    assert names  # MS-MLP and Seq2Seq at least
+    for name in names:
+        model = predictor_class(name)(horizon=5, epochs=1)
+        with pytest.raises(ExcitationError, match=rf"{name} training set: cannot identify a model: F_left never moves"):
+            model.fit(idle, progress=False)
+        # Pooled over records: a set whose other record moves F_left is fine to start training on.
+        assert excitation_report([idle, train_ds.slice(1000, 2000)]).ok
+
+
 def test_check_dataset_refuses_a_record_without_excitation(tmp_path):
     path = write_dataset(tmp_path / "still.csv", _record(np.zeros((600, 2)), np.zeros((600, 3))))
     with pytest.raises(ExcitationError, match=r"still\.csv: cannot identify a model: F_left and F_right never move"):
