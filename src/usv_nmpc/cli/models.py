@@ -31,8 +31,10 @@ def _add_identify(subparsers):
 
 
 def _add_identify_fossen(identify_sub) -> None:
+    from ..models.fossen import FossenModel
+
     p = identify_sub.add_parser(
-        "fossen", help="discrete Fossen model (thesis eq. 3.1) by output-error least squares",
+        FossenModel.name, help="discrete Fossen model (thesis eq. 3.1) by output-error least squares",
         description="Identify the 13 parameters of the discrete Fossen model (thesis eq. 3.1) by "
                     "output-error (simulation-error) least squares, as MATLAB idnlgrey does (thesis 4.3). "
                     "Writes OUT/fossen.json (parameters, fits, MSEs) and the model folder OUT/fossen/.")
