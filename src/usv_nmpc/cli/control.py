@@ -19,7 +19,7 @@ from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
 from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
                    positive_float, positive_int, require_output)
-from .modelpaths import find_model, load_model
+from .modelpaths import default_model, find_model, load_model
 
 TASKS = ("yaw", "surge", "noisy-surge", "noisy-yaw")
 
@@ -148,7 +148,8 @@ def _add_position(sub) -> None:
     p = sub.add_parser("position", help="position NMPC on a map (thesis 4.6): star, s, or a mission JSON file")
     p.add_argument("--map", default="star", help="'star', 's' or a mission JSON file (see control/missions.py)")
     p.add_argument("--model", default=None, choices=available_models(), action="append", dest="models",
-                   help="model to fly; repeat to compare several on the same map (default: the first registered)")
+                   help="model to fly; repeat to compare several on the same map (default: the first with published "
+                        "parameters, i.e. no training needed)")
     p.add_argument("--model-dir", type=existing_dir, default=None,
                    help="a saved model folder, or a folder holding <model>/ or <model>_H<H>[_noisy]/ folders; "
                         "a model with published thesis parameters falls back to them")
@@ -167,7 +168,7 @@ def _run_position(args: argparse.Namespace) -> int:
 
     out = require_output(args.out, args.force)
     mission = get_mission(args.map)  # a bad mission file fails here, before any model or solver
-    names = list(dict.fromkeys(args.models or available_models()[:1]))
+    names = list(dict.fromkeys(args.models or [default_model()]))
     models = {}
     for n in names:
         models[n], source = find_model(n, args.model_dir, args.horizon, noisy=args.noise_std > 0)

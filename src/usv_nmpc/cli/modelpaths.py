@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..models import load_predictor, predictor_class
+from ..models import available_models, load_predictor, predictor_class
 from ..models.base import ARTIFACT_META
 
 
@@ -21,6 +21,13 @@ def default_model_dir(model: str, horizon: int, noisy: bool) -> Path:
 def _thesis_fallback(model: str):
     make = getattr(predictor_class(model), "thesis", None)
     return make() if callable(make) else None
+
+
+def default_model() -> str:
+    """The model a command flies when none is named: the first with published parameters (no training needed)."""
+    names = available_models()
+    ready = [n for n in names if callable(getattr(predictor_class(n), "thesis", None))]
+    return (ready or names)[0]
 
 
 def load_model(model: str, horizon: int, model_dir: Path | None, noisy: bool = False):
