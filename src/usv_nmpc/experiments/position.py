@@ -26,6 +26,7 @@ import numpy as np
 
 from ..config import NOISE_STD, THESIS_S_MAP, THESIS_STAR_COMPLETION_S, THESIS_STAR_TIMING_MS
 from ..control.missions import Mission, PathMission, WaypointMission, get_mission
+from ..models.metrics import format_fit
 from ..models.registry import label
 from ..utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
@@ -242,7 +243,8 @@ def format_tables(pos: dict) -> str:
         for m in _ordered(s["status"]):
             th = THESIS_S_MAP.get(m, {"mean_dist": "-", "max_dist": "-", "fit": "-"})
             lines.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
-                         f"{_f(s['fit'][m], '.2f')} | {s['status'][m]} | {th['mean_dist']} | {th['max_dist']} | "
+                         f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
+                         f"{th['max_dist']} | "
                          f"{th['fit']} | {_f(s['timing_ms'][m]['mean'], '.3f')} |")
         lines.append("")
     return "\n".join(lines)

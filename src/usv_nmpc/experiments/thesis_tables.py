@@ -10,6 +10,7 @@ from typing import Callable
 
 from ..config import THESIS_FOSSEN_FIT
 from ..models.fossen import format_fossen_tables
+from ..models.metrics import format_fit
 from ..models.registry import label
 
 
@@ -21,7 +22,7 @@ class IdentifiedSection:
 
 
 def _fossen_line(s: dict) -> str:
-    return ("fit train u/v/r = " + " / ".join(f"{s['fit_train'][k]:.1f} %" for k in "uvr")
+    return ("fit train u/v/r = " + " / ".join(format_fit(s['fit_train'][k], ".1f") for k in "uvr")
             + f" (thesis {THESIS_FOSSEN_FIT['u']} / {THESIS_FOSSEN_FIT['v']} / {THESIS_FOSSEN_FIT['r']} %)")
 
 

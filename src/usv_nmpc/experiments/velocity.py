@@ -24,7 +24,7 @@ from ..control import references as refs
 from ..control.controller import RtiController
 from ..control.loop import ClosedLoopLog, run_closed_loop
 from ..control.options import VelocityOcpOptions
-from ..models.metrics import fit_percent
+from ..models.metrics import fit_percent, format_fit
 from ..models.registry import color, label
 from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..utils.progress import progress_bar
@@ -226,14 +226,16 @@ def format_velocity_tables(result: dict) -> str:
     for task in ("yaw", "surge"):
         for h in sorted(result.get("fit", {}).get(task, {}), key=int):
             row = result["fit"][task][h]
-            lines.append(f"| {task} | {h} | " + " | ".join(_f(row.get(n), "{:.2f}") for n in names) + " |")
+            lines.append(f"| {task} | {h} | " + " | ".join(format_fit(row[n], ".2f", "") if n in row else "–"
+                                                           for n in names) + " |")
     for task, tab in (("surge", "4.7"), ("yaw", "4.8")):
         win = "t >= 2 s" if task == "surge" else "whole run"
         lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = {NOISE_STD}, H = 20, "
                   f"{win}):", "", "| model | ours | thesis |", "|---|---|---|"]
         for name in names:
-            ours = result.get("noisy_fit", {}).get(task, {}).get(name)
-            lines.append(f"| {label(name)} | {_f(ours, '{:.2f}')} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
+            ours = result.get("noisy_fit", {}).get(task, {})
+            ours = format_fit(ours[name], ".2f", "") if name in ours else "–"
+            lines.append(f"| {label(name)} | {ours} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
     fails = result.get("qp_failures", {})
     total = sum(v for t in fails.values() for h in t.values() for v in h.values())
     lines += ["", f"QP failures / non-finite solutions replaced by the shifted previous plan: {total} in all runs."]
