@@ -421,3 +421,12 @@ def test_a_killed_studys_partial_is_removed_by_the_next_run(tmp_path):
     assert not partial.exists()
     assert f"removed {partial.name}" in err
     assert [p.name.startswith("slow-") for p in (tmp_path / "study" / "stages").iterdir()] == [True]
+
+
+def test_serve_sim_on_a_host_it_cannot_bind_is_one_clear_line(tmp_path):
+    pytest.importorskip("twisted")
+    pytest.importorskip("autobahn")
+    proc = _cli("serve-sim", "--host", "192.0.2.1", "--port", "0", "--max-duration", "1", cwd=tmp_path, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("usv-nmpc: error: serve-sim: cannot listen on host '192.0.2.1'")

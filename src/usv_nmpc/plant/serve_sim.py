@@ -270,9 +270,6 @@ def serve(cfg: SimServerConfig, announce=print) -> int:
     except ModuleNotFoundError as exc:
         raise RuntimeError(f"{INSTALL_HINT} ({exc})") from None
 
-    if cfg.host not in LOOPBACK:
-        LOG.warning("serve-sim: listening on %s, not loopback: anyone who reaches it can drive the boat", cfg.host)
-
     def send(client, message: dict) -> None:
         client.sendMessage(json.dumps(message).encode("utf-8"), isBinary=False)
 
@@ -298,6 +295,8 @@ def serve(cfg: SimServerConfig, announce=print) -> int:
     factory = WebSocketServerFactory()
     factory.protocol = BridgeProtocol
     listener = _listen(reactor, cfg, factory)
+    if cfg.host not in LOOPBACK:  # said once it listens (a host that cannot be bound is just the error)
+        LOG.warning("serve-sim: listening on %s, not loopback: anyone who reaches it can drive the boat", cfg.host)
     port = listener.getHost().port
 
     wall0 = time.monotonic()
