@@ -1,4 +1,5 @@
-"""MS-MLP and Seq2Seq: training, float64 CasADi export equal to torch, artifacts that refuse bad folders."""
+"""MS-MLP and Seq2Seq (LSTM and GRU cells): training, float64 CasADi export equal to torch, artifacts
+that refuse bad folders."""
 from __future__ import annotations
 
 import json
@@ -13,6 +14,7 @@ from usv_nmpc.config import TAU_MAX, TAU_MIN, THESIS_FOSSEN_PARAMS as P, TS  # n
 from usv_nmpc.data.dataset import Dataset  # noqa: E402
 from usv_nmpc.data.windows import make_windows  # noqa: E402
 from usv_nmpc.models import available_models, load_predictor  # noqa: E402
+from usv_nmpc.models.gru import GRUConfig, Seq2SeqGRU  # noqa: E402
 from usv_nmpc.models.msmlp import MSMLP, MSMLPConfig  # noqa: E402
 from usv_nmpc.models.neural import WEIGHTS_FILE, ArtifactError  # noqa: E402
 from usv_nmpc.models.seq2seq import Seq2Seq, Seq2SeqConfig  # noqa: E402
@@ -48,9 +50,9 @@ def small_mlp(**kw):
     return MSMLP(**{**base, **kw})
 
 
-def small_s2s(**kw):
+def small_s2s(cls=Seq2Seq, **kw):
     base = dict(horizon=H, layers=1, width=8, head_hidden=8, epochs=15, batch_size=64, torch_threads=1)
-    return Seq2Seq(**{**base, **kw})
+    return cls(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +70,19 @@ def s2s_deep(data):  # two layers: h and c stack both
     return small_s2s(layers=2, epochs=3).fit(*data, progress=False)
 
 
+@pytest.fixture(scope="module")
+def gru(data):
+    return small_s2s(Seq2SeqGRU).fit(*data, progress=False)
+
+
+@pytest.fixture(scope="module")
+def gru_deep(data):
+    return small_s2s(Seq2SeqGRU, layers=2, epochs=3).fit(*data, progress=False)
+
+
+ENCODER_DECODERS = ["s2s", "s2s_deep", "gru", "gru_deep"]
+
+
 def random_inputs(model, b, h, seed=0):
     rng = np.random.default_rng(seed)
     nu_lo, nu_hi = np.array([-1.5, -1.2, -1.3]), np.array([2.4, 1.2, 1.3])
@@ -81,8 +96,10 @@ def val_windows(model, ds, h=H):
     return make_windows(ds.nu, ds.tau, model.vel_history, model.thrust_history, h)
 
 
-def test_both_models_registered():
-    assert {"msmlp", "seq2seq"} <= set(available_models())
+def test_networks_registered_in_table_order():
+    names = available_models()
+    assert {"msmlp", "seq2seq", "gru"} <= set(names)
+    assert names.index("seq2seq") < names.index("gru") < names.index("msmlp")
 
 
 def test_thesis_defaults():
@@ -92,6 +109,16 @@ def test_thesis_defaults():
     assert (s.horizon, s.layers, s.width, s.head_hidden, s.history) == (20, 1, 32, 32, 5)
     assert (s.epochs, s.batch_size, s.lr) == (2000, 512, 5e-2)
     assert Seq2Seq().vel_history == Seq2Seq().thrust_history == 5
+    assert GRUConfig() == GRUConfig(**vars(s))  # the GRU has the LSTM's sizes and training set-up
+    assert Seq2SeqGRU().architecture() == {**Seq2Seq().architecture(), "type": "gru", "cell": "gru"}
+
+
+def test_schedule_is_compressed_to_the_epochs():
+    assert MSMLP.schedule_for(1000) == {"epochs": 1000, "lr_step_epochs": 100}
+    assert Seq2Seq.schedule_for(500) == {"epochs": 500, "lr_step_epochs": 50}
+    assert Seq2SeqGRU.schedule_for(500) == Seq2Seq.schedule_for(500)
+    assert MSMLP.schedule_for(20)["lr_step_epochs"] == 10  # short runs keep a halving period of 10
+    assert MSMLP.schedule_for(None) == {}
 
 
 @pytest.mark.parametrize("bad", [dict(width=0), dict(layers=-1), dict(lr=0.0), dict(noise_std=-0.1),
@@ -101,11 +128,13 @@ def test_bad_config_is_rejected(bad):
         MSMLPConfig(**bad)
     with pytest.raises(ValueError, match=next(iter(bad))):
         Seq2SeqConfig(**bad)
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        GRUConfig(**bad)
 
 
 # --------------------------------------------------------------------------- training
 
-@pytest.mark.parametrize("fixture", ["mlp", "s2s"])
+@pytest.mark.parametrize("fixture", ["mlp", "s2s", "gru"])
 def test_training_learns_the_toy_system(fixture, data, request):
     model = request.getfixturevalue(fixture)
     assert model.training["best_val_loss"] < 0.2 * model.training["initial_val_loss"]
@@ -132,9 +161,11 @@ def test_same_seed_same_weights_other_seed_differs(data):
         assert torch.equal(v, b.net.state_dict()[k]), k
     assert not all(torch.equal(v, c.net.state_dict()[k]) for k, v in a.net.state_dict().items())
     assert a.artifact_hash() == b.artifact_hash() != c.artifact_hash()
-    s1 = small_s2s(epochs=2).fit(*data, progress=False)
-    s2 = small_s2s(epochs=2).fit(*data, progress=False)
-    assert s1.artifact_hash() == s2.artifact_hash()
+    for cls in (Seq2Seq, Seq2SeqGRU):
+        s1 = small_s2s(cls, epochs=2).fit(*data, progress=False)
+        s2 = small_s2s(cls, epochs=2).fit(*data, progress=False)
+        assert s1.artifact_hash() == s2.artifact_hash()
+    assert s1.artifact_hash() != small_s2s(epochs=2).fit(*data, progress=False).artifact_hash()  # GRU != LSTM
 
 
 def test_noise_training_is_seeded_and_changes_the_fit(data):
@@ -223,7 +254,17 @@ def test_msmlp_transition_matches_predict(mlp, data):
         np.testing.assert_array_equal(x1, x0)
 
 
-@pytest.mark.parametrize("fixture", ["s2s", "s2s_deep"])
+def torch_states(state):
+    """nn.LSTM's (h, c) or nn.GRU's h as a tuple of (layers, B, width) tensors."""
+    return tuple(state) if isinstance(state, tuple) else (state,)
+
+
+def ca_outputs(out):
+    """A casadi.Function call's outputs as a list of flat arrays (one output comes back bare)."""
+    return [np.array(v).ravel() for v in (out if isinstance(out, (tuple, list)) else [out])]
+
+
+@pytest.mark.parametrize("fixture", ENCODER_DECODERS)
 def test_seq2seq_casadi_pieces_equal_torch_float64(fixture, request):
     model = request.getfixturevalue(fixture)
     fns = model.casadi_functions()
@@ -232,38 +273,39 @@ def test_seq2seq_casadi_pieces_equal_torch_float64(fixture, request):
     L, n = model.config.layers, model.config.width
     nu_hist, tau_hist, tau_future = random_inputs(model, 8, 3, seed=4)
     with torch.no_grad():
-        h_t, c_t = net.encode(torch.from_numpy(norm.nu.normalize(nu_hist)),
-                              torch.from_numpy(norm.tau.normalize(tau_hist)))
+        st_t = torch_states(net.encode(torch.from_numpy(norm.nu.normalize(nu_hist)),
+                                       torch.from_numpy(norm.tau.normalize(tau_hist))))
+    assert len(st_t) == len(model.state_names)  # LSTM (h, c), GRU (h,)
     for i in range(len(nu_hist)):
-        h_ref = h_t[:, i, :].numpy().ravel()  # layers stacked bottom to top
-        c_ref = c_t[:, i, :].numpy().ravel()
-        h, c = (np.array(v).ravel() for v in fns["f_enc_vel"](nu_hist[i].ravel(), tau_hist[i].ravel()))
-        np.testing.assert_allclose(h, h_ref, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(c, c_ref, rtol=0, atol=1e-9)
+        ref = [s[:, i, :].numpy().ravel() for s in st_t]  # layers stacked bottom to top
+        enc = ca_outputs(fns["f_enc_vel"](nu_hist[i].ravel(), tau_hist[i].ravel()))
         # the NumPy encoder used in the preparation step
-        h_np, c_np = model.encode(nu_hist[i], tau_hist[i])
-        np.testing.assert_allclose(h_np, h_ref, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(c_np, c_ref, rtol=0, atol=1e-9)
+        enc_np = model.encode(nu_hist[i], tau_hist[i])
+        for a, b, r in zip(enc, enc_np, ref, strict=True):
+            np.testing.assert_allclose(a, r, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b, r, rtol=0, atol=1e-9)
         # one decoder step and the head
         tau = tau_future[i, 0]
+        state = tuple(s[:, i:i + 1].contiguous() for s in st_t)
         with torch.no_grad():
-            out, (h1_t, c1_t) = net.decoder(torch.from_numpy(norm.tau.normalize(tau)).reshape(1, 1, 2),
-                                            (h_t[:, i:i + 1].contiguous(), c_t[:, i:i + 1].contiguous()))
+            out, nxt_t = net.decoder(torch.from_numpy(norm.tau.normalize(tau)).reshape(1, 1, 2),
+                                     state if len(state) > 1 else state[0])
             nu_t = norm.nu.denormalize(net.head(out).numpy().ravel())
-        h1, c1 = (np.array(v).ravel() for v in fns["f_dec"](tau, h_ref, c_ref))
-        np.testing.assert_allclose(h1, h1_t.numpy().ravel(), rtol=0, atol=1e-9)
-        np.testing.assert_allclose(c1, c1_t.numpy().ravel(), rtol=0, atol=1e-9)
-        np.testing.assert_allclose(np.array(fns["f_head_vel"](h1)).ravel(), nu_t, rtol=0, atol=1e-9)
-    assert h.shape == (L * n,)
+        nxt = ca_outputs(fns["f_dec"](tau, *ref))
+        for a, r in zip(nxt, torch_states(nxt_t), strict=True):
+            np.testing.assert_allclose(a, r.numpy().ravel(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.array(fns["f_head_vel"](nxt[0])).ravel(), nu_t, rtol=0, atol=1e-9)
+    assert enc[0].shape == (L * n,)
 
 
-@pytest.mark.parametrize("fixture", ["s2s", "s2s_deep"])
+@pytest.mark.parametrize("fixture", ENCODER_DECODERS)
 @pytest.mark.parametrize("horizon", [H, 2 * H + 1])  # the recursive decoder allows any horizon
 def test_seq2seq_transition_rollout_matches_predict(fixture, horizon, request):
     model = request.getfixturevalue(fixture)
     tr = model.transition(horizon)
     m = model.config.layers * model.config.width
-    assert tr.structure == "recursive" and tr.x.shape == (3 + 2 * m, 1) and tr.u.shape == (2, 1)
+    k = 2 if model.name == "seq2seq" else 1  # x = [nu; h; c] for the LSTM, [nu; h] for the GRU
+    assert tr.structure == "recursive" and tr.x.shape == (3 + k * m, 1) and tr.u.shape == (2, 1)
     f = ca.Function("f", [tr.x, tr.u], [tr.x_next, tr.nu])
     nu_hist, tau_hist, tau_future = random_inputs(model, 4, horizon, seed=5)
     ref = model.predict(nu_hist, tau_hist, tau_future)
@@ -278,16 +320,17 @@ def test_seq2seq_transition_rollout_matches_predict(fixture, horizon, request):
         np.testing.assert_allclose(np.array(rollout), ref[i], rtol=0, atol=1e-9)
 
 
-def test_exported_functions_are_mx(mlp, s2s):
+def test_exported_functions_are_mx(mlp, s2s, gru):
     assert mlp.casadi_function().is_a("MXFunction")
-    assert all(f.is_a("MXFunction") for f in s2s.casadi_functions().values())
     assert isinstance(mlp.transition(H).nu_horizon, ca.MX)
-    assert isinstance(s2s.transition(H).x_next, ca.MX)
+    for m in (s2s, gru):
+        assert all(f.is_a("MXFunction") for f in m.casadi_functions().values())
+        assert isinstance(m.transition(H).x_next, ca.MX)
 
 
 # --------------------------------------------------------------------------- artifacts
 
-@pytest.mark.parametrize("fixture", ["mlp", "s2s"])
+@pytest.mark.parametrize("fixture", ["mlp", "s2s", "gru"])
 def test_save_load_round_trip(fixture, data, tmp_path, request):
     model = request.getfixturevalue(fixture)
     folder = model.save(tmp_path / "model")
@@ -382,7 +425,9 @@ def test_several_records_train_without_crossing_boundaries(data):
     assert m.train_hash not in (a.content_hash(), b.content_hash())
 
 
-def test_longer_histories_use_the_latest_samples(s2s):
+@pytest.mark.parametrize("fixture", ["s2s", "gru"])
+def test_longer_histories_use_the_latest_samples(fixture, request):
+    s2s = request.getfixturevalue(fixture)
     nu_hist, tau_hist, tau_future = random_inputs(s2s, 3, H, seed=7)
     longer = (np.concatenate([np.zeros((3, 4, 3)), nu_hist], axis=1),
               np.concatenate([np.ones((3, 2, 2)), tau_hist], axis=1))
@@ -396,9 +441,9 @@ def test_seq2seq_analytic_jacobian_matches_ad(fixture, request):
     model = request.getfixturevalue(fixture)
     tr = model.transition(H)
     if model.config.layers > 1:  # deeper decoders are left to CasADi's AD
-        assert "jacobian" not in tr.extra
+        assert tr.hooks.jacobian is None
         return
-    J = tr.extra["jacobian"]
+    J = tr.hooks.jacobian
     Jad = ca.jacobian(tr.x_next, ca.vertcat(tr.x, tr.u))
     assert J.shape == Jad.shape
     f = ca.Function("f", [tr.x, tr.u], [J, Jad])
@@ -406,4 +451,4 @@ def test_seq2seq_analytic_jacobian_matches_ad(fixture, request):
     for i in range(3):
         a, b = f(tr.initial_state(nu_hist[i], tau_hist[i]), tau_future[i, 0])
         np.testing.assert_allclose(np.array(a), np.array(b), rtol=0, atol=1e-9)
-    assert "jacobian" not in model.transition(H, analytic_jacobian=False).extra
+    assert model.transition(H, analytic_jacobian=False).hooks.jacobian is None

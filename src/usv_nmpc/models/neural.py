@@ -1,4 +1,4 @@
-"""What the two learned predictors share: windows -> tensors, the training loop, artifacts, CasADi pieces.
+"""What the learned predictors share: windows -> tensors, the training loop, artifacts, CasADi pieces.
 
 Training (thesis 3.2.3, 4.4.2): all sliding windows are built once (data.windows), normalized to
 [-1, 1] with the Table 4.4 limits (eqs. 4.3-4.6), and kept as float32 tensors; an epoch is a
@@ -14,11 +14,10 @@ Noise-trained variants (4.5.3, "training data augmented with the same type of no
 noise_std > 0, zero-mean Gaussian noise with that standard deviation [physical units] is added
 to the velocity history inputs of every training window, the targets staying clean: the network
 learns to predict the true motion from noisy measurements, which is what the controller asks of
-it. (noise_on_targets=True instead adds one draw to the velocity record before windowing, so
-inputs and targets carry the same noise, as if the boat had been measured with noise; trained
-that way at sigma = 0.1 our Seq2Seq reached a clean validation MSE(20) of 2.9e-3 against 1.6e-4
-clean-trained, and flew the S map 0.9 m off the track.) The draws are fixed by the seed (not
-redrawn per epoch); validation data stay clean.
+it. noise_on_targets=True instead adds one draw to the velocity record before windowing, so
+inputs and targets carry the same noise, as if the boat had been measured with noise (it trains
+a much worse model: docs/models-notes.md). The draws are fixed by the seed (not redrawn per
+epoch); validation data stay clean.
 
 Artifacts: a folder with weights.pt (a float32 state_dict, read with weights_only=True) and
 model.json (name, config, architecture, normalization, training summary, data hashes), plus
@@ -60,8 +59,8 @@ class ArtifactError(ValueError):
 
 
 def resolve_threads(n: int | None) -> int:
-    """torch_threads=None -> 1: these nets are too small to gain from more threads (measured: 2 threads
-    saved 7 % per LSTM epoch on an idle 2-core machine and cost 25x on a loaded one)."""
+    """torch_threads=None -> 1: these nets are too small to gain from more threads, and extra threads
+    cost a lot on a loaded machine (docs/models-notes.md)."""
     if n is None:
         return 1
     if int(n) < 1:
@@ -73,9 +72,9 @@ def resolve_threads(n: int | None) -> int:
 def torch_settings(threads: int | None) -> Iterator[None]:
     """The thread count for one training run; the previous count comes back after.
 
-    torch.use_deterministic_algorithms is not switched on: it slowed the LSTM epoch by 10-30 %
-    in our measurement, and the CPU kernels used here (Linear, LSTM, Adam) already give the same
-    numbers for the same seed and thread count (tests/test_neural.py checks it).
+    torch.use_deterministic_algorithms is not switched on: it slows training (docs/models-notes.md),
+    and the CPU kernels used here (Linear, LSTM, GRU, Adam) already give the same numbers for the
+    same seed and thread count (tests/test_neural.py checks it).
     """
     import torch
 
@@ -248,7 +247,7 @@ def mx_sigmoid(z):
 # --------------------------------------------------------------------------------------- predictor base
 
 class NeuralPredictor(Predictor):
-    """Shared fit / predict / save / load for the torch predictors (MS-MLP, Seq2Seq).
+    """Shared fit / predict / save / load for the torch predictors (MS-MLP, Seq2Seq LSTM and GRU).
 
     A subclass gives `config_cls`, `architecture()` (a JSON dict that fully determines the torch
     module) and `build_net(architecture)`; its module maps normalized (nu_hist, tau_hist,
