@@ -7,7 +7,7 @@ BIN     := $(VENV)/bin
 OUT     ?= results
 ARGS    ?=
 
-.PHONY: run quick test bench clean
+.PHONY: run quick test bench figures clean
 
 $(BIN)/usv-nmpc: pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found; install Python 3.11 or run 'make PY=/path/to/python3.11'"; exit 1; }
@@ -30,6 +30,10 @@ test: $(VENV)
 
 bench: $(VENV)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+# The README's docs/results/*.png from a finished study in $(OUT), each at most 150 KiB.
+figures: $(VENV)
+	$(BIN)/python -c "import sys; from usv_nmpc.experiments.readme_figures import main; sys.exit(main('$(OUT)'))"
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info

@@ -65,6 +65,39 @@ def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
         unregister("dummy_physics")
 
 
+def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys):
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from usv_nmpc.experiments import readme_figures as rf
+    from usv_nmpc.experiments.plotting import pyplot
+
+    readme = tmp_path / "README.md"
+    readme.write_text("![a](docs/results/segment_H20.png)\n![b](docs/results/s_trajectories.png)\n"
+                      "![a again](docs/results/segment_H20.png)\n![other](img/x.png)\n")
+    assert rf.readme_figure_names(readme) == ["segment_H20.png", "s_trajectories.png"]
+
+    plt = pyplot()  # a busy full-size figure: noise lines defeat PNG compression
+    fig, axes = plt.subplots(3, 1, figsize=(12, 9))
+    rng = np.random.default_rng(0)
+    for ax in axes:
+        for k in range(6):
+            ax.plot(np.cumsum(rng.normal(size=3000)), lw=0.6)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=150)
+    plt.close(fig)
+    big = buf.getvalue()
+    small = rf.small_png(big)
+    assert len(big) > rf.MAX_BYTES >= len(small)
+    im = Image.open(io.BytesIO(small))
+    assert im.format == "PNG" and im.width <= rf.WIDTHS[0]
+
+    assert rf.main(str(tmp_path / "no-run"), str(readme), str(tmp_path / "out")) == 1
+    assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
