@@ -224,9 +224,10 @@ def test_real_process_exit_code_and_stderr(tmp_path):
 
 
 def test_debug_shows_the_traceback(tmp_path):
-    proc = _cli("--debug", "report", str(tmp_path), cwd=tmp_path)
-    assert proc.returncode == 2
-    assert "Traceback" in proc.stderr and "usv-nmpc: error:" in proc.stderr
+    for argv in (["--debug", "report", str(tmp_path)], ["report", str(tmp_path), "--debug"]):
+        proc = _cli(*argv, cwd=tmp_path)
+        assert proc.returncode == 2
+        assert "Traceback" in proc.stderr and "usv-nmpc: error:" in proc.stderr
 
 
 def test_serve_sim_on_a_busy_port_is_one_clear_line(tmp_path):

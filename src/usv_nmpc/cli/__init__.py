@@ -60,12 +60,14 @@ def _error_line(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("USV_NMPC_DEBUG") == "1"  # anywhere on the line
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args([a for a in argv if a != "--debug"])
     except SystemExit as exc:  # a refused argument (2), --help or --version (0): a return code, like the rest
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_USAGE)
-    debug = args.debug or os.environ.get("USV_NMPC_DEBUG") == "1"
+    args.debug = debug
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
