@@ -127,7 +127,9 @@ def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, 
         pa = PlainAcados(model, H, base, TS)
         pa.label = "plain acados"
         peers.append(pa)
-        if args.dompc and name == "fossen":
+        from usv_nmpc.models.registry import model_info
+
+        if args.dompc and not model_info(name).is_network:  # the physics model (Fossen): the do-mpc peer of #14.1
             from peers import dompc
 
             d, note = dompc.try_peer(model, H, base, TS, args.dompc_venv)
@@ -146,7 +148,7 @@ def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, 
     pa = PlainAcados(model, H, base, TS)
     pa.label = "plain full"
     peers.append(pa)
-    n_stages = H if name != "msmlp" else 1  # the one-stage multi-step form has nothing to condense
+    n_stages = H if pa.recursive else 1  # the one-stage multi-step form has nothing to condense
     for cn in sorted({n for n in args.cond_n + [n_stages] if 1 <= n <= n_stages}):
         pp = PlainAcados(model, H, dict(base, qp_solver="PARTIAL_CONDENSING_HPIPM", cond_N=cn), TS)
         pp.label = f"plain partial N={cn}"

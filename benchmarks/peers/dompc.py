@@ -14,6 +14,7 @@ version on both sides) and the OCP's weights and bounds, and times each update i
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -58,8 +59,10 @@ class DoMpc:
         self.horizon = H
         self.failures = 0
         self.last_times = None
+        # one thread, as acados: IPOPT's linear algebra must not spread over cores thread_time does not see
+        env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
         self.proc = subprocess.Popen([str(python), str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     text=True, bufsize=1)
+                                     text=True, bufsize=1, env=env)
         reply = self._ask({"op": "setup", "f": f.serialize(), "H": H, "Ts": Ts,
                            **{k: opts[k] for k in ("Q", "R", "Qf", "thrust_min", "thrust_max")}})
         self.build_seconds = float(reply["setup_s"])

@@ -38,11 +38,18 @@ def stand_in(name: str, H: int):
     if hasattr(cls, "thesis"):  # physics model with thesis parameters (Fossen, Table 4.2)
         return cls.thesis(), "thesis parameters (Table 4.2)"
     d = _doubles()
+    import inspect
+
     maker = getattr(d, f"random_{name}", None)
-    if maker is None:
-        return None
-    model = maker(H) if name == "msmlp" else maker()
-    return model, "random weights, thesis shapes"
+    if maker is not None:
+        takes_h = "H" in inspect.signature(maker).parameters
+        return (maker(H) if takes_h else maker()), "random weights, thesis shapes"
+    maker = getattr(d, f"untrained_{name}", None)  # a real model class with seeded, untrained weights
+    if maker is not None:
+        params = inspect.signature(maker).parameters
+        shape = {k: v for k, v in (("width", 32), ("head_hidden", 32)) if k in params}  # thesis sizes (4.4.3)
+        return maker(**shape), "untrained weights, thesis shapes"
+    return None
 
 
 def find_models(H: int, models_dir: Path | None, names: list[str] | None = None) -> tuple[dict, list[str]]:
