@@ -92,15 +92,26 @@ def test_training_jobs_learn(jobs, reference):
     assert len({r["artifact_hash"] for r in reference.values()}) == len(jobs)  # seeds differ -> weights differ
 
 
+def assert_epochs_reported(seen: list[tuple[str, float]], jobs) -> None:
+    """Every job reported its epochs to the driver, in order, up to done."""
+    for job in jobs:
+        fr = [f for k, f in seen if k == job.key]
+        assert fr and fr == sorted(fr) and fr[-1] == 1.0, (job.key, fr)
+
+
 def test_process_pool_and_ray_give_identical_results(jobs, reference, ray_cluster, tmp_path):
-    local = LocalEngine(workers=2).run(jobs, progress=False)
+    seen = []
+    local = LocalEngine(workers=2).run(jobs, progress=False, on_progress=lambda k, f: seen.append((k, f)))
     assert_same(reference, local, tmp_path / "local")
-    returned = []
+    assert_epochs_reported(seen, jobs)
+    returned, seen = [], []
     with RayEngine() as ray_engine:  # joins the test's loopback Ray
         assert ray_engine.workers == 2
-        remote = ray_engine.run(jobs, progress=False, on_result=lambda job, r: returned.append(job.key))
+        remote = ray_engine.run(jobs, progress=False, on_result=lambda job, r: returned.append(job.key),
+                                on_progress=lambda k, f: seen.append((k, f)))
     assert sorted(returned) == sorted(j.key for j in jobs)
     assert_same(reference, remote, tmp_path / "ray")
+    assert_epochs_reported(seen, jobs)
     assert ray_cluster.is_initialized()  # the engine leaves a Ray it did not start running
 
 

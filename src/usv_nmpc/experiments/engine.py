@@ -28,7 +28,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from ..utils.io import atomic_directory, atomic_write_bytes, atomic_write_json, read_json
-from ..utils.progress import progress_bar
+from ..utils.progress import progress_bar, show_progress
 
 ENGINES = ("local", "ray")
 RAY_HINT = "pip install 'usv-nmpc[cluster]'"
@@ -85,17 +85,63 @@ def resolve(fn: str) -> Callable[[Mapping[str, Any]], dict]:
     return obj
 
 
-def call_job(fn: str, payload: Mapping[str, Any]) -> dict:
-    out = resolve(fn)(payload)
+_SINK: Callable[[str, float], object] | None = None  # where report_progress sends (key, fraction)
+_RUNNING: list = [None, -1.0]  # key of the job running in this process, last fraction sent
+
+
+def report_progress(fraction: float) -> None:
+    """For job functions: `fraction` (0..1) of the running job is done (e.g. after each epoch).
+
+    Moves the driver's progress bar between job completions; a no-op outside an engine's job.
+    Sent at most once per percent.
+    """
+    key, last = _RUNNING
+    if _SINK is None or key is None:
+        return
+    fraction = min(1.0, max(0.0, float(fraction)))
+    if fraction - last >= 0.01:
+        _RUNNING[1] = fraction
+        try:
+            _SINK(key, fraction)
+        except Exception:  # progress is informative only; never fail a job over it
+            pass
+
+
+def call_job(fn: str, payload: Mapping[str, Any], key: str | None = None) -> dict:
+    _RUNNING[:] = [key, -1.0]
+    try:
+        out = resolve(fn)(payload)
+    finally:
+        _RUNNING[:] = [None, -1.0]
     if not isinstance(out, dict):
         raise TypeError(f"job function {fn} returned {type(out).__name__}, expected a dict")
     return out
 
 
-def _ray_call(fn: str, payload: dict, shared: tuple[str, ...], *values) -> dict:
-    """The Ray task: top-level ObjectRef arguments arrive resolved, in `shared` order."""
+def _init_pool_worker(queue) -> None:
+    global _SINK
     single_thread_torch()
-    return call_job(fn, {**payload, **dict(zip(shared, values))})
+    _SINK = lambda key, frac: queue.put_nowait((key, frac))  # noqa: E731
+
+
+def _ray_call(fn: str, key: str, sink, payload: dict, shared: tuple[str, ...], *values) -> dict:
+    """The Ray task: top-level ObjectRef arguments arrive resolved, in `shared` order; progress
+    goes to the driver's queue actor `sink` (fire and forget)."""
+    global _SINK
+    single_thread_torch()
+    _SINK = None if sink is None else (lambda k, frac: sink.put_nowait((k, frac)))
+    return call_job(fn, {**payload, **dict(zip(shared, values))}, key)
+
+
+def _drain(get_batch: Callable[[], list], on_progress) -> None:
+    if on_progress is None:
+        return
+    try:
+        items = get_batch()
+    except Exception:  # an empty or closed queue
+        return
+    for key, frac in items:
+        on_progress(key, frac)
 
 
 # ------------------------------------------------------------------------------------------ progress
@@ -106,15 +152,22 @@ class JobBar:
 
     def __init__(self, jobs: Sequence[Job], desc: str, enabled: bool):
         self.cost = {j.key: max(float(j.cost), 1e-9) for j in jobs}
+        self.frac = dict.fromkeys(self.cost, 0.0)
         self.total = sum(self.cost.values()) or 1.0
         self.n, self.done, self.t0 = len(jobs), 0, time.monotonic()
-        self.bar = progress_bar(total=100.0, desc=desc, unit="%", enabled=enabled and self.n > 0, smoothing=0.1,
+        self.shown = show_progress(enabled) and self.n > 0
+        self.bar = progress_bar(total=100.0, desc=desc, unit="%", enabled=self.shown, smoothing=0.1,
                                 bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]{postfix}")
         self._show()
 
+    def advance(self, key: str, fraction: float) -> None:
+        if key in self.frac and fraction > self.frac[key]:
+            self.bar.update(100.0 * self.cost[key] * (fraction - self.frac[key]) / self.total)
+            self.frac[key] = fraction
+
     def finish(self, job: Job) -> None:
+        self.advance(job.key, 1.0)
         self.done += 1
-        self.bar.update(100.0 * self.cost[job.key] / self.total)
         self._show()
 
     def _show(self) -> None:
@@ -140,12 +193,21 @@ class Engine:
         raise NotImplementedError
 
     def run(self, jobs: Sequence[Job], *, on_result: Callable[[Job, dict], object] | None = None,
-            progress: bool = True, desc: str = "jobs") -> dict[str, dict]:
+            on_progress: Callable[[str, float], object] | None = None, progress: bool = True,
+            desc: str = "jobs") -> dict[str, dict]:
+        """{key: result} of every job. on_result(job, result) runs in this process as each job
+        returns; on_progress(key, fraction) as running jobs call report_progress."""
         jobs = _ordered(jobs)
         results: dict[str, dict] = {}
         bar = JobBar(jobs, desc, progress)
+        watchers = [f for f in (bar.advance if bar.shown else None, on_progress) if f is not None]
+
+        def advance(key: str, fraction: float) -> None:
+            for f in watchers:
+                f(key, fraction)
+
         try:
-            for job, result in self._iterate(jobs):
+            for job, result in self._iterate(jobs, advance if watchers else None):
                 results[job.key] = result
                 if on_result is not None:
                     on_result(job, result)
@@ -154,7 +216,10 @@ class Engine:
             bar.close()
         return results
 
-    def _iterate(self, jobs: list[Job]) -> Iterator[tuple[Job, dict]]:
+    def _iterate(self, jobs: list[Job], on_progress: Callable[[str, float], object] | None
+                 ) -> Iterator[tuple[Job, dict]]:
+        """(job, result) as each job returns; on_progress(key, fraction) as running jobs report
+        (None: nobody watches)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -182,8 +247,10 @@ def _ordered(jobs: Sequence[Job]) -> list[Job]:
 class LocalEngine(Engine):
     """concurrent.futures process pool on this machine (spawned workers, one torch thread each).
 
-    workers=None: the usable cores, capped at the number of jobs. workers=1 runs the jobs in this
-    process (no start-up cost), with torch set to one thread for the call.
+    workers=None: the usable cores. One worker (or one job) runs in this process (no start-up
+    cost), with torch set to one thread for the call. The pool is started on the first run that
+    needs it and kept for the next runs until close() (use the engine as a context manager):
+    workers start and import torch once per study, not once per stage.
     """
 
     name = "local"
@@ -192,28 +259,50 @@ class LocalEngine(Engine):
         if workers is not None and int(workers) < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self._workers = None if workers is None else int(workers)
+        self._pool = self._queue = None
 
     @property
     def workers(self) -> int:
         return self._workers or usable_cores()
 
-    def _iterate(self, jobs):
+    def _start(self):
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = multiprocessing.get_context("spawn")
+            self._queue = ctx.Queue()
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                             initializer=_init_pool_worker, initargs=(self._queue,))
+        return self._pool, self._queue
+
+    def _iterate(self, jobs, on_progress):
         if not jobs:
             return
-        n = min(self.workers, len(jobs))
-        if n == 1:
-            yield from self._in_process(jobs)
+        if min(self.workers, len(jobs)) == 1:
+            yield from self._in_process(jobs, on_progress)
             return
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import FIRST_COMPLETED, wait
 
-        ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=single_thread_torch)
+        pool, queue = self._start()
+
+        def batch():
+            import queue as q
+
+            out = []
+            try:
+                while True:
+                    out.append(queue.get_nowait())
+            except (q.Empty, OSError, ValueError):
+                return out
+
+        batch()  # reports left over from an earlier run
         try:
-            futures = {pool.submit(call_job, j.fn, dict(j.payload)): j for j in jobs}
+            futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                _drain(batch, on_progress)
                 for fut in done:
                     job = futures[fut]
                     try:
@@ -224,27 +313,46 @@ class LocalEngine(Engine):
         except BaseException:
             # A failed job, Ctrl-C or a consumer that stopped: end the workers now instead of
             # waiting for their running jobs.
+            self._stop(kill=True)
+            raise
+
+    def _stop(self, kill: bool = False) -> None:
+        pool, queue, self._pool, self._queue = self._pool, self._queue, None, None
+        if pool is None:
+            return
+        if kill:
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown(wait=True)
+        pool.shutdown(wait=not kill, cancel_futures=kill)
+        queue.close()
+
+    def close(self) -> None:
+        self._stop()
+
+    def __del__(self):
+        try:
+            self._stop(kill=True)
+        except Exception:  # interpreter shutting down
+            pass
 
     @staticmethod
-    def _in_process(jobs):
+    def _in_process(jobs, on_progress):
+        global _SINK
         import torch
 
-        before = torch.get_num_threads()
+        before, sink = torch.get_num_threads(), _SINK
         torch.set_num_threads(1)
+        _SINK = on_progress
         try:
             for job in jobs:
                 try:
-                    result = call_job(job.fn, dict(job.payload))
+                    result = call_job(job.fn, dict(job.payload), job.key)
                 except Exception as exc:
                     raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
                 yield job, result
         finally:
             torch.set_num_threads(before)
+            _SINK = sink
 
 
 def _import_ray():
@@ -292,13 +400,24 @@ class RayEngine(Engine):
             self._owned = True
         self._ray = ray
         self._task = ray.remote(_ray_call)
+        self._sink = None  # queue actor for the jobs' progress reports, made on first use
+
+    def _progress_sink(self):
+        if self._sink is None:
+            from ray.util.queue import Queue
+
+            self._sink = Queue(actor_options={"num_cpus": 0})
+        return self._sink
 
     @property
     def workers(self) -> int:
         return max(1, int(self._ray.cluster_resources().get("CPU", 1)))
 
-    def _iterate(self, jobs):
+    def _iterate(self, jobs, on_progress):
         ray = self._ray
+        sink = self._progress_sink() if on_progress is not None else None
+        if sink is not None:
+            sink.get_nowait_batch(sink.qsize())  # reports left over from an earlier run
         shared: dict[int, tuple[Any, Any]] = {}  # id(value) -> (value kept alive, ObjectRef)
         refs = {}
         for job in jobs:
@@ -313,11 +432,13 @@ class RayEngine(Engine):
                     small[k] = v
             task = self._task.options(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False,
                                       name=_task_name(job.key))
-            refs[task.remote(job.fn, small, tuple(names), *values)] = job
+            refs[task.remote(job.fn, job.key, sink, small, tuple(names), *values)] = job
         pending = list(refs)
         try:
             while pending:
-                done, pending = ray.wait(pending, num_returns=1)
+                done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+                if sink is not None:
+                    _drain(lambda: sink.get_nowait_batch(sink.qsize()), on_progress)
                 for ref in done:
                     job = refs[ref]
                     try:
@@ -335,6 +456,9 @@ class RayEngine(Engine):
             raise
 
     def close(self) -> None:
+        if self._sink is not None and self._ray.is_initialized():
+            self._sink.shutdown()
+        self._sink = None
         if self._owned and self._ray.is_initialized():
             self._ray.shutdown()
         self._owned = False
@@ -529,7 +653,8 @@ def train_predictor_job(payload: Mapping[str, Any]) -> dict:
     config = {"torch_threads": 1, **dict(payload.get("config") or {})}
     t0 = time.perf_counter()
     model = predictor_class(payload["model"])(horizon=int(payload["horizon"]), **config)
-    model.fit(train, val, progress=False)
+    epochs = max(1, int(getattr(getattr(model, "config", None), "epochs", 0) or 1))
+    model.fit(train, val, progress=False, callback=lambda epoch, *_: report_progress(epoch / epochs))
     fit_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory(prefix="usv-nmpc-job-") as tmp:
         artifact = pack_folder(model.save(Path(tmp) / "model"))
@@ -542,5 +667,5 @@ def train_predictor_job(payload: Mapping[str, Any]) -> dict:
 
 
 __all__ = ["ENGINES", "Engine", "EngineError", "Job", "JobCache", "JobError", "LocalEngine", "RayEngine",
-           "dataset_payload", "make_engine", "pack_folder", "payload_dataset", "run_cached", "train_predictor_job",
-           "unpack_folder", "usable_cores"]
+           "dataset_payload", "make_engine", "pack_folder", "payload_dataset", "report_progress", "run_cached",
+           "train_predictor_job", "unpack_folder", "usable_cores"]
