@@ -38,6 +38,7 @@ def scratch(tmp_path, monkeypatch):
     user = tmp_path / "project"
     user.mkdir()
     (user / "notes.txt").write_text("mine")
+    (user / "fossen.json").write_text("{}")  # a file of the user's where identify would write its report
     (tmp_path / "plain.csv").write_text("t,u\n0,1\n")  # a CSV that is not our dataset (no sidecar)
     (tmp_path / "broken.json").write_text('{"type": ')
     (tmp_path / "afile").write_text("x")
@@ -190,7 +191,8 @@ def test_messages_name_the_argument_and_say_what_is_wrong(scratch, no_heavy_work
         (*VEL, "--duration", "nan"): "argument --duration: expected a finite number",
         (*TRAIN, "--epochs", "-5"): "argument --epochs: expected an integer > 0, got -5",
         ("reproduce", "--out", "s", "--epochs-scale", "-1"): "argument --epochs-scale: expected a number > 0",
-        (*TRAIN[:-1], "project"): "project holds files usv-nmpc did not write (notes.txt)",
+        (*TRAIN[:-1], "project"): "project holds files usv-nmpc did not write (fossen.json, notes.txt)",
+        ("identify", "fossen", "--train", "plain.csv", "--out", "project"): "fossen.json exists and is not a report",
         (*TRAIN[:-1], "afile"): "afile is an existing file, not a folder",
         ("collect", "--out", "d.csv", "--from-bag", "plain.csv"): "plain.csv is not a ROS bag",
         ("serve-sim", "--port", "70000"): "argument --port: expected a TCP port in 0..65535",
@@ -300,6 +302,21 @@ def test_collect_replaces_its_own_dataset_but_not_a_user_csv(tmp_path, capsys):
     assert main(["collect", "--duration", "2", "--out", str(user), "--no-progress"]) == 2
     assert "mine.csv: exists and has no usv-nmpc sidecar" in capsys.readouterr().err
     assert user.read_text() == "t,u\n"
+
+
+def test_identify_writes_beside_the_networks_in_a_shared_models_folder(tmp_path, dataset_csv, monkeypatch):
+    import usv_nmpc.models.fossen as fossen
+
+    summary = {"params": {}, "method": {"criterion": "stub"}}
+    monkeypatch.setattr(fossen, "identify_fossen", lambda *a, **k: (fossen.FossenModel.thesis(), summary))
+    monkeypatch.setattr(fossen, "format_fossen_tables", lambda s: "")
+    models = tmp_path / "models"
+    (models / "msmlp-20").mkdir(parents=True)
+    (models / "msmlp-20" / "model.json").write_text("{}")  # trained earlier, README's layout
+    argv = ["identify", "fossen", "--train", str(dataset_csv), "--out", str(models)]
+    assert main(argv) == 0 and main(argv) == 0  # the second run replaces its own fossen/ and fossen.json
+    assert (models / "msmlp-20" / "model.json").read_text() == "{}"
+    assert (models / "fossen" / "model.json").is_file() and json.loads((models / "fossen.json").read_text())
 
 
 # ---- degraded runs (16.4) and the real-time warning (16.6) ------------------------------------

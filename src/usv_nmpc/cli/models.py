@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..config import HORIZONS
 from ..models import network_models
-from ..utils.io import atomic_directory, atomic_write_json
+from ..utils.io import atomic_directory, atomic_write_json, check_output_dir
 from .args import (add_force, existing_dir, existing_file, nonneg_float, nonneg_int, output_dir, positive_int,
                    require_output)
 
@@ -50,11 +50,33 @@ def _add_identify_fossen(identify_sub) -> None:
     p.set_defaults(func=_run_identify_fossen)
 
 
+def _identify_outputs(out: Path, name: str, force: bool) -> tuple[Path, Path, Path]:
+    """OUT is a folder others share (`train` writes models/<net>-H<H> beside it), so only OUT/<name>/ (a model
+    folder: replaced if ours) and OUT/<name>.json (replaced if it is our report) are written."""
+    from ..utils.errors import OutputError
+    from ..utils.io import read_json
+
+    check_output_dir(out, force=True, what="--out", replace=False)
+    folder, report_file = out / name, out / f"{name}.json"
+    check_output_dir(folder, force, what="--out")
+    if report_file.is_dir():
+        raise OutputError(f"--out: {report_file} is a folder, expected our report file")
+    if report_file.exists() and not force:
+        try:
+            ours = {"params", "method"} <= set(read_json(report_file))
+        except (ValueError, TypeError, OSError):
+            ours = False
+        if not ours:
+            raise OutputError(f"--out: {report_file} exists and is not a report usv-nmpc wrote; not overwriting it "
+                              f"(move it, or pass --force)")
+    return out, folder, report_file
+
+
 def _run_identify_fossen(args: argparse.Namespace) -> int:
     from ..data.dataset import read_dataset
-    from ..models.fossen import FossenFitConfig, format_fossen_tables, identify_fossen
+    from ..models.fossen import FossenFitConfig, FossenModel, format_fossen_tables, identify_fossen
 
-    out = require_output(args.out, args.force)
+    out, folder, report_file = _identify_outputs(args.out, FossenModel.name, args.force)
     train = read_dataset(args.train)
     val = read_dataset(args.val) if args.val is not None else None
     t0 = time.perf_counter()
@@ -65,16 +87,16 @@ def _run_identify_fossen(args: argparse.Namespace) -> int:
                                       "fit_val_note", "warnings", "excitation") if k in summary}
     report.update(train=str(args.train), val=None if val is None else str(args.val),
                   train_hash=model.train_hash, method=summary.get("method", {}))
-    with atomic_directory(out, force=args.force) as stage:
-        model.save(stage / model.name)
-        atomic_write_json(stage / f"{model.name}.json", report)
+    with atomic_directory(folder, force=args.force) as stage:
+        model.save(stage)
+    atomic_write_json(report_file, report)
     print(f"Fossen model identified on {len(train)} samples of {args.train} in {elapsed:.1f} s "
           f"({summary['method'].get('criterion')}, weighting {args.weighting})")
     print()
     print(format_fossen_tables(summary))
     for w in summary.get("warnings", []):
         print(f"usv-nmpc: warning: {args.train}: {w}", file=sys.stderr)
-    print(f"wrote {out / (model.name + '.json')} and {out / model.name}/")
+    print(f"wrote {report_file} and {folder}/")
     return 0
 
 
