@@ -168,5 +168,6 @@ def require_output(path: Path, force: bool, what: str = "--out") -> Path:
 
 
 __all__ = ["finite_float", "positive_float", "nonneg_float", "fraction", "positive_int", "nonneg_int", "port",
-           "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "plant_spec", "add_plant", "add_force",
+           "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "plant_spec",
+           "add_plant", "add_force",
            "require_output"]

@@ -17,8 +17,8 @@ from ..models import available_models
 from ..models.metrics import fit_defined, fit_note, format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
-from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir, plant_address,
-                   positive_float, positive_int, require_output)
+from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir,
+                   plant_address, positive_float, positive_int, require_output)
 from .modelpaths import default_model, find_model, load_model
 
 TASKS = ("yaw", "surge", "noisy-surge", "noisy-yaw")
@@ -68,12 +68,16 @@ def _add_velocity(sub) -> None:
                     "DIR/log.csv and DIR/figure.png.")
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--model", required=True, choices=available_models())
-    p.add_argument("--horizon", type=positive_int, default=20, help="prediction horizon H in steps of 0.1 s (default 20)")
-    p.add_argument("--model-dir", type=Path, default=None,  # checked by load_model: its message says how to train one
+    p.add_argument("--horizon", type=positive_int, default=20,
+                   help="prediction horizon H in steps of 0.1 s (default 20)")
+    # --model-dir is checked by load_model: its message says how to train one
+    p.add_argument("--model-dir", type=Path, default=None,
                    help="model folder (default: models/<model>-H<H>[-noisy]; a model with published thesis "
                         "parameters falls back to them)")
-    p.add_argument("--duration", type=positive_float, default=None, help="run length [s] (default 40 / 30 for noisy tasks)")
-    p.add_argument("--noise-std", type=nonneg_float, default=None, help="velocity measurement noise std (default: task's)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="run length [s] (default 40 / 30 for noisy tasks)")
+    p.add_argument("--noise-std", type=nonneg_float, default=None,
+                   help="velocity measurement noise std (default: task's)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="plant seed (noise)")
     p.add_argument("--Q", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
                    help="tracking weights (default 1e4 1e4 1e4, Section 4.5)")

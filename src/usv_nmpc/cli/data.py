@@ -95,7 +95,8 @@ def cmd_dataset_check(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "collect", help="excite the plant with a random event sequence and write a dataset (thesis 4.2)",
-        description="Run a plant (the built-in Heron by default, or --plant) on a seeded event-based thrust sequence (sinusoids, chirps, "
+        description="Run a plant (the built-in Heron by default, or --plant) on a seeded event-based thrust "
+                    "sequence (sinusoids, chirps, "
                     "constants, breaks), synchronize odometry onto the command stamps, and write CSV + JSON "
                     "sidecar. The same seed gives a byte-identical file.")
     p.add_argument("--duration", type=positive_float, default=764.1,

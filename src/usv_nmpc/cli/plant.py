@@ -23,7 +23,8 @@ def register(subparsers) -> None:
                     "Heron simulator's topics: publishes /odometry/base and /odometry/filtered (nav_msgs/Odometry, "
                     "20 Hz) and /usv_nmpc/ground_truth, subscribes /cmd_drive (heron_msgs/Drive). Connect a "
                     "controller with `--plant ws://HOST:PORT`.")
-    p.add_argument("--port", type=port, default=9090, help="TCP port (default 9090, rosbridge's; 0 = a free one, printed)")
+    p.add_argument("--port", type=port, default=9090,
+                   help="TCP port (default 9090, rosbridge's; 0 = a free one, printed)")
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1, loopback only)")
     p.add_argument("--latency", type=nonneg_float, default=None,
                    help="actuation latency of the plant [s] (default: the plant's, 0.05 s)")

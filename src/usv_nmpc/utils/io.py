@@ -163,7 +163,8 @@ def check_output_dir(path: str | os.PathLike, force: bool = False, what: str = "
             foreign = [] if force else foreign_entries(path)
             if foreign:
                 shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
-                legacy = "" if (path / OUTPUT_MARKER).exists() else f" (no {OUTPUT_MARKER}: not our output, or written by an older usv-nmpc)"
+                legacy = ("" if (path / OUTPUT_MARKER).exists()
+                          else f" (no {OUTPUT_MARKER}: not our output, or written by an older usv-nmpc)")
                 raise OutputError(
                     f"{what} {path} holds files usv-nmpc did not write ({shown}){legacy}; it would be replaced. "
                     f"Choose a new folder, or pass --force to replace it")
