@@ -18,7 +18,7 @@ from usv_nmpc.models.fossen import FossenModel
 
 
 from usv_nmpc.models.msmlp import MSMLP
-from usv_nmpc.models.registry import ModelInfo, available_models, register, unregister
+from usv_nmpc.models.registry import ModelInfo, available_models, network_models, register, unregister
 
 
 class _DummyNet(MSMLP):
@@ -213,7 +213,8 @@ def test_stages_run_end_to_end_in_quick_mode_with_a_registered_network(plant_dat
     s = ident.neural_settings(ctx)
     # The dummy is not in the study's budgets: its default 1000 epochs x the smallest listed fraction
     # (Seq2Seq 100 of 2000) = 50, x epochs_scale 0.05 = 2.
-    assert s["epochs"] == {"msmlp": 10, "seq2seq": 5, dummy_net: 2} and s["horizons"] == [5]
+    assert {m: s["epochs"][m] for m in ("msmlp", "seq2seq", dummy_net)} == {"msmlp": 10, "seq2seq": 5, dummy_net: 2}
+    assert set(s["epochs"]) == set(s["architectures"]) == set(network_models()) and s["horizons"] == [5]
     assert s["architectures"][dummy_net] == {"layers": 1, "width": 8}
     assert "Dummy Net" in stages["neural"].title
     results = run_stages(ctx, chain)
@@ -222,8 +223,8 @@ def test_stages_run_end_to_end_in_quick_mode_with_a_registered_network(plant_dat
     for key in ("msmlp_H5", "seq2seq_H5", "msmlp_H5_noisy", "seq2seq_H5_noisy", "dummy_net_H5", "dummy_net_H5_noisy"):
         assert evaluation.model_horizon(load_predictor(ctx.path("neural", key))) == 5
     res = results["identification"]
-    assert set(res["identification_mse"]["5"]) == {"fossen", "msmlp", "seq2seq", dummy_net}
-    assert set(res["noisy_models_clean_val_mse"]["5"]) == {"msmlp", "seq2seq", dummy_net}
+    assert set(res["identification_mse"]["5"]) == set(available_models())  # every registered model, the dummy too
+    assert set(res["noisy_models_clean_val_mse"]["5"]) == set(network_models())
     doc = {}
     stages["identification"].publish(doc, res)
     assert doc["identification_mse"] == res["identification_mse"]
