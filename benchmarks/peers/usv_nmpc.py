@@ -14,12 +14,8 @@ def make_controller(model, H: int, qp_solver: str = "FULL_CONDENSING_HPIPM", con
                     sqp: bool = False, tight: bool = False):
     """The project's RtiController with the thesis's default options (only the QP solver varied);
     sqp + tight: a full SQP to 1e-10 (the converged reference for do-mpc's first thrust)."""
-    try:  # after H3's refactor
-        from usv_nmpc.control.controller import RtiController
-        from usv_nmpc.control.options import VelocityOcpOptions
-    except ImportError:
-        from usv_nmpc.control.controller import RtiController
-        from usv_nmpc.control.options import VelocityOcpOptions
+    from usv_nmpc.control.controller import RtiController
+    from usv_nmpc.control.options import VelocityOcpOptions
 
     if cond_N is not None:
         raise ValueError("usv-nmpc's VelocityOcpOptions has no qp_solver_cond_N (acados's default N is used)")
