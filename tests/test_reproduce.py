@@ -65,6 +65,37 @@ def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
         unregister("dummy_physics")
 
 
+def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
+    from usv_nmpc.experiments.position import format_tables
+    from usv_nmpc.experiments.velocity import format_velocity_tables
+    from usv_nmpc.models.msmlp import MSMLP
+    from usv_nmpc.models.registry import ModelInfo, register, unregister
+
+    class Plugin(MSMLP):
+        name = "plugin_net"
+        info = ModelInfo(label="Plugin Net", color="tab:olive", is_network=True, default_epochs=10, order=5)
+
+    register(Plugin)
+    try:
+        t = {"mean": 1.0, "median": 1.0, "max": 2.0, "prep_mean": 0.4, "solve_mean": 0.6}
+        vel = {"timing_ms": {"20": {"plugin_net": t, "fossen": t}}, "fit": {"yaw": {"20": {"plugin_net": 88.0}}},
+               "noisy_fit": {"surge": {"plugin_net": 81.5, "fossen": 77.0}}}
+        md = format_velocity_tables(vel)
+        assert "| Plugin Net | 20 | 1.000 |" in md and "| Plugin Net | 81.50 | – |" in md  # no thesis value
+        assert "| Fossen | 77.00 | 77.32 |" in md  # the thesis's beside ours
+        assert md.index("| Plugin Net | 20") < md.index("| Fossen | 20")  # registry order
+        pos = {"star": {"status": {"plugin_net": "completed"}, "completion_s": {"plugin_net": 60.0},
+                        "timing_ms": {"plugin_net": {"mean": 3.0, "max": 5.0}}},
+               "s": {"status": {"plugin_net": "completed"}, "mean_dist": {"plugin_net": 0.3},
+                     "max_dist": {"plugin_net": 0.9}, "fit": {"plugin_net": None},
+                     "timing_ms": {"plugin_net": {"mean": 3.0}}}}
+        md = format_tables(pos)
+        assert "| Plugin Net | 60.0 | completed | - |" in md
+        assert "| Plugin Net | 0.3000 | 0.9000 | undefined | completed | - | - | - |" in md
+    finally:
+        unregister("plugin_net")
+
+
 def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys):
     import io
 
