@@ -1,13 +1,10 @@
 """What acados_template 0.2 offers no extension point for, in one place.
 
-- `template_generation`: while acados_template generates a solver, its discrete-dynamics and
-  NONLINEAR_LS cost generators are swapped for ours (and its CasADi-version warning silenced: the
-  wheel pins CasADi 3.6.7 itself). Why: acados_template always generates CasADi's AD Jacobian of
-  `disc_dyn_expr` and exact Hessians of dynamics and cost (even under Gauss-Newton, where they are
-  never evaluated); ours compile a model's own Jacobian (`CodegenHooks.jacobian`) or hand-written C
-  step, and structural zeros for the Hessians (less code to compile). Its `dyn_ext_fun_type =
-  "generic"` route takes functions of another ABI (blasfeo arguments) and is not used here: moving
-  the per-stage call onto it changes the hot path and is measured work of its own (issue #14).
+- `template_generation`: while acados_template generates a solver, its NONLINEAR_LS cost generator
+  is swapped for ours (and its CasADi-version warning silenced: the wheel pins CasADi 3.6.7
+  itself). Why: acados_template always generates and compiles the exact cost Hessian, even under
+  Gauss-Newton, which never evaluates it; ours writes structural zeros (less code to compile).
+  The dynamics need no swap: they use the generic extension point (codegen/dynamics.py).
   The swap is scoped to one generation (a context manager), never left in place.
 - `patch_cond_alg`: HPIPM's full-condensing algorithm, which acados 0.2 fixes to "N2-nx3", set in
   the generated solver C (no option exists).
@@ -20,52 +17,6 @@ import os
 
 class CodegenError(RuntimeError):
     """The generated code does not have the layout a patch expects."""
-
-
-def discrete_dynamics_generator(jac_xu, c_fun_jac=None, c_initial_state=None):
-    """Replacement for acados_template's discrete-dynamics code generation (same function names).
-
-    c_fun_jac: optional callable (function_name) -> C source of `<name>_dyn_disc_phi_fun_jac`
-    (CasADi ABI: (x, u, p) -> (x_next, (d x_next / d [u; x])^T)) written instead of CasADi's code for it.
-    c_initial_state: optional callable (function_name) -> C source of `<name>_initial_state`, appended
-    to that file (the template's Makefile compiles a fixed list of sources) and called by
-    codegen.x0.CInitialState in the preparation.
-    """
-    import casadi as ca
-
-    def generate(model, opts):
-        x, u, p = model.x, model.u, model.p
-        phi = model.disc_dyn_expr
-        nx, nu = x.shape[0], u.shape[0]
-        if jac_xu is None:
-            jac_ux_T = ca.jacobian(phi, ca.vertcat(u, x)).T
-        else:  # given as d phi / d [x; u]: acados wants (d phi / d [u; x])^T
-            jac_ux_T = ca.horzcat(jac_xu[:, nx:], jac_xu[:, :nx]).T
-        lam = ca.MX.sym("lam", nx, 1)
-        hess = ca.MX(nu + nx, nu + nx)  # Gauss-Newton never evaluates it
-        model_dir = os.path.join(opts["code_export_directory"], f"{model.name}_model")
-        os.makedirs(model_dir, exist_ok=True)
-        cwd = os.getcwd()
-        os.chdir(model_dir)
-        try:
-            co = dict(mex=False, casadi_int="int", casadi_real="double")
-            n = model.name
-            ca.Function(f"{n}_dyn_disc_phi_fun", [x, u, p], [phi]).generate(f"{n}_dyn_disc_phi_fun", co)
-            if c_fun_jac is None:
-                ca.Function(f"{n}_dyn_disc_phi_fun_jac", [x, u, p], [phi, jac_ux_T]).generate(
-                    f"{n}_dyn_disc_phi_fun_jac", co)
-            else:
-                with open(f"{n}_dyn_disc_phi_fun_jac.c", "w") as fh:
-                    fh.write(c_fun_jac(f"{n}_dyn_disc_phi_fun_jac"))
-            if c_initial_state is not None:
-                with open(f"{n}_dyn_disc_phi_fun_jac.c", "a") as fh:
-                    fh.write(c_initial_state(f"{n}_initial_state"))
-            ca.Function(f"{n}_dyn_disc_phi_fun_jac_hess", [x, u, lam, p], [phi, jac_ux_T, hess]).generate(
-                f"{n}_dyn_disc_phi_fun_jac_hess", co)
-        finally:
-            os.chdir(cwd)
-
-    return generate
 
 
 def nls_cost_generator(model, cost_name, stage_type, opts):
@@ -130,17 +81,16 @@ def patch_cond_alg(code_dir: str, model_name: str, cond_alg: int) -> None:
 
 
 @contextlib.contextmanager
-def template_generation(jac_xu=None, gauss_newton: bool = True, c_fun_jac=None, c_initial_state=None):
-    """acados_template's generation with our dynamics / cost generators (Gauss-Newton only; see the
+def template_generation(gauss_newton: bool = True):
+    """acados_template's generation with our NONLINEAR_LS cost generator (Gauss-Newton only; see the
     module docstring); restored on exit."""
     import acados.acados_template.acados_ocp_solver as aos
 
-    saved = aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version
+    saved = aos.generate_c_code_nls_cost, aos.check_casadi_version
     aos.check_casadi_version = lambda: None
     if gauss_newton:
-        aos.generate_c_code_discrete_dynamics = discrete_dynamics_generator(jac_xu, c_fun_jac, c_initial_state)
         aos.generate_c_code_nls_cost = nls_cost_generator
     try:
         yield
     finally:
-        aos.generate_c_code_discrete_dynamics, aos.generate_c_code_nls_cost, aos.check_casadi_version = saved
+        aos.generate_c_code_nls_cost, aos.check_casadi_version = saved

@@ -9,10 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from . import acados_patches, stage_io
+import os
+
+from . import acados_patches, dynamics, stage_io
 from .sources import X0Source
 
-CODEGEN = 4  # bump when the generated code changes in a way the other key parts do not show
+CODEGEN = 6  # bump when the generated code changes in a way the other key parts do not show
 
 
 @dataclass(frozen=True)
@@ -34,7 +36,7 @@ class SolverCode:
     jacobian: MX d x_next / d [x; u] in the acados model's symbols (else CasADi's AD).
     step_source: (function_name) -> C of `<name>_dyn_disc_phi_fun_jac` (value + transposed Jacobian,
         CasADi ABI), replacing CasADi's code of the per-stage hot function.
-    x0: the compiled x0 map (appended to the step's C file, so it needs step_source).
+    x0: the compiled x0 map (in the dynamics' C file; it comes with step_source).
     gauss_newton: our derivative generation applies (the C step and the custom Jacobian cover
         value + Jacobian only, not exact Hessians).
     cond_alg: HPIPM full-condensing algorithm (0 "N2-nx3", acados's fixed choice; 1 "N3-nx2").
@@ -52,7 +54,7 @@ class SolverCode:
         if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
             raise ValueError("the C step and x0 map need Gauss-Newton (they carry no exact Hessian)")
         if self.x0 is not None and self.step_source is None:
-            raise ValueError("the compiled x0 map is appended to the C step's file: give step_source too")
+            raise ValueError("the compiled x0 map comes with a C step: give step_source too")
 
     def cache_key(self) -> dict:
         """What these additions change in the compiled solver (sources by their text)."""
@@ -80,10 +82,18 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
     def hook(ocp, json_file):
         if code.stage_io is not None:
             stage_io.enable(ocp)  # acados's custom_update extension point
-        x0_src = None if code.x0 is None else code.x0.source
         gn = code.gauss_newton and ocp.solver_options.hessian_approx == "GAUSS_NEWTON"
-        with acados_patches.template_generation(code.jacobian, gn, code.step_source, x0_src):
-            template_generate(ocp, json_file=json_file)
+        cwd = os.getcwd()
+        try:
+            if gn:  # acados's generic dynamics extension point: it copies the source from the cwd
+                dynamics.use_generic(ocp.model)
+                dynamics.write_source(ocp.code_export_directory, ocp.model, code.jacobian, code.step_source,
+                                      None if code.x0 is None else code.x0.source, x0_symbol(ocp.model.name))
+                os.chdir(ocp.code_export_directory)
+            with acados_patches.template_generation(gn):
+                template_generate(ocp, json_file=json_file)
+        finally:
+            os.chdir(cwd)
         if code.cond_alg and ocp.solver_options.qp_solver == "FULL_CONDENSING_HPIPM":
             acados_patches.patch_cond_alg(ocp.code_export_directory, ocp.model.name, code.cond_alg)
         if code.stage_io is not None:

@@ -31,12 +31,9 @@ def decoder_c_source(fun_name: str, step: LstmStep, n_param: int = 0,
     x_row on and zeros between, so a caller that embeds x in a larger state (the position step,
     x_pos = [pose; x]) gets its Jacobian columns in place instead of copying them.
     """
-    W_ih, W_hh = np.asarray(step.W_ih, float), np.asarray(step.W_hh, float)
+    W_ih, W_hh, n = step.W_ih, step.W_hh, step.hidden  # shapes checked by LstmStep
     b_ih, b_hh, head, head_activation = step.b_ih, step.b_hh, step.head, step.head_activation
     tau_mean, tau_scale, nu_mean, nu_scale = step.tau_mean, step.tau_scale, step.nu_mean, step.nu_scale
-    n = W_hh.shape[1]
-    if W_ih.shape != (4 * n, 2) or W_hh.shape != (4 * n, n):
-        raise ValueError(f"LSTM weights: expected W_ih (4n, 2) and W_hh (4n, n), got {W_ih.shape}, {W_hh.shape}")
     if head_activation not in _C_ACT:
         raise ValueError(f"unsupported head activation {head_activation!r}; expected tanh, relu or identity")
     inv_ts = 1.0 / np.asarray(tau_scale, float)
@@ -142,11 +139,8 @@ def encoder_c_source(fun_name: str, enc: LstmEncoder) -> str:
     `int fun_name(const double* nu_hist, const double* tau_hist, double* x0)` with nu_hist (history, 3)
     and tau_hist (history, 2) row-major in physical units; encoder input row t = (nu_t, tau_{t-1}),
     normalized by (in_mean, in_scale) (5 each), zero initial state, PyTorch gate order (i, f, g, o)."""
-    W_ih, W_hh = np.asarray(enc.W_ih, float), np.asarray(enc.W_hh, float)
+    W_ih, W_hh, n = enc.W_ih, enc.W_hh, enc.hidden  # shapes checked by LstmEncoder
     b_ih, b_hh, in_mean, in_scale, history = enc.b_ih, enc.b_hh, enc.in_mean, enc.in_scale, enc.history
-    n = W_hh.shape[1]
-    if W_ih.shape != (4 * n, 5) or W_hh.shape != (4 * n, n):
-        raise ValueError(f"encoder weights: expected W_ih (4n, 5) and W_hh (4n, n), got {W_ih.shape}, {W_hh.shape}")
     mu, sg = np.asarray(in_mean, float).ravel(), np.asarray(in_scale, float).ravel()
     Wn = W_ih / sg[None, :]
     b = np.asarray(b_ih, float).ravel() + np.asarray(b_hh, float).ravel() - W_ih @ (mu / sg)

@@ -53,6 +53,13 @@ class LstmStep:
     nu_mean: tuple = (0.0, 0.0, 0.0)
     nu_scale: tuple = (1.0, 1.0, 1.0)
 
+    def __post_init__(self):
+        _check_lstm(self, 2, "LSTM")
+
+    @property
+    def hidden(self) -> int:
+        return int(self.W_hh.shape[1])
+
 
 @dataclass(frozen=True, eq=False)
 class LstmEncoder:
@@ -66,6 +73,23 @@ class LstmEncoder:
     in_mean: tuple  # 5 values: (u, v, r, F_left, F_right)
     in_scale: tuple
     history: int  # rows of nu_hist and of tau_hist
+
+    def __post_init__(self):
+        _check_lstm(self, 5, "encoder")
+
+    @property
+    def hidden(self) -> int:
+        return int(self.W_hh.shape[1])
+
+
+def _check_lstm(cell, n_in: int, what: str) -> None:
+    """W_ih (4n, n_in) and W_hh (4n, n) as float arrays, or a ValueError naming the shapes."""
+    W_ih, W_hh = np.asarray(cell.W_ih, float), np.asarray(cell.W_hh, float)
+    n = W_hh.shape[1] if W_hh.ndim == 2 else -1
+    if W_ih.shape != (4 * n, n_in) or W_hh.shape != (4 * n, n):
+        raise ValueError(f"{what} weights: expected W_ih (4n, {n_in}) and W_hh (4n, n), got {W_ih.shape}, {W_hh.shape}")
+    object.__setattr__(cell, "W_ih", W_ih)
+    object.__setattr__(cell, "W_hh", W_hh)
 
 
 @dataclass(frozen=True, eq=False)

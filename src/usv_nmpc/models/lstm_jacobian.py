@@ -52,12 +52,9 @@ def decoder_transition(step: LstmStep):
     """
     import casadi as ca
 
-    W_ih, W_hh = np.asarray(step.W_ih, float), np.asarray(step.W_hh, float)
+    W_ih, W_hh, n = step.W_ih, step.W_hh, step.hidden  # shapes checked by LstmStep
     b_ih, b_hh, head, head_activation = step.b_ih, step.b_hh, step.head, step.head_activation
     tau_mean, tau_scale, nu_mean, nu_scale = step.tau_mean, step.tau_scale, step.nu_mean, step.nu_scale
-    n = W_hh.shape[1]
-    if W_ih.shape != (4 * n, 2) or W_hh.shape != (4 * n, n):
-        raise ValueError(f"LSTM weights: expected W_ih (4n, 2) and W_hh (4n, n), got {W_ih.shape}, {W_hh.shape}")
     b = np.asarray(b_ih, float).ravel() + np.asarray(b_hh, float).ravel()
     x = ca.MX.sym("x", 3 + 2 * n)
     u = ca.MX.sym("tau", 2)
