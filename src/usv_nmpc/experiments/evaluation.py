@@ -86,7 +86,8 @@ def evaluate_horizon(models: Mapping[str, Predictor], val, horizon: int) -> Hori
     horizon = int(horizon)
     for name, m in models.items():
         if m.trained_horizon is not None and int(m.trained_horizon) != horizon:
-            raise ValueError(f"model '{name}' was trained for H = {m.trained_horizon}, cannot evaluate at H = {horizon}")
+            raise ValueError(f"model '{name}' was trained for H = {m.trained_horizon}, "
+                             f"cannot evaluate at H = {horizon}")
     w = common_windows(models, val, horizon)
     preds, mse, rmse = {}, {}, {}
     for name, m in models.items():

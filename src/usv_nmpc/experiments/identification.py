@@ -24,8 +24,8 @@ from .evaluation import evaluate_horizon
 from .identification_figures import horizon_figures, latency_order, plot_rmse_growth
 from .jobs import run_jobs
 from .latency import LATENCIES, latency_study
-from .study_models import (budget_epochs, identified_models, load_identified, load_networks, networks,
-                           selected_architectures, study_horizons, study_models, thesis_epochs)
+from .study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
+                           networks, selected_architectures, study_horizons, study_models, thesis_epochs)
 from .sweep import FULL_GRID, SMALL_GRID, run_sweep
 from .tables import format_mse_table
 
@@ -196,7 +196,8 @@ def format_noisy_table(result: dict) -> list[str]:
              "| clean-trained, clean validation |", "|---|---|---:|---:|---:|"]
     fmt = lambda v: "-" if v is None else f"{v:.6f}"  # noqa: E731
     for H, d in result["noisy_models_clean_val_mse"].items():
-        for m, v in d.items():
+        for m in in_study_order(d):
+            v = d[m]
             vn = result.get("noisy_models_noisy_val_mse", {}).get(H, {}).get(m)
             vc = result["identification_mse"].get(H, {}).get(m)
             lines.append(f"| H = {H} | {label(m)} | {fmt(v)} | {fmt(vn)} | {fmt(vc)} |")
@@ -241,7 +242,8 @@ def sweep_settings(ctx) -> dict:
         epochs, horizons = budget_epochs("sweep_quick"), [5]
     else:
         epochs, horizons = budget_epochs("sweep_full" if full else "sweep"), study_horizons(ctx)
-    return {"quick": bool(ctx.quick), "full_sweep": full, "widths": list(grid["widths"]), "layers": list(grid["layers"]),
+    return {"quick": bool(ctx.quick), "full_sweep": full, "widths": list(grid["widths"]),
+            "layers": list(grid["layers"]),
             "horizons": horizons, "epochs": _scaled(ctx, epochs), "lr_schedule": LR_SCHEDULE,
             "seed": int(ctx.options.get("seed", 0))}
 
@@ -305,7 +307,7 @@ def _run_latency(ctx, folder: Path) -> dict:
 
 
 def _publish_latency(results: dict, result: dict) -> None:
-    results["latency_mse"] = {"latencies_ms": result["latencies_ms"], "horizon": result["horizon"], "mse": result["mse"]}
+    results["latency_mse"] = {k: result[k] for k in ("latencies_ms", "horizon", "mse")}
 
 
 def _report_latency(ctx, result: dict) -> str:
@@ -324,7 +326,8 @@ def _report_latency(ctx, result: dict) -> str:
 
 
 def _summary_latency(result: dict) -> str:
-    return "; ".join(f"{label(n)} " + " / ".join(f"{v:.1e}" for v in vals) for n, vals in result["mse"].items()) + \
+    return "; ".join(f"{label(n)} " + " / ".join(f"{v:.1e}" for v in result["mse"][n])
+                     for n in latency_order(result["mse"])) + \
         f" at {' / '.join(f'{L:g}' for L in result['latencies_ms'])} ms"
 
 

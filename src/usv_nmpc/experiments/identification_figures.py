@@ -11,13 +11,14 @@ from ..config import TS
 from ..models.registry import color, label
 from .evaluation import HorizonEvaluation
 from .plotting import pyplot, save_figure
-from .study_models import identified_models, selected_architectures
+from .study_models import identified_models, in_study_order, selected_architectures
 
 
 def latency_order(mse: Mapping) -> list[str]:
     """Identified (non-network) models first, then the networks, as in the latency table."""
     ident = set(identified_models())
-    return [n for n in mse if n in ident] + [n for n in mse if n not in ident]
+    names = in_study_order(mse)
+    return [n for n in names if n in ident] + [n for n in names if n not in ident]
 
 
 STATE_LABELS = ("surge u [m/s]", "sway v [m/s]", "yaw rate r [rad/s]")

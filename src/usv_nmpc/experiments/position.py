@@ -30,7 +30,7 @@ from ..models.metrics import format_fit
 from ..models.registry import label
 from ..utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
-from .study_models import identified_models, network_dirs, study_models
+from .study_models import identified_models, in_study_order, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
 S_SNAPSHOTS = (0.0, 5.0, 7.5, 12.5, 15.0, 20.0)  # Figs. 4.28-4.30
@@ -207,11 +207,6 @@ def _f(x, spec=".1f") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
 
 
-def _ordered(names) -> list[str]:
-    order = study_models()
-    return [m for m in order if m in names] + [m for m in names if m not in order]
-
-
 def format_tables(pos: dict) -> str:
     """Markdown Tables 4.9-4.11, ours beside the thesis's ("-" where the thesis has no such model)."""
     lines = []
@@ -219,14 +214,14 @@ def format_tables(pos: dict) -> str:
     if star:
         lines += ["Table 4.9 (star map): mission completion time [s].", "",
                   "| Model | ours | status | thesis |", "|---|---:|---|---:|"]
-        for m in _ordered(star["status"]):
+        for m in in_study_order(star["status"]):
             lines.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
                          f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
         lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
                   "SQP_RTI solve; wall clock, and CPU time of the update).", "",
                   "| Model | mean | median | max | CPU mean | CPU max | thesis mean | thesis max |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for m in _ordered(star["timing_ms"]):
+        for m in in_study_order(star["timing_ms"]):
             t = star["timing_ms"][m]
             if t:
                 th = THESIS_STAR_TIMING_MS.get(m, ("-", "-"))
@@ -240,7 +235,7 @@ def format_tables(pos: dict) -> str:
         lines += ["Table 4.11 (S map): distance of the true position to the closest track point and fit (eq. 4.8).",
                   "", "| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
                   "thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
-        for m in _ordered(s["status"]):
+        for m in in_study_order(s["status"]):
             th = THESIS_S_MAP.get(m, {"mean_dist": "-", "max_dist": "-", "fit": "-"})
             lines.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
                          f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
@@ -275,7 +270,7 @@ def _model_paths(ctx) -> tuple[dict, int, str]:
     note = f"noise-trained networks (sigma = {NOISE_STD}), H = 20 (thesis 4.6)"
     if H is None:
         return paths, 20, f"no noise-trained networks in the neural stage: {', '.join(map(label, paths))} only, H = 20"
-    for m in _ordered(noisy):
+    for m in in_study_order(noisy):
         if str(H) in noisy[m]:
             paths[m] = ctx.stage_dir("neural") / noisy[m][str(H)]
     if H != 20:
@@ -334,5 +329,6 @@ def stages() -> list:
     from .pipeline import Stage
 
     return [Stage("position", "Position NMPC on the star and S maps (Tables 4.9-4.11)", _run,
-                  settings=position_settings, requires=(*identified_models(), "neural"), publish=_publish, report=_report,
+                  settings=position_settings, requires=(*identified_models(), "neural"), publish=_publish,
+                  report=_report,
                   weight=100.0)]

@@ -17,6 +17,13 @@ def study_models() -> list[str]:
     return registry.available_models()
 
 
+def in_study_order(names) -> list[str]:
+    """`names` in the study's table order (cached JSON sorts keys), names not registered last."""
+    order = study_models()
+    names = list(names)
+    return [n for n in order if n in names] + [n for n in names if n not in order]
+
+
 def networks() -> list[str]:
     return registry.network_models()
 

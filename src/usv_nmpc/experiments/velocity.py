@@ -28,7 +28,7 @@ from ..models.metrics import fit_percent, format_fit
 from ..models.registry import color, label
 from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..utils.progress import progress_bar
-from .study_models import identified_models, load_identified, load_networks, study_horizons, study_models
+from .study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
 
 
 @dataclass(frozen=True)
@@ -152,10 +152,10 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
     for H in horizons:
         hm = models.get(H, models.get(str(H), {}))
         for task in ("yaw", "surge"):
-            for name in _ordered(hm):
+            for name in in_study_order(hm):
                 jobs.append((task, H, name, hm[name]))
     for task in ("noisy-surge", "noisy-yaw"):
-        for name in _ordered(noisy_models):
+        for name in in_study_order(noisy_models):
             jobs.append((task, noisy_horizon, name, noisy_models[name]))
     bar = progress_bar(total=len(jobs), desc="velocity NMPC runs", unit="run", enabled=progress, leave=True)
     groups: dict[tuple[str, int], dict[str, ClosedLoopLog]] = {}
@@ -188,17 +188,11 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
     return res
 
 
-def _ordered(names) -> list[str]:
-    """Names in the study's model order, unknown names after them."""
-    order = study_models()
-    return [n for n in order if n in names] + [n for n in names if n not in order]
-
-
 def _result_models(result: dict) -> list[str]:
     seen = {n for h in result.get("timing_ms", {}).values() for n in h}
     seen |= {n for t in result.get("fit", {}).values() for h in t.values() for n in h}
     seen |= {n for t in result.get("noisy_fit", {}).values() for n in t}
-    return _ordered(seen)
+    return in_study_order(seen)
 
 
 def _f(x, fmt="{:.3f}"):
@@ -218,7 +212,8 @@ def format_velocity_tables(result: dict) -> str:
             if t is None:
                 continue
             th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
-            lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | {_f(t['prep_mean'])} | "
+            lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | "
+                         f"{_f(t['prep_mean'])} | "
                          f"{_f(t['solve_mean'])} | {_f(th[0])} | {_f(th[1])} |")
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
               "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
@@ -276,7 +271,8 @@ def _report_velocity(ctx, res: dict) -> str:
 
 
 def _summary_velocity(res: dict) -> str:
-    parts = [f"noisy {task} fit " + ", ".join(f"{label(m)} {v:.1f} %" for m, v in res["noisy_fit"][task].items())
+    parts = [f"noisy {task} fit " + ", ".join(f"{label(m)} {res['noisy_fit'][task][m]:.1f} %"
+                                                for m in in_study_order(res["noisy_fit"][task]))
              for task in ("surge", "yaw") if res["noisy_fit"].get(task)]
     return "; ".join(parts)
 
