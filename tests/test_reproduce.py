@@ -124,6 +124,7 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     assert len(big) > rf.MAX_BYTES >= len(small)
     im = Image.open(io.BytesIO(small))
     assert im.format == "PNG" and im.width <= rf.WIDTHS[0]
+    assert rf.small_png(small) == small  # a figure already small enough is kept as drawn
 
     assert rf.main(str(tmp_path / "no-run"), str(readme), str(tmp_path / "out")) == 1
     assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()

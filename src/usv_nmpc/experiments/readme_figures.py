@@ -37,9 +37,12 @@ def stage_folders(results: str | Path) -> list[Path]:
 
 
 def small_png(data: bytes, max_bytes: int = MAX_BYTES) -> bytes:
-    """The PNG `data` re-encoded with a 256-colour palette, narrowed until it fits max_bytes."""
+    """The PNG `data`, or if larger than max_bytes, re-encoded with a 256-colour palette and
+    narrowed until it fits."""
     from PIL import Image
 
+    if len(data) <= max_bytes:  # already small: the figure as `reproduce` drew it
+        return data
     img = Image.open(io.BytesIO(data)).convert("RGB")
     out = b""
     for width in WIDTHS:
