@@ -61,6 +61,7 @@ def midpoint_pose_cs(p, nu0, nu1, ts: float):
 
 
 def output_hx(eta, nu):
+    """h_x (3.21) = (x, y, cos psi, sin psi, nu) from a pose (x, y, psi) and a velocity (MX)."""
     import casadi as ca
 
     return ca.vertcat(eta[0], eta[1], ca.cos(eta[2]), ca.sin(eta[2]), nu)

@@ -37,7 +37,7 @@ def stage_weights(structure: str, H: int, Q, R, Qf, scale: float) -> list[np.nda
 
 @dataclass
 class PositionOcp(SolveAndRead):
-    """A compiled position OCP; same call pattern as control.ocp.VelocityOcp (reset/prepare/solve)."""
+    """A compiled position OCP; same call pattern as control.velocity_ocp.VelocityOcp (reset/prepare/solve)."""
 
     structure: str
     horizon: int
@@ -79,11 +79,6 @@ class PositionOcp(SolveAndRead):
             s.cost_set(i, "W", w)
         self._weights = (Q, R, Qf)
 
-    def initial_state(self, eta, tr: Transition, nu_hist, tau_hist) -> np.ndarray:
-        """x_pos[0] = [eta; initial_state(histories)] (recursive) or p = [eta; histories] (condensed)."""
-        inner = np.asarray(tr.initial_state(nu_hist, tau_hist), dtype=float).ravel()
-        return np.concatenate([self.pose_state(eta), inner])
-
     def pose_state(self, eta) -> np.ndarray:
         """The pose part of x0: (x, y, cos psi, sin psi) (recursive) or (x, y, psi) (condensed)."""
         e = np.asarray(eta, dtype=float)[:3]
@@ -98,7 +93,7 @@ class PositionOcp(SolveAndRead):
         return np.asarray(self.pose.rollout(x0, plan)[1])
 
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
-        """x0 from `initial_state`; ref (H+1, 7) = y_x^ref[k .. k+H]; u_guess (H, 2) warm start."""
+        """x0 = [pose_state(eta); the model's x0] (PositionController); ref (H+1, 7) = y_x^ref[k .. k+H]; u_guess (H, 2) warm start."""
         s, H = self.solver, self.horizon
         self._x0 = x0
         if self.io is not None:

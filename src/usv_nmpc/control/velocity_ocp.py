@@ -18,8 +18,8 @@ with the usual tf = H Ts the stages weigh Ts against the terminal cost. We set u
 `stage_cost_scale` (default Ts, what the thesis's acados set-up computed; 1.0 is eq. 3.5 literally),
 which also covers the one-stage condensed form.
 
-Generated code (codegen/): with GAUSS_NEWTON the dynamics/cost Hessians are generated as
-structural zeros; a model's `Transition.hooks` may give its own Jacobian (compiled instead of
+Generated code (codegen/): with GAUSS_NEWTON no exact Hessians are compiled (the dynamics go
+through acados's generic extension point, codegen/dynamics.py); a model's `Transition.hooks` may give its own Jacobian (compiled instead of
 CasADi's AD), a hand-written C step + Jacobian for the hot per-stage call (the Seq2Seq: ~7 us
 instead of ~40 us per stage) and a C x0 map; HPIPM's full condensing uses `hpipm_cond_alg`
 ("N3-nx2" by default, cheaper for nx = 67, nu = 2); x0, references and warm start go in one
