@@ -24,17 +24,17 @@ CAPTIONS: list[tuple[str, str]] = [
      "prediction started at a black anchor. Look at where a model peels away from the measured line, "
      "mostly in the yaw rate after thrust changes."),
     (rf"sweep{_H}\.png",
-     "Validation MSE over hidden width x layers at H = {H} (thesis Figs. 4.5-4.7), both networks; the "
+     "Validation MSE over hidden width x layers at H = {H} (thesis Figs. 4.5-4.7), one panel per network; the "
      "red box is the selected architecture. Read across a row for width, down a column for depth."),
     (r"latency\.png",
      "Validation MSE against the plant's actuation latency, each point with its own data and training. "
      "Where the physics model's line rises above the networks' is where history inputs pay off."),
     (rf"fig_(?P<task>[a-z-]+){_H}\.png",
-     "Velocity NMPC, {task} task, H = {H} (thesis Figs. 4.14-4.23): the three models on one figure. The "
+     "Velocity NMPC, {task} task, H = {H} (thesis Figs. 4.14-4.23): every model on one figure. The "
      "commanded velocity should sit on the dashed reference and the others stay near 0; the thrust panels "
      "show how hard and how smoothly each controller works."),
     (r"(?P<map>star|s)_trajectories\.png",
-     "Closed-loop paths of the three models on the {map} map (thesis Figs. 4.26/4.31). Look at how tightly "
+     "Closed-loop paths of every model on the {map} map (thesis Figs. 4.26/4.31). Look at how tightly "
      "each follows the track in the turns."),
     (r"(?P<map>star|s)_snapshots\.png",
      "Snapshots of the {map} mission at the thesis's times (Figs. 4.24/4.25, 4.28-4.30): hull outline and "
