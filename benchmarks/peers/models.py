@@ -49,7 +49,19 @@ def stand_in(name: str, H: int):
         params = inspect.signature(maker).parameters
         shape = {k: v for k, v in (("width", 32), ("head_hidden", 32)) if k in params}  # thesis sizes (4.4.3)
         return maker(**shape), "untrained weights, thesis shapes"
-    return None
+    from usv_nmpc.models.registry import model_info
+
+    if not model_info(name).is_network:
+        return None
+    return _briefly_trained(cls), "2 epochs on 60 s of Heron data, default (thesis) shapes"
+
+
+def _briefly_trained(cls):
+    """A network of the class's default size with weights from a short fit (no double for it)."""
+    from usv_nmpc.data.collect import collect_dataset
+
+    train, val = collect_dataset(60.0, 0, progress=False), collect_dataset(20.0, 1, progress=False)
+    return cls(seed=0, **cls.schedule_for(2)).fit(train, val, progress=False)
 
 
 def find_models(H: int, models_dir: Path | None, names: list[str] | None = None) -> tuple[dict, list[str]]:
