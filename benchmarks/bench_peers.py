@@ -70,7 +70,7 @@ def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -
     obs = [p.reset() for p in plants]
     t0 = [float(o.t) for o in obs]
     ts = float(getattr(plants[0], "ts", 0.1))
-    rec = [{"wall": [], "cpu": [], "stats": [], "tau": [], "x_first": None} for _ in peers]
+    rec = [{"wall": [], "cpu": [], "stats": [], "tau": []} for _ in peers]
     for p in peers:
         p.reset()
     gc.collect()
@@ -215,7 +215,7 @@ def print_tables(results: list[dict], condensing: bool) -> None:
                   f"  {res['source'] if p is ref else ''}")
     print("\nMedian split [ms] (acados get_stats): lin = model + cost linearization, xcond = condensing + "
           "expansion, qp = QP solver call, rest = acados tot - lin - qp, outside = update - acados tot "
-          "(Python: encoder, set/get calls)")
+          "(Python: encoder, set/get calls); acados's timers are wall clock, so under load they hold preemptions")
     print(f"{'model':8s} {'H':>3s} {'peer':22s} {'lin':>7s} {'xcond':>7s} {'qp':>7s} {'rest':>7s} {'outside':>7s}"
           f" {'tot':>7s}")
     for res in results:
