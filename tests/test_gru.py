@@ -6,8 +6,6 @@ Solver builds take a minute on a loaded 2-core machine, so the closed-loop tests
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -23,13 +21,10 @@ WIDTH = 8  # tiny: the behaviour, not the thesis numbers
 
 @pytest.fixture(scope="module", autouse=True)
 def solver_cache(tmp_path_factory):
-    old = os.environ.get("USV_NMPC_CACHE")
-    os.environ["USV_NMPC_CACHE"] = str(tmp_path_factory.mktemp("usv-cache-gru"))
-    yield
-    if old is None:
-        os.environ.pop("USV_NMPC_CACHE", None)
-    else:
-        os.environ["USV_NMPC_CACHE"] = old
+    """Solvers built here go to a fresh cache folder (a real build, no solver of an earlier run)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("USV_NMPC_CACHE", str(tmp_path_factory.mktemp("usv-cache-gru")))
+        yield
 
 
 @pytest.fixture(scope="module")

@@ -88,7 +88,7 @@ class Seq2SeqGRU(EncoderDecoder):
     # Not in the thesis's study: the LSTM's selected size (4.4.3, 1 + 1 layers of 32) and epochs (4.4.2).
     info = ModelInfo(label="Seq2Seq GRU", color="tab:purple", is_network=True, default_epochs=GRUConfig.epochs,
                      thesis_epochs=None, architecture={"layers": 1, "width": 32}, order=15)
-    epoch_cost = 0.8  # training time per epoch relative to the LSTM's (measured: docs/models-notes.md)
+    epoch_cost = 0.9  # training time per epoch relative to the LSTM's: 0.82-1.13 measured (docs/models-notes.md)
     mx_cell = staticmethod(mx_gru_cell)
 
     def numpy_encoder(self) -> NumpyGRUEncoder:
