@@ -47,6 +47,9 @@ S_Q = (400.0, 400.0, 250.0, 250.0, 400.0, 0.1, 0.1)
 S_R = (0.2, 0.2)
 
 _CONTINUITY_TOL = 1e-3  # [m] gap allowed between consecutive segments
+# [m] longest track: far beyond a Heron mission (~10 h at its 2.7 m/s top speed); keeps the
+# drawing and bounding-box polylines (a point every 0.05-0.5 m) finite in memory and time.
+MAX_TRACK_LENGTH = 1e5
 
 
 # ------------------------------------------------------------------------------- track geometry
@@ -129,6 +132,8 @@ class Track:
         self.segments = list(segments)
         self._s0 = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])
         self.length = float(self._s0[-1])
+        if not self.length <= MAX_TRACK_LENGTH:
+            raise ValueError(f"{where}: the track is {self.length:.3g} m long; at most {MAX_TRACK_LENGTH:g} m")
 
     def _locate(self, s: float) -> tuple[int, float]:
         s = min(max(float(s), 0.0), self.length)
@@ -444,13 +449,23 @@ _PATH_KEYS = {"type", "name", "segments", "polyline", "u_ref", "lookahead", "sta
               "stuck_time_s"}
 
 
+def _is_finite(v) -> bool:
+    """A JSON number finite as a float (a 400-digit integer is not: float() overflows)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 def _num(d: dict, key: str, where: str, default=None, positive: bool = False) -> float:
     if key not in d:
         if default is None:
             raise ValueError(f"{where}: missing field '{key}'")
         return default
     v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if not _is_finite(v):
         raise ValueError(f"{where}: field '{key}' must be a finite number, got {v!r}")
     if positive and not v > 0:
         raise ValueError(f"{where}: field '{key}' must be > 0, got {v!r}")
@@ -459,7 +474,7 @@ def _num(d: dict, key: str, where: str, default=None, positive: bool = False) ->
 
 def _point(v, where: str) -> tuple[float, float]:
     if (not isinstance(v, (list, tuple)) or len(v) != 2
-            or any(isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) for c in v)):
+            or not all(_is_finite(c) for c in v)):
         raise ValueError(f"{where}: expected [x, y] (two finite numbers), got {v!r}")
     return float(v[0]), float(v[1])
 
@@ -488,8 +503,9 @@ def _weights(d: dict, where: str) -> dict:
         if name in w and w[name] is not None:
             v = w[name]
             if (not isinstance(v, list) or len(v) != n
-                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not x >= 0 for x in v)):
-                raise ValueError(f"{where}: field 'weights.{name}' must be a list of {n} numbers >= 0, got {v!r}")
+                    or any(not _is_finite(x) or not x >= 0 for x in v)):
+                raise ValueError(f"{where}: field 'weights.{name}' must be a list of {n} finite numbers >= 0, "
+                                 f"got {v!r}")
             out[name] = tuple(float(x) for x in v)
     return out
 

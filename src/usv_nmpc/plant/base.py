@@ -7,6 +7,7 @@ the thrusts [N] for one sample time and returns the newest odometry. A plant may
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -156,7 +157,11 @@ def check_thrust(tau, lo=THRUST_MIN, hi=THRUST_MAX) -> np.ndarray:
 
     `lo` / `hi` are one bound for both thrusters or a (left, right) pair each.
     """
-    arr = np.asarray(tau, dtype=float)
+    try:
+        arr = np.asarray(tau, dtype=float)
+    except (TypeError, ValueError, OverflowError):  # text, complex, ragged, a 400-digit integer
+        raise ValueError(f"thrust command must be two numbers (F_left, F_right) in N, "
+                         f"got {reprlib.repr(tau)}") from None
     if arr.shape != (2,):
         raise ValueError(
             f"thrust command must have shape (2,) = (F_left, F_right) in N, got shape {arr.shape}"

@@ -148,18 +148,24 @@ class SimBridge:
     def handle(self, client, text) -> None:
         try:
             msg = json.loads(text)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
             self._status(client, f"message is not JSON: {exc}")
             return
         if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
             self._status(client, "message has no 'op' field")
             return
         op, op_id, topic = msg["op"], msg.get("id"), msg.get("topic")
+        if op_id is not None and (isinstance(op_id, bool) or not isinstance(op_id, (str, int, float))):
+            self._status(client, f"{op}: 'id' must be a string, got {type(op_id).__name__}")
+            return
         if op in ("advertise", "subscribe", "publish", "unadvertise", "unsubscribe") and not isinstance(topic, str):
             self._status(client, f"{op}: missing 'topic'", op_id)
             return
         if op in ("advertise", "subscribe"):
             typ = msg.get("type")
+            if typ is not None and not isinstance(typ, str):
+                self._status(client, f"{op} {topic}: 'type' must be a string such as {TOPIC_TYPE_DRIVE}", op_id)
+                return
             known = self.types.get(topic)
             if typ and known and not _same_type(typ, known):
                 self._status(client, f"{op} {topic}: type {typ} does not match the topic's type {known}", op_id)
@@ -183,7 +189,7 @@ class SimBridge:
             if topic == self.cfg.cmd_topic:
                 try:
                     left, right = float(body["left"]), float(body["right"])
-                except (KeyError, TypeError, ValueError):
+                except (KeyError, TypeError, ValueError, OverflowError):
                     self._status(client, f"publish {topic}: heron_msgs/Drive needs numbers 'left' and 'right', "
                                          f"got {body!r}", op_id)
                     return
