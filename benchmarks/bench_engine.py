@@ -4,12 +4,13 @@ Jobs: every network of the registry x the default sweep grid (experiments.sweep.
 H = 5 with the quick sweep's epochs (thesis_study "sweep_quick"), on the quick run's data (150 s
 train / 50 s validation from the built-in plant). Each configuration runs the same jobs; the
 speed-ups are ratios against the local engine with one worker (in-process) timed in the same
-run. Ray runs on a loopback Ray started here for each worker count (start-up timed apart).
+run, each on an engine already started (start-up timed apart). Ray runs on a loopback head
+started here for each worker count.
 Ray's per-task overhead comes from empty jobs ("builtins:dict") through RayEngine.run: one at a
 time (round trip) and 200 at once (throughput), beside the local pool's for the same empty jobs.
 Results are checked identical (artifact hash and training history) across all configurations.
 
-    .venv/bin/python benchmarks/bench_engine.py [--epochs-scale 1.0] [--skip-ray]
+    .venv/bin/python benchmarks/bench_engine.py [--epochs-scale 1.0] [--repeat 1] [--skip-ray]
 """
 from __future__ import annotations
 
@@ -44,10 +45,21 @@ def sweep_jobs(scale: float) -> list[Job]:
     return jobs
 
 
-def timed_run(engine, jobs) -> tuple[float, dict]:
-    t0 = time.perf_counter()
-    res = engine.run(jobs, progress=False)
-    return time.perf_counter() - t0, res
+def timed_run(engine, jobs, repeat: int) -> tuple[float, dict]:
+    """Best wall time of `repeat` runs (the machine is shared: the best is the least disturbed)."""
+    best, res = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        res = engine.run(jobs, progress=False)
+        best = min(best, time.perf_counter() - t0)
+    return best, res
+
+
+def warm_up(engine, jobs: list[Job], n: int) -> None:
+    """One 1-epoch job per worker: start the processes and import torch and the models in each."""
+    warm = [Job(f"warm {i}", j.fn, {**j.payload, "config": {**j.payload["config"], "epochs": 1}}, 1.0)
+            for i, j in enumerate([jobs[-1]] * n)]
+    engine.run(warm, progress=False)
 
 
 def empty_jobs(n: int, tag: str) -> list[Job]:
@@ -61,6 +73,7 @@ def fingerprint(results: dict) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--epochs-scale", type=float, default=1.0, help="scale the quick sweep's epochs (faster runs)")
+    ap.add_argument("--repeat", type=int, default=1, help="best of this many runs per configuration")
     ap.add_argument("--skip-ray", action="store_true")
     args = ap.parse_args()
     import torch
@@ -78,16 +91,19 @@ def main() -> None:
           f"estimated {sum(j.cost for j in jobs):.0f} s of single-thread work on thesis-size data\n")
 
     rows, prints = [], {}
+    local_empty = None
     for n in (1, 2):
-        wall, res = timed_run(LocalEngine(workers=n), jobs)
-        rows.append(("local", n, wall, None))
-        prints[("local", n)] = fingerprint(res)
-    t0 = time.perf_counter()
-    LocalEngine(workers=2).run(empty_jobs(2, "start"), progress=False)
-    pool_start = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    LocalEngine(workers=2).run(empty_jobs(200, "local"), progress=False)
-    local_empty = (time.perf_counter() - t0 - pool_start) / 200
+        with LocalEngine(workers=n) as engine:
+            t0 = time.perf_counter()
+            warm_up(engine, jobs, n)
+            start = time.perf_counter() - t0
+            wall, res = timed_run(engine, jobs, args.repeat)
+            rows.append(("local", n, wall, start))
+            prints[("local", n)] = fingerprint(res)
+            if n == 2:
+                t0 = time.perf_counter()
+                engine.run(empty_jobs(200, "local"), progress=False)
+                local_empty = (time.perf_counter() - t0) / 200
 
     overhead = None
     if ray is not None and not args.skip_ray:
@@ -95,21 +111,21 @@ def main() -> None:
             t0 = time.perf_counter()
             ray.init(address="local", num_cpus=n, include_dashboard=False, _node_ip_address="127.0.0.1",
                      log_to_driver=False)
-            start = time.perf_counter() - t0
             try:
-                engine = RayEngine()
-                engine.run(empty_jobs(n, "warm"), progress=False)  # start the worker processes
-                wall, res = timed_run(engine, jobs)
-                rows.append(("ray", n, wall, start))
-                prints[("ray", n)] = fingerprint(res)
-                if n == 2:
-                    t0 = time.perf_counter()
-                    for i in range(50):
-                        engine.run([Job(f"rt {i}", "builtins:dict", {})], progress=False)
-                    round_trip = (time.perf_counter() - t0) / 50
-                    t0 = time.perf_counter()
-                    engine.run(empty_jobs(200, "ray"), progress=False)
-                    overhead = (round_trip, (time.perf_counter() - t0) / 200)
+                with RayEngine() as engine:
+                    warm_up(engine, jobs, n)
+                    start = time.perf_counter() - t0
+                    wall, res = timed_run(engine, jobs, args.repeat)
+                    rows.append(("ray", n, wall, start))
+                    prints[("ray", n)] = fingerprint(res)
+                    if n == 2:
+                        t0 = time.perf_counter()
+                        for i in range(50):
+                            engine.run([Job(f"rt {i}", "builtins:dict", {})], progress=False)
+                        round_trip = (time.perf_counter() - t0) / 50
+                        t0 = time.perf_counter()
+                        engine.run(empty_jobs(200, "ray"), progress=False)
+                        overhead = (round_trip, (time.perf_counter() - t0) / 200)
             finally:
                 ray.shutdown()
 
@@ -118,11 +134,10 @@ def main() -> None:
           f" {'start-up [s]':>13}")
     for name, n, wall, start in rows:
         own = next(w for e, k, w, _ in rows if e == name and k == 1)
-        st = f"{start:13.1f}" if start is not None else f"{pool_start if n > 1 else 0.0:13.1f}"
-        print(f"{name:<7} {n:>7} {wall:9.1f} {base / wall:19.2f}x {own / wall:15.2f}x {st}")
-    print(f"\nlocal start-up = spawning 2 workers and importing torch in them (inside each local run's wall time);"
-          f" ray start-up = ray.init of a loopback head (outside the wall time).")
-    print(f"local pool, 2 workers: {1e3 * local_empty:.2f} ms per empty job (200 at once, start-up removed)")
+        print(f"{name:<7} {n:>7} {wall:9.1f} {base / wall:19.2f}x {own / wall:15.2f}x {start:13.1f}")
+    print("\nwall = the sweep's jobs on a started engine; start-up (not in wall) = ray.init for Ray, and for both"
+          " a 1-epoch\njob per worker (spawn, import torch and the models); local 1 worker runs in this process.")
+    print(f"local pool, 2 workers: {1e3 * local_empty:.2f} ms per empty job (200 at once)")
     if overhead:
         print(f"ray, 2 CPUs: {1e3 * overhead[0]:.1f} ms per empty task one at a time (round trip), "
               f"{1e3 * overhead[1]:.2f} ms per empty task with 200 in flight")

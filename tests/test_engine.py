@@ -279,6 +279,20 @@ def test_make_engine_names_and_missing_ray(monkeypatch):
         make_engine("ray")
 
 
+def test_ray_address_without_a_cluster_fails_in_one_line(monkeypatch):
+    import socket
+
+    ray = pytest.importorskip("ray")
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)  # as in a fresh driver
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(EngineError, match=f"no Ray cluster at 127.0.0.1:{port}.*ray start --head"):
+        make_engine("ray", address=f"127.0.0.1:{port}")
+    with pytest.raises(EngineError, match="must be host:port"):
+        make_engine("ray", address="headnode")
+
+
 def test_duplicate_job_keys_are_refused():
     job = Job("same", "math:sqrt", {})
     with pytest.raises(ValueError, match="two jobs share the key 'same'"):

@@ -21,6 +21,7 @@ import pickle
 import re
 import tarfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -61,11 +62,29 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+@contextmanager
+def _child_env(env: Mapping[str, str]) -> Iterator[None]:
+    """os.environ with `env` while worker processes are spawned: the thread pools of OpenMP and
+    BLAS read it once, when the worker first imports numpy or torch, before any initializer runs."""
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def single_thread_torch() -> None:
     """One torch / OpenMP thread in this process: parallel jobs do not oversubscribe, and CPU
     training is deterministic."""
-    os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ["MKL_NUM_THREADS"] = "1"
+    os.environ.update(THREAD_ENV)
     import torch
 
     torch.set_num_threads(1)
@@ -298,7 +317,8 @@ class LocalEngine(Engine):
 
         batch()  # reports left over from an earlier run
         try:
-            futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
+            with _child_env(THREAD_ENV):  # the pool spawns its workers inside submit()
+                futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -384,10 +404,12 @@ class RayEngine(Engine):
         self._owned = False
         if not ray.is_initialized():
             address = address or "auto"
-            env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}, **(runtime_env or {})}
+            env = {"env_vars": dict(THREAD_ENV), **(runtime_env or {})}
             kw = dict(include_dashboard=False, log_to_driver=True, runtime_env=env)
             if address == "auto" and os.environ.get("RAY_ADDRESS"):
                 address = os.environ["RAY_ADDRESS"]
+            if address not in ("auto", "local"):
+                _check_reachable(address)
             try:
                 if address in ("auto", "local"):
                     ray.init(address="local", num_cpus=num_cpus or usable_cores(), _node_ip_address="127.0.0.1",
@@ -423,7 +445,7 @@ class RayEngine(Engine):
         for job in jobs:
             small, names, values = {}, [], []
             for k, v in job.payload.items():
-                if _is_large(v):
+                if id(v) in shared or _is_large(v):
                     if id(v) not in shared:
                         shared[id(v)] = (v, ray.put(v))
                     names.append(k)
@@ -462,6 +484,20 @@ class RayEngine(Engine):
         if self._owned and self._ray.is_initialized():
             self._ray.shutdown()
         self._owned = False
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail in seconds, not minutes of Ray's reconnect loop, when nothing listens at host:port."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        raise EngineError(f"Ray address '{address}' must be host:port (or 'auto')")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise EngineError(f"no Ray cluster at {address} ({exc.strerror or exc}); start one with "
+                          f"'ray start --head' or pass the head's address") from None
 
 
 def _task_name(key: str) -> str:
