@@ -101,6 +101,8 @@ def csv_files(draw) -> bytes:
 
 @BOUNDED
 @given(data=csv_files(), sidecar=st.one_of(st.none(), JSON.map(json.dumps), st.text(max_size=20)))
+@example(data=b"t,F_left,F_right,u,v,r,x,y,psi\n0,1,2,0,0,0,0,0,0\n", sidecar="[" * 100000)
+@example(data=b"t,F_left,F_right,u,v,r,x,y,psi\n0,1,2,0,0,0,0,0,0\n", sidecar="[1, 2]")  # not an object
 def test_dataset_reader_loads_or_raises_a_dataset_error(scratch, data, sidecar):
     path = scratch / "fuzz.csv"
     path.write_bytes(data)
@@ -237,6 +239,7 @@ def test_plausible_missions_build_round_trip_or_raise_a_value_error(d):
 
 @settings(max_examples=60)
 @given(text=st.one_of(JSON.map(json.dumps), st.text(max_size=40), st.binary(max_size=40).map(lambda b: b.hex())))
+@example(text="[" * 100000)  # found: RecursionError out of json.loads (utils/io.read_json)
 def test_load_mission_file_builds_or_raises_a_value_error(scratch, text):
     path = scratch / "mission.json"
     path.write_text(text)

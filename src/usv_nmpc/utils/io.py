@@ -67,7 +67,7 @@ def read_json(path: str | os.PathLike, what: str = "a JSON file", error: type[Ex
     """The JSON in `path`; text that is not JSON raises `error` naming the file and what it should hold."""
     try:
         return json.loads(Path(path).read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
         raise error(f"{path}: not valid JSON, expected {what} ({exc})") from None
 
 
