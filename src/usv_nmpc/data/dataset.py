@@ -243,6 +243,17 @@ def _join(items) -> str:
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
+def _still_message(names, idx, verbs, measure, values, units, first_row, why) -> str:
+    """'F_left and F_right never move (thrust std 0 and 0 N, constant 0 and 0 N): <why>'."""
+    picked = [names[i] for i in idx]
+    one = len(picked) == 1
+    spread = _join(f"{values[n]:.3g}" + (f" {units[i]}" if units[i] != units[idx[-1]] else "")
+                   for n, i in zip(picked, idx))
+    same_unit = f" {units[0]}" if len(set(units)) == 1 else ""
+    return (f"{_join(picked)} never {verbs[one]} ({measure} {spread} {units[idx[-1]]}, constant "
+            f"{_join(f'{first_row[i]:.4g}' for i in idx)}{same_unit}): " + why.format(it="it" if one else "them"))
+
+
 def _records(records) -> list:
     if isinstance(records, Dataset) or hasattr(records, "nu"):
         return [records]
@@ -269,12 +280,10 @@ def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> E
 
     still_f = [i for i, name in enumerate(TAU_NAMES) if f_std[name] < STILL_THRUST_STD]
     if still_f:
-        names = [TAU_NAMES[i] for i in still_f]
-        rep.still += names
-        rep.errors.append(f"{_join(names)} never move{'s' if len(names) == 1 else ''} (thrust std "
-                          f"{_join(f'{f_std[n]:.3g}' for n in names)} N, constant "
-                          f"{_join(f'{tau[0, i]:.4g}' for i in still_f)} N): the boat's response to "
-                          f"{'it' if len(names) == 1 else 'them'} is never measured (wrong command topic?)")
+        rep.still += [TAU_NAMES[i] for i in still_f]
+        rep.errors.append(_still_message(TAU_NAMES, still_f, ("move", "moves"), "thrust std", f_std, ["N", "N"],
+                                         tau[0], "the boat's response to {it} is never measured "
+                                                 "(wrong command topic?)"))
     for name, s in f_std.items():
         if STILL_THRUST_STD <= s < WEAK_THRUST_STD:
             rep.weak.append(name)
@@ -288,12 +297,10 @@ def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> E
     units = {"u": "m/s", "v": "m/s", "r": "rad/s"}
     still_v = [i for i, name in enumerate(NU_NAMES) if v_range[name] < STILL_RANGE]
     if still_v:
-        names = [NU_NAMES[i] for i in still_v]
-        rep.still += names
-        rep.errors.append(f"{_join(names)} never change{'s' if len(names) == 1 else ''} (range "
-                          f"{_join(f'{v_range[n]:.3g} {units[n]}' for n in names)}, constant "
-                          f"{_join(f'{nu[0, i]:.4g}' for i in still_v)}): no response is measured "
-                          f"(wrong odometry topic?)")
+        rep.still += [NU_NAMES[i] for i in still_v]
+        rep.errors.append(_still_message(NU_NAMES, still_v, ("change", "changes"), "range", v_range,
+                                         [units[n] for n in NU_NAMES], nu[0],
+                                         "no response is measured (wrong odometry topic?)"))
     for name, rng in v_range.items():
         if STILL_RANGE <= rng < WEAK_RANGE_FRACTION * span[name]:
             rep.weak.append(name)
@@ -304,7 +311,8 @@ def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> E
                           f"in every row)")
     elif rep.moving_fraction < WEAK_MOVING_FRACTION:
         rep.warnings.append(f"the boat moves in only {rep.moving_fraction:.0%} of the rows "
-                            f"(< {WEAK_MOVING_FRACTION:.0%}; speed > {MOVING_SPEED} m/s or |r| > {MOVING_YAW_RATE} rad/s)")
+                            f"(< {WEAK_MOVING_FRACTION:.0%}; speed > {MOVING_SPEED} m/s or |r| > "
+                            f"{MOVING_YAW_RATE} rad/s)")
     if duration < MIN_DURATION_S:
         rep.warnings.append(f"the record is short: {duration:.1f} s < {MIN_DURATION_S:g} s")
     return rep
