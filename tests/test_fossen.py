@@ -152,7 +152,7 @@ def test_zero_record_is_an_error_not_13_zeros_with_fit_100():
     with pytest.raises(ExcitationError) as info:
         FossenModel().fit(zero, progress=False)
     text = str(info.value)
-    assert text.startswith("training dataset cannot identify the Fossen model: F_left and F_right never move")
+    assert text.startswith("training dataset: cannot identify the Fossen model: F_left and F_right never move")
     assert "u, v and r never change" in text and "unidentifiable: " + ", ".join(PARAM_NAMES) in text
 
 
@@ -182,10 +182,12 @@ def test_weak_excitation_fits_with_a_warning_naming_the_parameters():
     """Both thrusters in a narrow band around 15 N: u hardly leaves 1.5 m/s, so u and |u|u are nearly
     collinear (alpha1, alpha2) and the yaw coupling terms are barely excited."""
     t = np.arange(2000) * TS
-    tau = np.column_stack([15 + np.sin(0.2 * t) + 2 * np.sin(0.05 * t), 15 + np.sin(0.2 * t + 0.5) - 2 * np.sin(0.05 * t)])
+    tau = np.column_stack([15 + np.sin(0.2 * t) + 2 * np.sin(0.05 * t),
+                           15 + np.sin(0.2 * t + 0.5) - 2 * np.sin(0.05 * t)])
     model, summary = identify_fossen(_record(tau), progress=False)
     warnings = summary["warnings"]
-    assert "surge parameters alpha1, alpha2 are poorly excited: regressors u, |u|u nearly collinear" in " ".join(warnings)
+    assert any(w.startswith("surge parameters alpha1, alpha2 are poorly excited: regressors u, |u|u nearly collinear")
+               for w in warnings)
     assert any(w.startswith("yaw parameters gamma3, gamma4, gamma5 are poorly excited") for w in warnings)
     assert summary["excitation"]["regressors"]["surge"]["condition"] > COND_WARN
     assert summary["excitation"]["regressors"]["sway"]["dependencies"] == []  # sway is fine: not named
@@ -214,7 +216,7 @@ def test_cli_identify_refuses_a_record_without_excitation(tmp_path, capsys):
                "--no-progress"])
     captured = capsys.readouterr()
     assert rc == 2 and not (tmp_path / "out" / "fossen.json").exists()
-    assert "cannot identify the Fossen model: F_left and F_right never move" in captured.err
+    assert "still.csv: cannot identify the Fossen model: F_left and F_right never move" in captured.err
     assert "Traceback" not in captured.err and "100" not in captured.out
 
 

@@ -260,6 +260,12 @@ def _records(records) -> list:
     return list(records)
 
 
+def records_label(records, what: str) -> str:
+    """How an error names a training set: its files when read from disk ('a.csv, b.csv'), else `what`."""
+    paths = [str(r.path) for r in _records(records) if getattr(r, "path", None) is not None]
+    return ", ".join(paths) if paths and len(paths) == len(_records(records)) else what
+
+
 def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> ExcitationReport:
     """Excitation of one record or of a training set of records (pooled): thrust variation per
     thruster, velocity range per state, the fraction of rows moving and the duration."""

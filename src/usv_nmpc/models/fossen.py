@@ -29,10 +29,11 @@ import numpy as np
 
 from .. import __version__
 from ..config import NU_NAMES, THESIS_FOSSEN_FIT, THESIS_FOSSEN_MSE, THESIS_FOSSEN_PARAMS
-from ..data.dataset import ExcitationError, excitation_report
+from ..data.dataset import ExcitationError, excitation_report, records_label
 from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
 from .registry import ModelInfo
 from .base import ARTIFACT_META, Predictor, Transition, register
+from .boat import BoatRecord, boat_from_data, check_data_boat
 from .metrics import fit_defined, fit_note, fit_percent, format_fit, joint_mse, mse_per_state
 
 PARAM_NAMES = ("alpha1", "alpha2", "alpha3", "alpha4", "alpha5",
@@ -299,7 +300,8 @@ def identifiability(ds, what: str = "training") -> dict:
                                 f"(condition index {dep['condition_index']:.3g} > {COND_WARN:g})")
     if errors:
         tail = f"; unidentifiable: {', '.join(_ordered(lost))}" if lost else ""
-        raise ExcitationError(f"{what} dataset cannot identify the Fossen model: " + "; ".join(errors) + tail)
+        raise ExcitationError(f"{records_label(ds, what + ' dataset')}: cannot identify the Fossen model: "
+                              + "; ".join(errors) + tail)
     data_warnings = []
     for w, sig in zip(rep.warnings, _weak_signals(rep)):
         hit = _ordered(_SIGNAL_PARAMS.get(sig, ()))
@@ -475,6 +477,7 @@ class FossenModel(Predictor):
         self.params: dict[str, float] | None = None if params is None else check_params(params)
         self.summary: dict = {}
         self.train_hash: str | None = None
+        self.boat: BoatRecord | None = None  # the boat of the training data (models/boat.py)
 
     @classmethod
     def thesis(cls) -> "FossenModel":
@@ -550,6 +553,10 @@ class FossenModel(Predictor):
         elapsed = time.perf_counter() - t0
         self.params = check_params(vector_to_params(theta), "identified parameters")
         self.train_hash = train.content_hash() if hasattr(train, "content_hash") else None
+        if hasattr(train, "nu"):
+            self.boat = boat_from_data([train])
+            if val is not None:
+                check_data_boat(self.boat, val, "the validation set", self.name)
         tr = _record_summary(theta, nu, tau)
         summary = {
             "params": dict(self.params),
@@ -614,7 +621,8 @@ class FossenModel(Predictor):
     def save(self, path) -> Path:
         path = Path(path)
         meta = {"model": self.name, "params": vector_to_params(self.theta), "summary": self.summary,
-                "train_hash": self.train_hash, "version": __version__}
+                "train_hash": self.train_hash, "version": __version__,
+                "boat": None if self.boat is None else self.boat.to_dict()}
         with atomic_directory(path) as stage:
             (stage / ARTIFACT_META).write_text(dumps_json(meta))
         return path
@@ -634,6 +642,7 @@ class FossenModel(Predictor):
         model = cls(check_params(meta["params"], str(meta_file)))
         model.summary = meta.get("summary") or {}
         model.train_hash = meta.get("train_hash")
+        model.boat = BoatRecord.from_dict(meta["boat"], str(meta_file)) if meta.get("boat") else None
         return model
 
 

@@ -41,11 +41,12 @@ from typing import Callable, ClassVar, Iterator, Sequence
 import numpy as np
 
 from .. import __version__
-from ..data.dataset import Dataset, excitation_report
+from ..data.dataset import Dataset, excitation_report, records_label
 from ..data.normalization import Normalization
 from ..data.windows import Windows, make_windows
 from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json, read_json
 from .base import ARTIFACT_META, Predictor
+from .boat import BoatRecord, boat_from_data, check_data_boat
 
 WEIGHTS_FILE = "weights.pt"
 HISTORY_FILE = "training_history.csv"
@@ -265,6 +266,8 @@ class NeuralPredictor(Predictor):
             raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got {type(config).__name__}")
         self.config = config
         self.normalization = normalization or Normalization()  # Table 4.4 (4.4.1)
+        self._normalization_given = normalization is not None  # else fit() takes the boat's (models/boat.py)
+        self.boat: BoatRecord | None = None  # the boat of the training data (model.json "boat")
         self.net = None  # float32 torch module once fitted or loaded
         self._net64 = None  # float64 copy used by predict()
         self.training: dict = {}
@@ -309,7 +312,8 @@ class NeuralPredictor(Predictor):
         cfg = self.config
         trains = as_datasets(train)
         excitation = excitation_report(trains)  # a set without excitation cannot teach a model: refuse it
-        excitation.raise_if_errors(f"{self.name} training set")
+        excitation.raise_if_errors(records_label(trains, f"{self.name} training set"))
+        boat = boat_from_data(trains)
         train_hash = datasets_hash(trains)
         if val is None:
             train_rec, val_rec = [], []
@@ -323,6 +327,11 @@ class NeuralPredictor(Predictor):
             train_rec = [(ds.nu, ds.tau) for ds in trains]
             val_rec = [(ds.nu, ds.tau) for ds in vals]
             val_hash, validation = datasets_hash(vals), "given"
+            for ds in vals:
+                check_data_boat(boat, ds, "the validation set", self.name)
+        self.boat = boat
+        if not self._normalization_given:  # the boat's declared ranges, or its data's with a margin
+            self.normalization = boat.normalization()
         rng = np.random.default_rng(cfg.seed)
         if cfg.noise_std > 0 and cfg.noise_on_targets:  # as if measured with noise: inputs and targets
             train_rec = [(nu + rng.normal(0.0, cfg.noise_std, nu.shape), tau) for nu, tau in train_rec]
@@ -422,6 +431,9 @@ class NeuralPredictor(Predictor):
             "vel_history": self.vel_history,
             "thrust_history": self.thrust_history,
             "normalization": self.normalization.to_dict(),
+            "boat": None if self.boat is None else self.boat.to_dict(),
+            "normalization_source": ("given" if self._normalization_given or self.boat is None
+                                     else self.boat.normalization_note()),
             "training": self.training,
             "seed": self.config.seed,
             "train_hash": self.train_hash,
@@ -512,6 +524,7 @@ class NeuralPredictor(Predictor):
                                 f"expected {expect_train_hash}; retrain on the current data")
         model._set_net(net)
         model.training = meta.get("training") or {}
+        model.boat = BoatRecord.from_dict(meta["boat"], str(meta_file)) if meta.get("boat") else None
         model.train_hash, model.val_hash = meta.get("train_hash"), meta.get("val_hash")
         model.path = path
         return model
