@@ -406,6 +406,21 @@ def test_weak_excitation_is_a_warning_naming_the_signal():
     assert any(w.startswith("the boat moves in only 10% of the rows") for w in rep.warnings)
 
 
+def test_weak_levels_follow_the_boat_declared_in_the_sidecar():
+    """A boat with +-50 N thrusters and its own velocity ranges is judged on its scale, not the Heron's."""
+    k = np.arange(600)
+    tau = np.column_stack([10 + 8 * np.sin(0.03 * k), 10 + 2.8 * np.sin(0.05 * k)])  # F_right std 2.0 N
+    nu = np.column_stack([0.8 + 0.5 * np.sin(0.03 * k), 0.3 * np.sin(0.02 * k), 0.25 * np.sin(0.04 * k)])
+    heron = _record(tau, nu)
+    assert excitation_report(heron).warnings == []  # 2 N > 1.4 N, r range 0.5 > 10 % of 3.0
+    boat = _record(tau, nu)
+    boat.meta = {"plant_limits": {"name": "bigboat", "F_left": [-100, 100], "F_right": [-100, 100],
+                                  "u": [-3, 3], "v": [-3, 3], "r": [-4, 4]}}
+    warnings = excitation_report(boat).warnings
+    assert any(w.startswith("F_right barely moves (thrust std 1.98 N < 5.24 N)") for w in warnings)
+    assert any(w.startswith("r barely changes") and "bigboat's declared span 8.00" in w for w in warnings)
+
+
 def test_network_fit_refuses_a_training_set_without_excitation(train_ds):
     from usv_nmpc.models.registry import network_models, predictor_class
 

@@ -266,6 +266,30 @@ def records_label(records, what: str) -> str:
     return ", ".join(paths) if paths and len(paths) == len(_records(records)) else what
 
 
+def _weak_levels(recs) -> tuple[float, dict, str]:
+    """The weak-excitation levels for the records' boat: thrust std and (u, v, r) spans.
+
+    The Heron's (Table 4.1 step, Table 4.4 spans) unless the first record's sidecar declares the
+    boat's plant_limits: then the thrust level scales with its thrust range and the spans are its
+    declared velocity ranges (Table 4.4's when it declares none).
+    """
+    span, whose = dict(zip(NU_NAMES, NU_MAX - NU_MIN)), "Table 4.4"
+    meta = getattr(recs[0], "meta", None) if recs else None
+    raw = meta.get("plant_limits") if isinstance(meta, dict) else None
+    if not isinstance(raw, dict):
+        return WEAK_THRUST_STD, span, whose
+    from ..plant.base import PlantLimits
+
+    try:
+        lim = PlantLimits.from_dict(raw)
+    except (TypeError, ValueError):  # read_dataset reports a bad plant_limits; here the Heron's levels apply
+        return WEAK_THRUST_STD, span, whose
+    width = float(np.mean(lim.tau_max - lim.tau_min))
+    if lim.has_velocity_ranges:
+        span, whose = dict(zip(NU_NAMES, lim.nu_max - lim.nu_min)), f"{lim.name}'s declared"
+    return WEAK_THRUST_STD * width / (THRUST_MAX - THRUST_MIN), span, whose
+
+
 def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> ExcitationReport:
     """Excitation of one record or of a training set of records (pooled): thrust variation per
     thruster, velocity range per state, the fraction of rows moving and the duration."""
@@ -290,16 +314,16 @@ def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> E
         rep.errors.append(_still_message(TAU_NAMES, still_f, ("move", "moves"), "thrust std", f_std, ["N", "N"],
                                          tau[0], "the boat's response to {it} is never measured "
                                                  "(wrong command topic?)"))
+    weak_std, span, whose = _weak_levels(recs)
     for name, s in f_std.items():
-        if STILL_THRUST_STD <= s < WEAK_THRUST_STD:
+        if STILL_THRUST_STD <= s < weak_std:
             rep.weak.append(name)
-            rep.warnings.append(f"{name} barely moves (thrust std {s:.3g} N < {WEAK_THRUST_STD} N)")
+            rep.warnings.append(f"{name} barely moves (thrust std {s:.3g} N < {weak_std:.3g} N)")
     if not rep.still:  # both move: do they ever move apart, and ever move together?
         for name, s, drives in (("F_left + F_right", common, "surge"), ("F_left - F_right", diff, "yaw rate")):
             if s < STILL_THRUST_STD:
                 rep.still.append(name)
                 rep.errors.append(f"{name} never changes (std {s:.3g} N): {drives} is never excited by the thrusters")
-    span = dict(zip(NU_NAMES, NU_MAX - NU_MIN))
     units = {"u": "m/s", "v": "m/s", "r": "rad/s"}
     still_v = [i for i, name in enumerate(NU_NAMES) if v_range[name] < STILL_RANGE]
     if still_v:
@@ -311,7 +335,7 @@ def excitation_report(records: Dataset | Sequence[Dataset], ts: float = TS) -> E
         if STILL_RANGE <= rng < WEAK_RANGE_FRACTION * span[name]:
             rep.weak.append(name)
             rep.warnings.append(f"{name} barely changes (range {rng:.3g} {units[name]} < {WEAK_RANGE_FRACTION:.0%} "
-                                f"of its Table 4.4 span {span[name]:.2f})")
+                                f"of its {whose} span {span[name]:.2f})")
     if not moving.any() and len(still_v) < 3:
         rep.errors.append(f"the boat never moves (speed <= {MOVING_SPEED} m/s and |r| <= {MOVING_YAW_RATE} rad/s "
                           f"in every row)")
