@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, assume, example, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from usv_nmpc.config import DATASET_COLUMNS, THRUST_MAX, THRUST_MIN, TS  # noqa: E402
@@ -22,10 +22,10 @@ from usv_nmpc.control.missions import Mission, load_mission, mission_from_dict  
 from usv_nmpc.data.dataset import DatasetError, read_dataset, sidecar_path  # noqa: E402
 from usv_nmpc.plant.base import check_thrust  # noqa: E402
 
-settings.register_profile("usv-nmpc", derandomize=True, database=None, deadline=None, print_blob=True,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-settings.load_profile("usv-nmpc")
-BOUNDED = settings(max_examples=150)
+# Same examples on every run, nothing written to .hypothesis/, no timing flakiness on a loaded machine.
+PROFILE = settings(derandomize=True, database=None, deadline=None, print_blob=True,
+                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+BOUNDED = settings(PROFILE, max_examples=150)
 
 
 # ------------------------------------------------------------------------------------ JSON values
@@ -237,7 +237,7 @@ def test_plausible_missions_build_round_trip_or_raise_a_value_error(d):
         assert ref.shape == (21, 7) and np.all(np.isfinite(ref))
 
 
-@settings(max_examples=60)
+@settings(PROFILE, max_examples=60)
 @given(text=st.one_of(JSON.map(json.dumps), st.text(max_size=40), st.binary(max_size=40).map(lambda b: b.hex())))
 @example(text="[" * 100000)  # found: RecursionError out of json.loads (utils/io.read_json)
 def test_load_mission_file_builds_or_raises_a_value_error(scratch, text):
@@ -312,7 +312,7 @@ THRUSTS = st.one_of(
 )
 
 
-@settings(max_examples=300)
+@settings(PROFILE, max_examples=300)
 @given(tau=THRUSTS)
 @example(tau=[0j, 0j])  # found by hypothesis: TypeError from np.asarray before the fix
 @example(tau=[10**400, 0])  # OverflowError
@@ -327,11 +327,11 @@ def test_check_thrust_returns_a_valid_command_or_raises_a_value_error(tau):
     assert np.all(arr >= THRUST_MIN - 1e-9) and np.all(arr <= THRUST_MAX + 1e-9)
 
 
-@settings(max_examples=100)
-@given(a=st.floats(THRUST_MIN, THRUST_MAX), b=st.floats(THRUST_MIN, THRUST_MAX))
-def test_check_thrust_keeps_every_command_in_range(a, b):
+@settings(PROFILE, max_examples=100)
+@given(a=st.floats(THRUST_MIN, THRUST_MAX), b=st.floats(THRUST_MIN, THRUST_MAX),
+       over=st.floats(1e-6, 1e6), right=st.booleans())
+def test_check_thrust_keeps_commands_in_range_and_names_the_one_outside(a, b, over, right):
     assert check_thrust((a, b)).tolist() == [a, b]
-    assume(a > THRUST_MIN + 1e-6)
-    with pytest.raises(ValueError, match="F_right"):
-        check_thrust((a, THRUST_MAX + 1.0))
-    assert math.isfinite(a)
+    bad = (a, THRUST_MAX + over) if right else (THRUST_MIN - over, b)
+    with pytest.raises(ValueError, match="F_right" if right else "F_left"):
+        check_thrust(bad)
