@@ -22,6 +22,8 @@ NU_MIN = np.array([-1.781828, -1.484772, -1.503650])  # u [m/s], v [m/s], r [rad
 NU_MAX = np.array([2.679578, 1.492883, 1.504609])
 TAU_MIN = np.array([THRUST_MIN, THRUST_MIN])  # F_left, F_right [N]
 TAU_MAX = np.array([THRUST_MAX, THRUST_MAX])
+# heron.md "Thrusters": full ahead on both (33.6 N) settles at about 2.74 m/s; the S map's 2.5 m/s is 91 % of it.
+HERON_TOP_SPEED = 2.74
 
 # Names in the field's words, in the order used by every array in the package.
 NU_NAMES = ("u", "v", "r")  # surge, sway, yaw rate (body frame FLU, heron.md)

@@ -5,9 +5,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..utils.errors import OutputError, UsageError
+from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
-from .args import add_force, existing_dir, nonneg_int, output_dir, positive_float, positive_int
+from .args import add_force, existing_dir, nonneg_int, output_dir, plant_spec, positive_float, positive_int
 
 
 def _check_study_dir(out: Path, force: bool) -> None:
@@ -23,24 +23,42 @@ def _check_study_dir(out: Path, force: bool) -> None:
                           f"are overwritten)")
 
 
+def _study(args: argparse.Namespace):
+    """The study file (or the thesis's defaults) with the flags that were given laid over it."""
+    from ..experiments.study import StudyFileError, resolve
+    from ..plant.factory import parse_plant_args
+
+    over = {"study.quick": args.quick, "study.full_sweep": args.full_sweep, "study.seeds": args.seeds,
+            "study.seed": args.seed, "study.thesis_epochs": args.thesis_epochs, "study.epochs_scale": args.epochs_scale,
+            "study.workers": args.workers, "study.gif": args.gif, "study.only": args.only,
+            "study.progress": False if args.no_progress else None, "plant.spec": args.plant,
+            "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None}
+    cfg = resolve(args.config, over)
+    try:
+        plant_spec(cfg.plant.spec)
+    except argparse.ArgumentTypeError as exc:
+        raise StudyFileError(f"{args.config or 'command line'}: plant.spec: {exc}") from None
+    if not cfg.plant.spec.startswith("ws://"):  # a bad plant setting is an error now, not after a stage
+        from ..plant.factory import make_plant
+
+        getattr(make_plant(cfg.plant.spec, cfg.plant.args, seed=cfg.study.seed), "close", lambda: None)()
+    return cfg
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from ..experiments.pipeline import StageError
     from ..experiments.reproduce import reproduce
+    from ..experiments.study import write_resolved
 
     out = Path(args.out)
     _check_study_dir(out, args.force)
-    if args.only:
-        from ..experiments.reproduce import stages
-
-        names = [s.name for s in stages()]
-        unknown = sorted(set(args.only) - set(names))
-        if unknown:
-            raise UsageError(f"argument --only: unknown stage(s) {', '.join(unknown)}; stages are {', '.join(names)}")
-    opts = {"progress": not args.no_progress and sys.stderr.isatty(), "full_sweep": args.full_sweep,
-            "thesis_epochs": args.thesis_epochs, "epochs_scale": args.epochs_scale, "seed": args.seed,
-            "workers": args.workers, "gif": args.gif}
+    cfg = _study(args)
+    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
+    out.mkdir(parents=True, exist_ok=True)
+    write_resolved(out, cfg, str(args.config) if args.config else None)
     try:
-        doc = reproduce(out, quick=args.quick, options=opts, only=args.only, seeds=args.seeds)
+        doc = reproduce(out, quick=cfg.study.quick, options=opts, only=cfg.study.only or None,
+                        seeds=cfg.study.seeds)
     except StageError as exc:
         print(f"usv-nmpc: failed: {str(exc).splitlines()[0]}; finished stages are kept under {out}/stages: "
               f"fix the cause and rerun the same command to resume (--debug shows the traceback)", file=sys.stderr)
@@ -68,21 +86,33 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("reproduce", help="run the whole study on the built-in plant (cached, resumable)")
+    p = sub.add_parser("reproduce", help="run the whole study (cached, resumable) on the built-in Heron or your boat")
     p.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, stages/)")
     add_force(p)
-    p.add_argument("--quick", action="store_true", help="short data, few epochs, H = 5 only: a first look")
-    p.add_argument("--full-sweep", action="store_true", help="the thesis's full architecture grid (slow)")
-    p.add_argument("--seeds", type=positive_int, default=1, metavar="N",
+    p.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",
+                   help="a study file (see studies/thesis.toml, the defaults); the flags below override it")
+    # Flags default to None: "not given", so the study file's value stands (experiments/study.py).
+    p.add_argument("--quick", action="store_true", default=None,
+                   help="short data, few epochs, H = 5 only: a first look")
+    p.add_argument("--full-sweep", action="store_true", default=None,
+                   help="the thesis's full architecture grid (slow)")
+    p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
                    help="repeat data, training and noise over N seeds and report mean ± std (default 1)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="the first study seed (default 0)")
-    p.add_argument("--thesis-epochs", action="store_true",
+    p.add_argument("--seed", type=nonneg_int, default=None, help="the first study seed (default 0)")
+    p.add_argument("--thesis-epochs", action="store_true", default=None,
                    help="train the clean models for the thesis's epochs (about 20 min more)")
-    p.add_argument("--epochs-scale", type=positive_float, default=1.0, metavar="F", help="scale every epoch count by F")
+    p.add_argument("--epochs-scale", type=positive_float, default=None, metavar="F",
+                   help="scale every epoch count by F (default 1)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel training processes (default: cores)")
-    p.add_argument("--gif", action="store_true", help="also write an animation of each position run")
-    p.add_argument("--only", nargs="+", metavar="STAGE", help="run only these stages (and what they need)")
+    p.add_argument("--gif", action="store_true", default=None, help="also write an animation of each position run")
+    p.add_argument("--only", nargs="+", metavar="STAGE", default=None,
+                   help="run only these stages (and what they need)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP
+
+    p.add_argument("--plant", default=None, metavar="PLANT", type=plant_spec,
+                   help=f"the boat of the study (default builtin): {PLANT_HELP}")
+    p.add_argument("--plant-arg", action="append", default=[], metavar="KEY=VALUE", help=PLANT_ARG_HELP)
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("report", help="rebuild report.html / report.md / results.json from a finished study")

@@ -50,7 +50,7 @@ class RtiController:
 
     def __init__(self, model: Predictor, options: VelocityOcpOptions | None = None, sqp: bool = False,
                  transition: Transition | None = None):
-        self.options = options or VelocityOcpOptions()
+        self.options = (options or VelocityOcpOptions()).bounded_for(model)  # thrust bounds: the model's boat
         H = self.options.horizon
         self.model = model
         self.transition = transition if transition is not None else model.transition(H)

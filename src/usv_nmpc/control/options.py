@@ -1,7 +1,7 @@
 """Settings of the NMPCs: one acados set-up (Appendix A) shared by the velocity and position OCPs."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import ClassVar, Sequence
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
@@ -15,8 +15,10 @@ class AcadosOptions:
     """The acados solver settings both OCPs use; defaults are the thesis's (Appendix A)."""
 
     horizon: int = 20  # H [steps of Ts]
-    thrust_min: float = THRUST_MIN  # -19.88 N, Table 4.1 (both thrusters, eq. 3.8)
-    thrust_max: float = THRUST_MAX  # 33.6 N, Table 4.1
+    # Input bounds [N] of both thrusters (eq. 3.8); None: those of the boat the model was identified on
+    # (model.json "boat", models/boat.py), for the Heron Table 4.1's -19.88 / 33.6 N.
+    thrust_min: float | None = None
+    thrust_max: float | None = None
     nlp_solver_type: str = "SQP_RTI"  # one SQP step per update (2.2.5, Appendix A)
     hessian_approx: str = "GAUSS_NEWTON"  # 2.2.5, Appendix A
     qp_solver: str = "FULL_CONDENSING_HPIPM"  # 2.2.5, Appendix A
@@ -44,8 +46,18 @@ class AcadosOptions:
             raise ValueError(f"hpipm_cond_alg must be 0 (N2-nx3) or 1 (N3-nx2), got {self.hpipm_cond_alg!r}")
         if self.hpipm_mode not in ("SPEED_ABS", "SPEED", "BALANCE", "ROBUST"):
             raise ValueError(f"hpipm_mode must be SPEED_ABS, SPEED, BALANCE or ROBUST, got {self.hpipm_mode!r}")
-        if not self.thrust_min < self.thrust_max:
+        if self.thrust_min is not None and self.thrust_max is not None and not self.thrust_min < self.thrust_max:
             raise ValueError(f"thrust bounds must satisfy min < max, got [{self.thrust_min}, {self.thrust_max}] N")
+
+    def bounded_for(self, model) -> "AcadosOptions":
+        """These options with unset thrust bounds taken from the model's boat (the Heron's without a record)."""
+        from ..models.boat import thrust_bounds
+
+        if self.thrust_min is not None and self.thrust_max is not None:
+            return self
+        lo, hi = thrust_bounds(model) if model is not None else (THRUST_MIN, THRUST_MAX)
+        return replace(self, thrust_min=lo if self.thrust_min is None else self.thrust_min,
+                       thrust_max=hi if self.thrust_max is None else self.thrust_max)
 
     @property
     def gauss_newton(self) -> bool:

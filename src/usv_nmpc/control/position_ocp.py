@@ -141,6 +141,7 @@ class PositionOcp(SolveAndRead):
 
 def build_position_ocp(transition: Transition, options: PositionOcpOptions, model_hash: str) -> PositionOcp:
     """Compile (or load from the shared cache) the position OCP for this model and these options."""
+    options = options.bounded_for(None)  # bounds left unset (no model at hand): the Heron's Table 4.1
     H = options.horizon
     pm = pose_model(transition, H, options.ts)
     gn = options.gauss_newton

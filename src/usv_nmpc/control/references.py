@@ -84,3 +84,25 @@ def noisy_surge_task(duration: float | None = None) -> Reference:
 def noisy_yaw_task(duration: float | None = None) -> Reference:
     """4.5.3: r_ref bias 0, amplitude 1.5, 0.2 Hz."""
     return Reference([Sinusoid("r", 0.0, 1.5, 0.2)], "noisy-yaw")
+
+
+def boat_scale(nu_min, nu_max) -> np.ndarray:
+    """Per axis (u, v, r): the factor that carries the thesis's references from the Heron's Table 4.4
+    ranges to another boat's, min(max_boat / max_Heron, min_boat / min_Heron), so a reference at a
+    fraction of the Heron's range stays at most that fraction of the boat's on either side (1.0 on the Heron)."""
+    from ..config import NU_MAX, NU_MIN
+
+    lo, hi = np.asarray(nu_min, float), np.asarray(nu_max, float)
+    k = np.minimum(hi / NU_MAX, np.where(lo < 0, lo / NU_MIN, hi / NU_MAX))
+    if not np.all(np.isfinite(k) & (k > 0)):
+        raise ValueError(f"velocity ranges {list(zip(lo, hi))} must hold 0 (min < 0 < max) to scale a reference")
+    return k
+
+
+def scaled(ref: Reference, scale) -> Reference:
+    """The reference with each piece's bias and amplitude multiplied by its axis's factor (`boat_scale`)."""
+    k = np.asarray(scale, float)
+    if np.all(k == 1.0):
+        return ref
+    return Reference([Sinusoid(p.axis, p.bias * float(k[_AXIS[p.axis]]), p.amplitude * float(k[_AXIS[p.axis]]),
+                               p.frequency, p.start, p.end) for p in ref.pieces], ref.name)

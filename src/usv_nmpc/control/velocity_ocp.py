@@ -107,6 +107,7 @@ class VelocityOcp(SolveAndRead):
 def build_velocity_ocp(transition: Transition, options: VelocityOcpOptions, model_hash: str,
                        sqp: bool = False) -> VelocityOcp:
     """Compile (or load from the cache) the velocity OCP for this model and these options."""
+    options = options.bounded_for(None)  # bounds left unset (no model at hand): the Heron's Table 4.1
     if transition.structure == "recursive":
         return _build_recursive(transition, options, model_hash, sqp)
     if transition.structure == "condensed":

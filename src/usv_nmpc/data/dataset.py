@@ -31,6 +31,30 @@ READ_LIMITS = {
 TIME_TOL = 1e-6  # [s] tolerance on the Ts grid
 
 
+def read_limits(meta: dict, side=None) -> tuple[dict, str]:
+    """The plausibility ranges of a record and whose they are: the boat's thrust bounds from the sidecar's
+    plant_limits (u, v, r at least READ_LIMITS' and 1.5 x its declared extremes); no key: the Heron's;
+    plant_limits null (the boat declares none): no thrust bound."""
+    from ..plant.base import PlantLimits
+
+    if "plant_limits" not in meta:
+        return READ_LIMITS, "the Heron's, Table 4.1"
+    out = dict(READ_LIMITS)
+    raw = meta["plant_limits"]
+    if raw is None:
+        out["F_left"] = out["F_right"] = (-np.inf, np.inf)
+        return out, "the boat declares no thrust limits"
+    try:
+        lim = PlantLimits.from_dict(raw)
+    except ValueError as exc:
+        raise DatasetError(f"{side}: plant_limits: {exc}", path=side) from None
+    out["F_left"], out["F_right"] = lim.F_left, lim.F_right
+    if lim.has_velocity_ranges:
+        for name, (lo, hi) in zip(NU_NAMES, (lim.u, lim.v, lim.r)):
+            out[name] = (min(READ_LIMITS[name][0], 1.5 * lo), max(READ_LIMITS[name][1], 1.5 * hi))
+    return out, f"{lim.name}'s limits in the sidecar"
+
+
 class DatasetError(DataError):
     """A dataset file that cannot be used; the message names file, row and column (also kept as attributes)."""
 
@@ -167,14 +191,6 @@ def read_dataset(path: str | Path, *, ts: float = TS, check_limits: bool = True)
             raise DatasetError(
                 f"{path}: row {rows[i + 1]}, column 't': time step {dt[i]:.6g} s after t={t[i]:.6g}; "
                 f"expected monotonic time at Ts = {ts} s", path=path, row=rows[i + 1], column="t")
-    if check_limits:
-        for name, (lo, hi) in READ_LIMITS.items():
-            col = cols[name]
-            bad = np.flatnonzero((col < lo - 1e-6) | (col > hi + 1e-6))
-            if bad.size:
-                i = bad[0]
-                raise DatasetError(f"{path}: row {rows[i]}, column '{name}': value {col[i]:.6g} outside the "
-                                   f"physical range [{lo}, {hi}]", path=path, row=rows[i], column=name)
     meta = {}
     side = sidecar_path(path)
     if side.is_file():
@@ -182,6 +198,15 @@ def read_dataset(path: str | Path, *, ts: float = TS, check_limits: bool = True)
         if not isinstance(meta, dict):
             raise DatasetError(f"{side}: the dataset's sidecar must be a JSON object, got {type(meta).__name__}",
                                path=side)
+    if check_limits:
+        limits, whose = read_limits(meta, side)
+        for name, (lo, hi) in limits.items():
+            col = cols[name]
+            bad = np.flatnonzero((col < lo - 1e-6) | (col > hi + 1e-6))
+            if bad.size:
+                i = bad[0]
+                raise DatasetError(f"{path}: row {rows[i]}, column '{name}': value {col[i]:.6g} outside the "
+                                   f"physical range [{lo}, {hi}] ({whose})", path=path, row=rows[i], column=name)
     return Dataset(
         t=t,
         tau=np.column_stack([cols["F_left"], cols["F_right"]]),

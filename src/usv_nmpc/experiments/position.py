@@ -121,23 +121,32 @@ def pooled_timing(runs) -> dict:
 
 def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float = NOISE_STD, seed: int = 0,
         progress: bool = False, controllers: dict | None = None, plant: str = "builtin",
-        timing_flights: int = 1) -> dict:
+        timing_flights: int = 1, plant_args=None) -> dict:
     """Run the mission with each model on a fresh built-in Heron (or the boat behind a ws:// plant
     address, which must be placed at the mission's start by the user); returns {name: MissionRun}.
     timing_flights > 1 (built-in plant only) flies it again that many times in all and pools the
     time per update of every flight into the first run's timing_ms."""
     from ..control.mission_run import run_mission
+    from ..models.boat import check_same_boat, model_boat
+    from ..plant.base import plant_limits
     from ..plant.factory import make_plant
+    from ..plant.frames import MissionFramePlant
 
     def builtin():
-        return make_plant("builtin", seed=seed, noise_std=noise_std, initial_eta=mission.start)
+        return make_plant("builtin", plant_args, seed=seed, noise_std=noise_std, initial_eta=mission.start)
+
+    def other():  # a plugin boat starts where its simulator puts it: fly the mission in its frame
+        if plant.startswith("ws://"):
+            return make_plant(plant, plant_args)
+        return MissionFramePlant(make_plant(plant, plant_args, seed=seed, noise_std=noise_std), mission.start)
 
     runs = {}
     for name, model in models.items():
         ctrl = (controllers or {}).get(name) or controller_for(model, horizon)
         if controllers is not None:
             controllers[name] = ctrl
-        boat = builtin() if plant == "builtin" else make_plant(plant)
+        boat = builtin() if plant == "builtin" else other()
+        check_same_boat(model_boat(model), plant_limits(boat), "the plant", name)
         try:
             runs[name] = run_mission(boat, ctrl, mission, progress=progress)
         finally:
@@ -156,12 +165,12 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
 
 def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20, noise_std: float = NOISE_STD,
                  seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None,
-                 plant: str = "builtin", timing_flights: int = 1) -> dict:
+                 plant: str = "builtin", timing_flights: int = 1, plant_args=None, hull=None) -> dict:
     """Fly, write per-model CSV logs, figures (and a GIF), return {"metrics": {...}, "figures": [...]}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = fly(mission, models, horizon=horizon, noise_std=noise_std, seed=seed, progress=progress,
-               controllers=controllers, plant=plant, timing_flights=timing_flights)
+               controllers=controllers, plant=plant, timing_flights=timing_flights, plant_args=plant_args)
     tag = mission.name
     metrics = {name: run_metrics(mission, run) for name, run in runs.items()}
     files = {}
@@ -170,11 +179,11 @@ def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20
         atomic_write_text(out / files[f"log_{name}"], run.to_csv())
     times = STAR_SNAPSHOTS if tag == "star" else S_SNAPSHOTS if tag == "s" else \
         tuple(np.round(np.linspace(0.0, max(r.t[-1] for r in runs.values()), 4), 1))
-    figures = [plot_trajectories(mission, runs, out / f"{tag}_trajectories.png").name,
-               plot_snapshots(mission, runs, times, out / f"{tag}_snapshots.png").name,
+    figures = [plot_trajectories(mission, runs, out / f"{tag}_trajectories.png", hull=hull).name,
+               plot_snapshots(mission, runs, times, out / f"{tag}_snapshots.png", hull=hull).name,
                plot_time_series(mission, runs, out / f"{tag}_velocities_thrusts.png").name]
     if gif:
-        figures.append(animate(mission, runs, out / f"{tag}_animation.gif").name)
+        figures.append(animate(mission, runs, out / f"{tag}_animation.gif", hull=hull).name)
     atomic_write_json(out / f"{tag}_mission.json", mission.to_json())
     doc = {"mission": tag, "horizon": horizon, "noise_std": noise_std, "seed": seed,
            "timing_flights": timing_flights if plant == "builtin" else 1, "metrics": metrics,
@@ -207,48 +216,60 @@ def _f(x, spec=".1f") -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
 
 
-def format_tables(pos: dict) -> str:
-    """Markdown Tables 4.9-4.11, ours beside the thesis's ("-" where the thesis has no such model)."""
+def _drop_columns(rows: list[str], cols: set[int]) -> list[str]:
+    """Markdown table rows without the columns at these indices (0 = the first)."""
+    out = []
+    for row in rows:
+        cells = row.strip().strip("|").split("|")
+        out.append("| " + " | ".join(c.strip() for k, c in enumerate(cells) if k not in cols) + " |")
+    return out
+
+
+def format_tables(pos: dict, thesis: bool = True) -> str:
+    """Markdown Tables 4.9-4.11, ours beside the thesis's ("-" where the thesis has no such model);
+    thesis=False (another boat, or another setting): our columns only."""
     lines = []
+    keep = (lambda rows, cols: rows) if thesis else _drop_columns
     star = pos.get("star")
     if star:
-        lines += ["Table 4.9 (star map): mission completion time [s].", "",
-                  "| Model | ours | status | thesis |", "|---|---:|---|---:|"]
+        rows = ["| Model | ours | status | thesis |", "|---|---:|---|---:|"]
         for m in in_study_order(star["status"]):
-            lines.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
-                         f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
-        lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
-                  "SQP_RTI solve; wall clock, and CPU time of the update).", "",
-                  "| Model | mean | median | max | CPU mean | CPU max | thesis mean | thesis max |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
+            rows.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
+                        f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
+        lines += ["Table 4.9 (star map): mission completion time [s].", ""] + keep(rows, {3})
+        rows = ["| Model | mean | median | max | CPU mean | CPU max | thesis mean | thesis max |",
+                "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for m in in_study_order(star["timing_ms"]):
             t = star["timing_ms"][m]
             if t:
                 th = THESIS_STAR_TIMING_MS.get(m, ("-", "-"))
-                lines.append(f"| {label(m)} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
-                             f"{_f(t['max'], '.3f')} | "
-                             f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
-                             f"{th[0]} | {th[1]} |")
-        lines.append("")
+                rows.append(f"| {label(m)} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
+                            f"{_f(t['max'], '.3f')} | "
+                            f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
+                            f"{th[0]} | {th[1]} |")
+        lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
+                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {6, 7}) + [""]
     s = pos.get("s")
     if s:
-        lines += ["Table 4.11 (S map): distance of the true position to the closest track point and fit (eq. 4.8).",
-                  "", "| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
-                  "thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+        rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
+                "thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
         for m in in_study_order(s["status"]):
             th = THESIS_S_MAP.get(m, {"mean_dist": "-", "max_dist": "-", "fit": "-"})
-            lines.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
-                         f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
-                         f"{th['max_dist']} | "
-                         f"{th['fit']} | {_f(s['timing_ms'][m]['mean'], '.3f')} |")
-        lines.append("")
+            rows.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
+                        f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
+                        f"{th['max_dist']} | "
+                        f"{th['fit']} | {_f(s['timing_ms'][m]['mean'], '.3f')} |")
+        lines += ["Table 4.11 (S map): distance of the true position to the closest track point and fit (eq. 4.8).",
+                  ""] + keep(rows, {5, 6, 7}) + [""]
     return "\n".join(lines)
 
 
 # ------------------------------------------------------------------------------- pipeline stage
 
 def position_settings(ctx) -> dict:
-    s = PositionSettings(gif=bool(ctx.options.get("gif", False)), seed=int(ctx.options.get("seed", 0)))
+    s = PositionSettings(gif=bool(ctx.options.get("gif", False)), seed=int(ctx.options.get("seed", 0)),
+                         noise_std=float(ctx.options.get("noise_std", NOISE_STD)),
+                         maps=tuple(ctx.options.get("missions") or PositionSettings.maps))
     from .. import __version__
     from ..control.options import PositionOcpOptions
 
@@ -258,6 +279,9 @@ def position_settings(ctx) -> dict:
         d["timing_flights"] = 1  # the quick run checks the pipeline, its timing is not a result
     d["ocp"] = {k: v for k, v in asdict(PositionOcpOptions()).items() if k != "use_cython"}
     d["version"] = __version__
+    d["plant"] = str(ctx.options.get("plant", "builtin"))
+    d["plant_args"] = dict(ctx.options.get("plant_args") or {})
+    d["speeds"] = dict(ctx.options.get("mission_speeds") or {})  # the study file's [missions.*]
     return d
 
 
@@ -279,18 +303,54 @@ def _model_paths(ctx) -> tuple[dict, int, str]:
     return paths, H, note
 
 
+def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, heron: bool) -> tuple[float, str]:
+    """(u_ref [m/s], how it was chosen): the study file's u_ref, or its u_ref_fraction of the boat's measured
+    top speed; neither: the thesis's m/s on the Heron, the thesis's fraction of 2.74 m/s on another boat."""
+    from ..config import HERON_TOP_SPEED
+
+    spec = spec or {}
+    if spec.get("u_ref"):
+        return float(spec["u_ref"]), f"{spec['u_ref']:g} m/s (study file)"
+    frac = spec.get("u_ref_fraction")
+    how = "study file"
+    if not frac:
+        if heron:
+            return float(mission.u_ref), f"{mission.u_ref:g} m/s (thesis 4.6)"
+        frac, how = mission.u_ref / HERON_TOP_SPEED, f"the thesis's {mission.u_ref:g} / {HERON_TOP_SPEED} m/s"
+    if not top_speed:
+        raise ValueError(f"mission '{mission.name}': its speed is a fraction of the boat's top speed, which was not "
+                         "measured (a real boat, or no declared thrust limits); give [missions."
+                         f"{mission.name}] u_ref in m/s in the study file")
+    return float(frac * top_speed), f"{frac:.1%} of the measured top speed {top_speed:.2f} m/s ({how})"
+
+
 def _run(ctx, folder: Path) -> dict:
+    from dataclasses import replace
+
+    from ..models.boat import model_boat
+
     s = position_settings(ctx)
     paths, H, note = _model_paths(ctx)
     models = load_models(paths)
-    docs, controllers = {}, {}
+    boat = model_boat(next(iter(models.values()))) if models else None
+    heron = boat is None or boat.is_heron
+    top = (ctx.result("data").get("top_speed") or {}).get("top_speed")
+    docs, controllers, speeds = {}, {}, {}
     for tag in s["maps"]:
-        docs[tag] = run_scenario(get_mission(tag), models, folder, horizon=H, noise_std=s["noise_std"],
+        mission = get_mission(tag)
+        u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
+        if u_ref != mission.u_ref:
+            mission = replace(mission, u_ref=u_ref)
+        speeds[tag] = {"u_ref": u_ref, "chosen": how}
+        docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
                                  seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
-                                 timing_flights=s["timing_flights"])
+                                 timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
+                                 hull=None if boat is None else boat.hull)
     return {"position": summarize(docs), "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
-            "missions": {tag: f"{tag}_mission.json" for tag in docs}}
+            "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
+            "boat": None if boat is None else boat.name, "boat_is_heron": heron,
+            "boat_limits": None if boat is None else boat.describe()}
 
 
 def _timing_flights(res: dict) -> int:
@@ -308,14 +368,23 @@ def _report(ctx, res: dict) -> str:
     from .captions import figure_md
 
     folder = ctx.stage_dir("position").name
+    speeds = res.get("speeds", {})
+    speed = lambda tag, thesis_u: (f"{speeds[tag]['u_ref']:.2f} m/s ({speeds[tag]['chosen']})"  # noqa: E731
+                                   if tag in speeds else f"{thesis_u} m/s")
+    noise = position_settings(ctx)["noise_std"]
+    thesis = (res.get("boat_is_heron", True) and noise == NOISE_STD
+              and all(v["u_ref"] == get_mission(t).u_ref for t, v in speeds.items()))
+    boat_line = [] if res.get("boat_is_heron", True) else [
+        f"Boat: {res.get('boat_limits')}. Not the thesis's Heron: our numbers only.", ""]
     parts = ["## Position control (thesis 4.6, Tables 4.9-4.11, Figs. 4.24-4.32)", "",
-             f"Models: {res['note']}. Velocity measurement noise sigma = {NOISE_STD}. Star map: 10 waypoints of a "
+             *boat_line,
+             f"Models: {res['note']}. Velocity measurement noise sigma = {noise}. Star map: 10 waypoints of a "
              "regular pentagram, outer radius 15 m, centred at the start (our choice: the thesis gives no "
-             "coordinates), acceptance radius 4 m, u_ref = 1.5 m/s. S map: 10 m lead-in, two half circles of "
-             "radius 4 m, 10 m lead-out, u_ref = 2.5 m/s, 1 m look-ahead. Stage costs weigh Ts against the "
-             "terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
+             f"coordinates), acceptance radius 4 m, u_ref = {speed('star', 1.5)}. S map: 10 m lead-in, two half "
+             f"circles of radius 4 m, 10 m lead-out, u_ref = {speed('s', 2.5)}, 1 m look-ahead. Stage costs weigh "
+             "Ts against the terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
              f"{_timing_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
-             format_tables(res["position"])]
+             format_tables(res["position"], thesis=thesis)]
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
             if f.endswith(".png"):

@@ -28,10 +28,12 @@ def hull_outline(x: float, y: float, psi: float, length: float = HULL_LENGTH, be
     return [p @ Rm.T + [x, y] for p in polys]
 
 
-def _draw_vessel(ax, eta, color, zorder=5):
+def _draw_vessel(ax, eta, color, zorder=5, hull=None):
+    """hull: (length, beam) [m] of the boat (its PlantLimits), None: the Heron's."""
     from matplotlib.patches import Polygon
 
-    for i, poly in enumerate(hull_outline(*eta)):
+    length, beam = hull or (HULL_LENGTH, HULL_BEAM)
+    for i, poly in enumerate(hull_outline(*eta, length=length, beam=beam)):
         ax.add_patch(Polygon(poly, closed=True, facecolor=color if i < 2 else "none", edgecolor="k",
                              alpha=0.85 if i < 2 else 1.0, lw=0.6, zorder=zorder))
     c, s = math.cos(eta[2]), math.sin(eta[2])
@@ -65,7 +67,7 @@ def _index_at(run, t: float) -> int:
     return int(min(np.searchsorted(run.t, t - 1e-9), len(run.t) - 1))
 
 
-def plot_trajectories(mission: Mission, runs: dict, path: Path, title: str = "") -> Path:
+def plot_trajectories(mission: Mission, runs: dict, path: Path, title: str = "", hull=None) -> Path:
     """Figs. 4.26 / 4.31: the closed-loop paths of every model on the map."""
     plt = pyplot()
 
@@ -79,14 +81,14 @@ def plot_trajectories(mission: Mission, runs: dict, path: Path, title: str = "")
 
         for w in mission.waypoints:
             ax.add_patch(Circle(w, mission.acceptance_radius, fill=False, color="tab:green", lw=0.6, alpha=0.5))
-    _draw_vessel(ax, mission.start, "0.7")
+    _draw_vessel(ax, mission.start, "0.7", hull=hull)
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title or f"{mission.name} map: closed-loop trajectories (true position)")
     fig.tight_layout()
     return save_figure(fig, path, dpi=120)
 
 
-def plot_snapshots(mission: Mission, runs: dict, times, path: Path) -> Path:
+def plot_snapshots(mission: Mission, runs: dict, times, path: Path, hull=None) -> Path:
     """Figs. 4.24-4.25 / 4.28-4.30: map, path so far, vessel outline and predicted horizon at given times."""
     plt = pyplot()
 
@@ -109,7 +111,7 @@ def plot_snapshots(mission: Mission, runs: dict, times, path: Path) -> Path:
                 ax.plot(pr[:, 0], pr[:, 1], ":", color=col, lw=1.0)
             if isinstance(mission, PathMission) and k < len(run.ref):
                 ax.plot(run.ref[k, 0], run.ref[k, 1], "x", color=col, ms=5)
-            _draw_vessel(ax, run.true_eta[k], col)
+            _draw_vessel(ax, run.true_eta[k], col, hull=hull)
         ax.set_title(f"t = {t:g} s")
     for ax in axes.ravel()[n:]:
         ax.axis("off")
@@ -143,7 +145,7 @@ def plot_time_series(mission: Mission, runs: dict, path: Path) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
-def animate(mission: Mission, runs: dict, path: Path, every: int = 5, fps: int = 10) -> Path:
+def animate(mission: Mission, runs: dict, path: Path, every: int = 5, fps: int = 10, hull=None) -> Path:
     """GIF of the runs (one frame every `every` updates) via matplotlib's PillowWriter."""
     plt = pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
@@ -165,7 +167,7 @@ def animate(mission: Mission, runs: dict, path: Path, every: int = 5, fps: int =
                     label=label(name))
             if run.predictions is not None and k < len(run.predictions):
                 ax.plot(run.predictions[k][:, 0], run.predictions[k][:, 1], ":", color=color(name))
-            _draw_vessel(ax, run.true_eta[k], color(name))
+            _draw_vessel(ax, run.true_eta[k], color(name), hull=hull)
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.legend(loc="upper right", fontsize=7)

@@ -16,7 +16,7 @@ from .. import __version__
 from ..config import NOISE_STD
 from ..utils.io import atomic_write_json, atomic_write_text, read_json
 from .pipeline import RunContext, Stage, load_stages, run_stages
-from .study_models import identified_models
+from .study_models import identified_models, select_models
 
 
 @dataclass(frozen=True)
@@ -33,8 +33,40 @@ QUICK_DATA = DataSettings(train_duration=150.0, val_duration=50.0)
 
 def data_settings(ctx: RunContext) -> DataSettings:
     base = QUICK_DATA if ctx.quick else DataSettings()
+    d = ctx.options.get("data")  # the study file's [data] (experiments/study.py)
+    if d:
+        base = DataSettings(train_duration=d["quick_train_duration" if ctx.quick else "train_duration"],
+                            val_duration=d["quick_val_duration" if ctx.quick else "val_duration"],
+                            train_seed=d["train_seed"], val_seed=d["val_seed"], noise_std=d["noise_std"])
     seed = int(ctx.options.get("seed", 0))  # --seeds: study seed s draws excitations 2s and 2s + 1
     return replace(base, train_seed=base.train_seed + 2 * seed, val_seed=base.val_seed + 2 * seed)
+
+
+def plant_settings(ctx: RunContext) -> dict:
+    """The boat of the study: a plant spec and its settings (`--plant`, `--plant-arg`, [plant])."""
+    return {"plant": str(ctx.options.get("plant", "builtin")), "plant_args": dict(ctx.options.get("plant_args") or {})}
+
+
+def study_boat(data_result: dict):
+    """The boat of the study as the models record it (models/boat.py), from the data stage's result."""
+    from ..models.boat import ASSUMED, HERON_LIMITS, HERON_RECORD, BoatRecord
+    from ..plant.base import PlantLimits
+
+    if "plant_limits" not in data_result:  # a data stage from before plant limits: the Heron
+        return BoatRecord(HERON_RECORD.name, HERON_RECORD.thrust, HERON_RECORD.velocity, ASSUMED, ASSUMED,
+                          HERON_LIMITS)
+    raw = data_result["plant_limits"]
+    if raw is None:
+        s = data_result["summary"]["train"]
+        lo, hi = s["nu_min"], s["nu_max"]
+        return BoatRecord("boat without declared limits", tuple(zip(s["tau_min"], s["tau_max"])),
+                          tuple(zip(lo, hi)), "data", "data", None)
+    lim = PlantLimits.from_dict(raw)
+    if lim.has_velocity_ranges:
+        return BoatRecord(lim.name, (lim.F_left, lim.F_right), (lim.u, lim.v, lim.r), limits=lim)
+    s = data_result["summary"]["train"]
+    return BoatRecord(lim.name, (lim.F_left, lim.F_right), tuple(zip(s["nu_min"], s["nu_max"])), "declared",
+                      "data", lim)
 
 
 # ---------------------------------------------------------------- data
@@ -43,7 +75,11 @@ def _data_run(ctx: RunContext, folder: Path) -> dict:
     from ..data.dataset import write_dataset
     from ..data.figures import plot_dataset
 
+    from ..data.top_speed import measure_top_speed
+    from ..plant.factory import make_plant
+
     s = data_settings(ctx)
+    p = plant_settings(ctx)
     jobs = {
         "train": (s.train_duration, s.train_seed, 0.0),
         "val": (s.val_duration, s.val_seed, 0.0),
@@ -52,28 +88,53 @@ def _data_run(ctx: RunContext, folder: Path) -> dict:
     }
     out: dict = {"summary": {}}
     for key, (duration, seed, noise) in jobs.items():
-        ds = collect_dataset(duration, seed, noise_std=noise, progress=ctx.progress)
+        ds = collect_dataset(duration, seed, noise_std=noise, plant=p["plant"], plant_args=p["plant_args"],
+                             progress=ctx.progress)
+        out.setdefault("plant_limits", ds.meta.get("plant_limits"))
         write_dataset(folder / f"{key}.csv", ds)
         out[key] = f"{key}.csv"
         out["summary"][key] = {"rows": len(ds), "duration_s": ds.duration, "seed": seed, "noise_std": noise,
-                               "nu_min": ds.nu.min(axis=0).tolist(), "nu_max": ds.nu.max(axis=0).tolist()}
+                               "nu_min": ds.nu.min(axis=0).tolist(), "nu_max": ds.nu.max(axis=0).tolist(),
+                               "tau_min": ds.tau.min(axis=0).tolist(), "tau_max": ds.tau.max(axis=0).tolist()}
         if noise == 0.0:
             fig = f"{key}_snapshot.png"
             plot_dataset(ds, folder / fig, t0=0.0, t1=min(120.0, ds.duration))
             out[f"figure_{key}"] = fig
+    out["plant"] = p
+    if p["plant"].startswith("ws://"):  # a real boat is not driven full ahead for 30 s unasked
+        out["top_speed"] = None
+        out["top_speed_note"] = "not measured on a real boat: give the missions' u_ref in m/s"
+    else:
+        boat = make_plant(p["plant"], p["plant_args"], seed=s.train_seed)
+        try:
+            out["top_speed"] = measure_top_speed(boat)
+        except ValueError as exc:
+            out["top_speed"], out["top_speed_note"] = None, str(exc)
+        finally:
+            getattr(boat, "close", lambda: None)()
     return out
 
 
 def _data_report(ctx: RunContext, res: dict) -> str:
     from ..config import NU_MAX, NU_MIN
 
+    heron = study_boat(res).is_heron
     rows = ["| dataset | rows | duration [s] | seed | noise sigma | u range [m/s] | v range [m/s] | r range [rad/s] |",
             "|---|---|---|---|---|---|---|---|"]
     for key, s in res["summary"].items():
         rng = " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in zip(s["nu_min"], s["nu_max"]))
         rows.append(f"| {key} | {s['rows']} | {s['duration_s']:.1f} | {s['seed']} | {s['noise_std']} | {rng} |")
     lim = " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in zip(NU_MIN, NU_MAX))
-    rows.append(f"| thesis (Table 4.4 limits; 7641 / 1800 rows) | | 764.1 / 180.0 | | | {lim} |")
+    if heron:
+        rows.append(f"| thesis (Table 4.4 limits; 7641 / 1800 rows) | | 764.1 / 180.0 | | | {lim} |")
+    else:
+        b = study_boat(res)
+        rows.append(f"| {b.name} ({b.velocity_source} ranges) | | | | | "
+                    + " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in b.velocity) + " |")
+    top = res.get("top_speed")
+    if top:
+        rows.append(f"\nTop speed (both thrusters at {top['thrust']} N for {top['duration_s']:g} s): "
+                    f"{top['top_speed']:.3f} m/s" + (" (heron.md: about 2.74 m/s)" if heron else "") + ".")
     from .captions import figure_md
 
     figs = "".join("\n" + figure_md(f"stages/{ctx.stage_dir('data').name}/{res[k]}") for k in res
@@ -84,8 +145,9 @@ def _data_report(ctx: RunContext, res: dict) -> str:
 
 def base_stages() -> list[Stage]:
     return [
-        Stage("data", "collect identification data from the built-in Heron", _data_run,
-              settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__}, report=_data_report,
+        Stage("data", "collect identification data from the boat", _data_run,
+              settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__} | plant_settings(ctx),
+              report=_data_report,
               summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=4.0),
     ]
 
@@ -117,10 +179,16 @@ def build_results(ctx: RunContext, all_stages: list[Stage], results: dict) -> di
 
 def build_report(ctx: RunContext, all_stages: list[Stage], results: dict) -> str:
     parts = ["# usv-nmpc study report\n"]
+    if "data" in results:
+        b = study_boat(results["data"])
+        parts.append(f"**Boat:** {b.describe()}" + ("" if b.is_heron else
+                     ". Not the thesis's Heron: the tables show this boat's own numbers, no thesis columns") + ".\n")
     if ctx.quick:
         parts.append("> **Quick run** (`--quick`): short data, few epochs, H = 5 only. The numbers show that "
                      "the pipeline works end to end; they are not comparable with the thesis.\n")
-    parts.append("Each table shows our value beside the thesis's (Chapter 4). Figures are under `stages/`.\n")
+    heron = "data" not in results or study_boat(results["data"]).is_heron
+    parts.append(("Each table shows our value beside the thesis's (Chapter 4). " if heron else "")
+                 + "Figures are under `stages/`.\n")
     for stage in all_stages:
         if stage.report and stage.name in results:
             parts.append(stage.report(ctx, results[stage.name]).rstrip() + "\n")
@@ -184,6 +252,14 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
     t0 = time.perf_counter()
     opts = dict(options or {}, seed=int((options or {}).get("seed", 0)))
+    select_models(opts.get("models"))  # the study file's [models] compare; empty = every registered model
+    try:
+        return _reproduce_seeds(Path(out), quick, opts, only, seeds, t0)
+    finally:
+        select_models(None)
+
+
+def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: float) -> dict:
     doc = _reproduce_one(Path(out), quick, opts, only, write=seeds == 1)
     if seeds > 1:
         docs = [doc]
@@ -246,8 +322,13 @@ def rebuild_report(out: str | Path) -> dict:
         raise FileNotFoundError(f"{out}: no results.json; run `usv-nmpc reproduce --out {out}` first")
     old = read_json(prev, "the results of `usv-nmpc reproduce`")
     ctx = RunContext(out=out, quick=bool(old.get("quick")), options=dict(old.get("options") or {}))
-    all_stages = stages()
-    results = load_stages(ctx, all_stages)
-    if not results:
-        raise FileNotFoundError(f"{out}/stages: no finished stage matches the settings in results.json")
-    return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"), seed_stats=old.get("seeds"))
+    select_models(ctx.options.get("models"))
+    try:
+        all_stages = stages()
+        results = load_stages(ctx, all_stages)
+        if not results:
+            raise FileNotFoundError(f"{out}/stages: no finished stage matches the settings in results.json")
+        return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"),
+                             seed_stats=old.get("seeds"))
+    finally:
+        select_models(None)

@@ -12,9 +12,19 @@ from ..models.base import Predictor, load_predictor
 from .thesis_study import EPOCH_BUDGETS
 
 
+_SELECTED: list[str] = []  # the study file's [models] compare (set by reproduce for its run); empty = all
+
+
+def select_models(names) -> None:
+    """Restrict the study to these registered models (None or empty: every registered model)."""
+    global _SELECTED
+    _SELECTED = list(names or [])
+
+
 def study_models() -> list[str]:
-    """Every registered model, in table order (Table 4.5 columns)."""
-    return registry.available_models()
+    """The study's models (every registered one unless the study selects), in table order (Table 4.5 columns)."""
+    order = registry.available_models()
+    return [m for m in order if m in _SELECTED] if _SELECTED else order
 
 
 def in_study_order(names) -> list[str]:
@@ -25,7 +35,7 @@ def in_study_order(names) -> list[str]:
 
 
 def networks() -> list[str]:
-    return registry.network_models()
+    return [m for m in registry.network_models() if m in study_models()]
 
 
 def identified_models() -> list[str]:
@@ -64,8 +74,10 @@ def budget_epochs(budget: str, names=None) -> dict[str, int]:
 
 
 def study_horizons(ctx) -> list[int]:
-    """The horizons of a run: H = 5 only in a quick run, else Table 4.5's."""
-    return [5] if ctx.quick else list(HORIZONS)
+    """The horizons of a run: H = 5 only in a quick run, else Table 4.5's (or the study file's)."""
+    if ctx.quick:
+        return [int(h) for h in ctx.options.get("quick_horizons") or [5]]
+    return [int(h) for h in ctx.options.get("horizons") or HORIZONS]
 
 
 def load_identified(ctx) -> dict[str, Predictor]:

@@ -68,23 +68,40 @@ def task_fit(log: ClosedLoopLog, task: VelocityTask) -> float:
 def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: int = 0,
                       options: VelocityOcpOptions | None = None, duration: float | None = None,
                       noise_std: float | None = None, plant=None, controller: RtiController | None = None,
-                      progress: bool = False) -> tuple[ClosedLoopLog, dict]:
-    """One closed-loop run; returns (log, metrics)."""
+                      progress: bool = False, plant_spec: str = "builtin", plant_args=None) -> tuple[ClosedLoopLog, dict]:
+    """One closed-loop run; returns (log, metrics).
+
+    The plant: `plant` if given, else a fresh one from `plant_spec` (the built-in Heron by default).
+    The task's reference is scaled to the velocity ranges of the model's boat (`references.boat_scale`,
+    1 on the Heron), the thrust bounds are that boat's, and a plant declaring other limits is refused.
+    """
+    from ..models.boat import check_same_boat, model_boat
+    from ..plant.base import plant_limits
+    from ..plant.factory import make_plant
     from ..plant.heron import HeronPlant
 
     task = get_task(task) if isinstance(task, str) else task
     duration = task.duration if duration is None else float(duration)
     sigma = task.noise_std if noise_std is None else float(noise_std)
+    boat = model_boat(model)
     if controller is None:
         opts = options or VelocityOcpOptions(horizon=horizon)
         controller = RtiController(model, opts)
-    plant = plant if plant is not None else HeronPlant(seed=seed, noise_std=sigma)
-    log = run_closed_loop(plant, controller, task.reference(duration), duration, progress=progress)
+    if plant is None:
+        plant = (HeronPlant(seed=seed, noise_std=sigma) if plant_spec == "builtin" and not plant_args
+                 else make_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
+    check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))
+    scale = refs.boat_scale(boat.nu_min, boat.nu_max)
+    log = run_closed_loop(plant, controller, refs.scaled(task.reference(duration), scale), duration,
+                          progress=progress)
     metrics = {"task": task.name, "model": getattr(model, "name", "model"), "horizon": controller.horizon,
                "duration_s": duration, "noise_std": sigma, "seed": seed, "fit": task_fit(log, task),
                "fit_window_from_s": task.fit_from, "fit_axis": "uvr"[task.axis],
                "timing_ms": log.timing_ms, "qp_failures": sum(log.failures.values()), "failures": log.failures,
-               "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built}
+               "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built,
+               "boat": boat.name, "boat_is_heron": boat.is_heron, "boat_limits": boat.describe(),
+               "reference_scale": [float(x) for x in scale],
+               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max]}
     return log, metrics
 
 
@@ -136,7 +153,8 @@ def write_run(out_dir: Path, log: ClosedLoopLog, metrics: dict, figure: bytes | 
 
 # ------------------------------------------------------------------------------------ study
 def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool = True, *, seed: int = 0,
-                       horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20) -> dict:
+                       horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20,
+                       plant_spec: str = "builtin", plant_args=None, tasks=None, noise_std: float | None = None) -> dict:
     """All of 4.5: yaw and surge at each H with `models[H][name]`, noisy tasks at H = 20 with `noisy_models`.
 
     models: {H (int or str): {name: Predictor}}; noisy_models: {name: Predictor} (H = 20). Models run
@@ -149,19 +167,32 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
     res = {"timing_ms": {}, "fit": {"yaw": {}, "surge": {}}, "noisy_fit": {"surge": {}, "yaw": {}},
            "qp_failures": {}, "build_s": {}, "figures": [], "durations_s": dur}
     jobs = []
+    tasks = list(TASKS) if tasks is None else list(tasks)  # the study file's [tasks] velocity
     for H in horizons:
         hm = models.get(H, models.get(str(H), {}))
         for task in ("yaw", "surge"):
+            if task not in tasks:
+                continue
             for name in in_study_order(hm):
                 jobs.append((task, H, name, hm[name]))
     for task in ("noisy-surge", "noisy-yaw"):
+        if task not in tasks:
+            continue
         for name in in_study_order(noisy_models):
             jobs.append((task, noisy_horizon, name, noisy_models[name]))
     bar = progress_bar(total=len(jobs), desc="velocity NMPC runs", unit="run", enabled=progress, leave=True)
     groups: dict[tuple[str, int], dict[str, ClosedLoopLog]] = {}
     for task, H, name, model in jobs:
         bar.set_postfix_str(f"{task} H={H} {name}")
-        log, met = run_velocity_task(model, task, H, seed=seed, duration=dur[task])
+        sigma = noise_std if noise_std is not None and TASKS[task].noise_std > 0 else None
+        log, met = run_velocity_task(model, task, H, seed=seed, duration=dur[task], noise_std=sigma,
+                                     plant_spec=plant_spec,
+                                     plant_args=plant_args)
+        res.setdefault("boat", met["boat"])
+        res.setdefault("boat_is_heron", met["boat_is_heron"])
+        res.setdefault("boat_limits", met["boat_limits"])
+        res.setdefault("thrust_bounds", {})[name] = met["thrust_bounds"]
+        res.setdefault("reference_scale", met["reference_scale"])
         run_dir = out / f"{task}_H{H}" / name
         write_run(run_dir, log, met)
         groups.setdefault((task, H), {})[name] = log
@@ -200,12 +231,18 @@ def _f(x, fmt="{:.3f}"):
 
 
 def format_velocity_tables(result: dict) -> str:
-    """Markdown Tables 4.6-4.8, ours beside the thesis's."""
+    """Markdown Tables 4.6-4.8, ours beside the thesis's (thesis columns only on the thesis's Heron)."""
     names = _result_models(result)
-    lines = ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
-             "(preparation + solve) vs thesis mean / max.", "",
-             "| model | H | ours mean | ours median | ours max | ours prep mean | ours solve mean | thesis mean "
-             "| thesis max |", "|---|---|---|---|---|---|---|---|---|"]
+    heron = result.get("boat_is_heron", True)
+    lines = [] if heron else [
+        f"Boat: {result.get('boat_limits', result.get('boat'))}. Not the thesis's Heron: our numbers only; the "
+        f"task references are the thesis's scaled to this boat's velocity ranges by (u, v, r) x "
+        f"{[round(k, 3) for k in result.get('reference_scale', [1, 1, 1])]}.", ""]
+    lines += ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
+              "(preparation + solve)" + (" vs thesis mean / max." if heron else "."), "",
+              "| model | H | ours mean | ours median | ours max | ours prep mean | ours solve mean |"
+              + (" thesis mean | thesis max |" if heron else ""),
+              "|---|---|---|---|---|---|---|" + ("---|---|" if heron else "")]
     for h in sorted(result.get("timing_ms", {}), key=int):
         for name in names:
             t = result["timing_ms"][h].get(name)
@@ -214,7 +251,7 @@ def format_velocity_tables(result: dict) -> str:
             th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
             lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | "
                          f"{_f(t['prep_mean'])} | "
-                         f"{_f(t['solve_mean'])} | {_f(th[0])} | {_f(th[1])} |")
+                         f"{_f(t['solve_mean'])} |" + (f" {_f(th[0])} | {_f(th[1])} |" if heron else ""))
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
               "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
               "|---|---|" + "---|" * len(names)]
@@ -226,11 +263,13 @@ def format_velocity_tables(result: dict) -> str:
     for task, tab in (("surge", "4.7"), ("yaw", "4.8")):
         win = "t >= 2 s" if task == "surge" else "whole run"
         lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = {NOISE_STD}, H = 20, "
-                  f"{win}):", "", "| model | ours | thesis |", "|---|---|---|"]
+                  f"{win}):", "", "| model | ours |" + (" thesis |" if heron else ""),
+                  "|---|---|" + ("---|" if heron else "")]
         for name in names:
             ours = result.get("noisy_fit", {}).get(task, {})
             ours = format_fit(ours[name], ".2f", "") if name in ours else "–"
-            lines.append(f"| {label(name)} | {ours} | {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |")
+            lines.append(f"| {label(name)} | {ours} |"
+                         + (f" {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |" if heron else ""))
     fails = result.get("qp_failures", {})
     total = sum(v for t in fails.values() for h in t.values() for v in h.values())
     lines += ["", f"QP failures / non-finite solutions replaced by the shifted previous plan: {total} in all runs."]
@@ -245,7 +284,9 @@ def velocity_settings(ctx) -> dict:
     horizons = study_horizons(ctx)
     dur = {k: (QUICK_DURATION_S if ctx.quick else t.duration) for k, t in TASKS.items()}
     return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
-            "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R}
+            "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R,
+            "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
+            "noise_std": float(ctx.options.get("noise_std", NOISE_STD))}
 
 
 def _run_velocity(ctx, folder: Path) -> dict:
@@ -258,7 +299,9 @@ def _run_velocity(ctx, folder: Path) -> dict:
     noisy_models = dict(fixed) | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
                                   if str(s["noisy_horizon"]) in hs}
     return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
-                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"])
+                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"],
+                              plant_spec=ctx.options.get("plant", "builtin"), plant_args=ctx.options.get("plant_args"),
+                              tasks=s["tasks"], noise_std=s["noise_std"])
 
 
 def _report_velocity(ctx, res: dict) -> str:
@@ -283,5 +326,6 @@ def stages() -> list:
     return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
                   settings=velocity_settings, requires=(*identified_models(), "neural"),
                   publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
-                      "timing_ms", "fit", "noisy_fit", "qp_failures")}),
+                      "timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds", "reference_scale")
+                      if k in res}),
                   report=_report_velocity, summary=_summary_velocity, weight=100.0)]
