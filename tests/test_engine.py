@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from usv_nmpc.experiments import engine as eng
-from usv_nmpc.experiments.engine import (EngineError, Job, JobCache, JobError, LocalEngine, RayEngine,
-                                         dataset_payload, make_engine, pack_folder, payload_dataset, run_cached,
-                                         unpack_folder)
+from usv_nmpc.experiments.engine import EngineError, Job, JobError, LocalEngine, RayEngine, make_engine
+from usv_nmpc.experiments.job_cache import JobCache, run_cached
+from usv_nmpc.experiments.job_payloads import dataset_payload, pack_folder, payload_dataset, unpack_folder
 
-TRAIN = "usv_nmpc.experiments.engine:train_predictor_job"
+TRAIN = "usv_nmpc.experiments.job_payloads:train_predictor_job"
 TESTS = Path(__file__).resolve().parent
 
 
@@ -148,7 +148,7 @@ def test_killed_ray_worker_is_retried_with_identical_results(ray_cluster, tmp_pa
     stop = threading.Event()
 
     def kill_once():
-        title = ("ray::" + eng._task_name(victim.key)).encode()
+        title = ("ray::" + eng.task_name(victim.key)).encode()
         while not stop.is_set() and not killed:
             for pid in _descendants_titled(title):
                 time.sleep(0.3)  # let it train a little, then kill it if it is still on the job
@@ -184,7 +184,8 @@ DRIVER = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_engine import training_jobs
-from usv_nmpc.experiments.engine import JobCache, LocalEngine, run_cached
+from usv_nmpc.experiments.engine import LocalEngine
+from usv_nmpc.experiments.job_cache import JobCache, run_cached
 run_cached(LocalEngine(workers=1), training_jobs(), JobCache({cache!r}), progress=False)
 """
 

@@ -3,32 +3,26 @@
 A `Job` is a plain description (a key, a "package.module:function" to call, a payload of plain
 data, a cost estimate). No Predictor, solver or open file crosses a process boundary: the worker
 imports the function, calls it on the payload and sends back a dict (a trained model comes back
-as bytes, `pack_folder`). The driver receives each result the moment its job returns
-(`on_result`), so `run_cached` writes it to the stage's `JobCache` at once and a run killed even
-with SIGKILL redoes only the jobs that had not returned.
+as bytes, job_payloads.pack_folder). The driver receives each result the moment its job returns
+(`on_result`), so job_cache.run_cached writes it to the stage's JobCache at once and a run killed
+even with SIGKILL redoes only the jobs that had not returned.
 
 Both engines run each job in a process with one torch thread, so CPU training is bit-for-bit the
 same on either (same seed, same metrics, same weights).
 """
 from __future__ import annotations
 
-import hashlib
 import importlib
-import io
-import math
 import os
 import pickle
 import re
-import tarfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ..utils.io import atomic_directory, atomic_write_bytes, atomic_write_json, read_json
 from ..utils.progress import progress_bar, show_progress
 
 ENGINES = ("local", "ray")
@@ -453,7 +447,7 @@ class RayEngine(Engine):
                 else:
                     small[k] = v
             task = self._task.options(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False,
-                                      name=_task_name(job.key))
+                                      name=task_name(job.key))
             refs[task.remote(job.fn, job.key, sink, small, tuple(names), *values)] = job
         pending = list(refs)
         try:
@@ -500,7 +494,7 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
                           f"'ray start --head' or pass the head's address") from None
 
 
-def _task_name(key: str) -> str:
+def task_name(key: str) -> str:
     # The worker's process title while the task runs is "ray::<name>"; keep it printable.
     return "job:" + re.sub(r"[^A-Za-z0-9_.=+-]+", "_", key)[:100]
 
@@ -524,184 +518,11 @@ def make_engine(name: str = "local", address: str | None = None, workers: int | 
     raise ValueError(f"unknown engine '{name}', expected one of {', '.join(ENGINES)}")
 
 
-# ------------------------------------------------------------------------------------------ cache
-
-
-class JobCache:
-    """A stage's finished jobs in `folder`, one JSON per job (bytes values in side files).
-
-    Each entry is written atomically (side files first, the JSON last), so a run killed at any
-    instant leaves complete entries or none. Results come back as JSON types (tuples and arrays ->
-    lists); floats round-trip exactly, NaN and inf included.
-    """
-
-    def __init__(self, folder: str | os.PathLike):
-        self.folder = Path(folder)
-
-    def _stem(self, key: str) -> str:
-        safe = re.sub(r"[^A-Za-z0-9_.=+-]+", "_", key).strip("._")[:80]
-        return f"{safe}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
-
-    def _file(self, key: str) -> Path:
-        return self.folder / f"{self._stem(key)}.json"
-
-    def put(self, key: str, result: Mapping[str, Any]) -> Path:
-        stem, blobs = self._stem(key), []
-
-        def encode(obj):
-            if isinstance(obj, (bytes, bytearray)):
-                name = f"{stem}.{len(blobs)}.bin"
-                blobs.append((name, bytes(obj)))
-                return {"__bytes__": name, "sha256": hashlib.sha256(obj).hexdigest()}
-            if isinstance(obj, Mapping):
-                return {str(k): encode(v) for k, v in obj.items()}
-            if isinstance(obj, (list, tuple)):
-                return [encode(v) for v in obj]
-            if isinstance(obj, (np.ndarray, np.generic)):
-                return encode(obj.tolist())
-            if isinstance(obj, float) and not math.isfinite(obj):  # strict JSON has no NaN / inf
-                return {"__float__": repr(obj)}
-            return obj
-
-        body = encode(dict(result))
-        for name, data in blobs:
-            atomic_write_bytes(self.folder / name, data)
-        return atomic_write_json(self._file(key), {"key": key, "result": body})
-
-    def get(self, key: str) -> dict:
-        path = self._file(key)
-        entry = read_json(path, "a finished job's result")
-        if not isinstance(entry, dict) or entry.get("key") != key:
-            raise ValueError(f"{path}: holds job '{entry.get('key') if isinstance(entry, dict) else None}', "
-                             f"expected '{key}'")
-
-        def decode(obj):
-            if isinstance(obj, dict) and set(obj) == {"__bytes__", "sha256"}:
-                f = self.folder / obj["__bytes__"]
-                data = f.read_bytes()
-                if hashlib.sha256(data).hexdigest() != obj["sha256"]:
-                    raise ValueError(f"{f}: content does not match its checksum in {path}")
-                return data
-            if isinstance(obj, dict) and set(obj) == {"__float__"}:
-                return float(obj["__float__"])
-            if isinstance(obj, dict):
-                return {k: decode(v) for k, v in obj.items()}
-            if isinstance(obj, list):
-                return [decode(v) for v in obj]
-            return obj
-
-        return decode(entry["result"])
-
-    def done(self, key: str) -> bool:
-        """True when `key` has a complete, readable entry."""
-        try:
-            self.get(key)
-        except (OSError, ValueError):
-            return False
-        return True
-
-    def keys(self) -> list[str]:
-        out = []
-        for f in sorted(self.folder.glob("*.json")):
-            try:
-                key = read_json(f).get("key")
-            except (OSError, ValueError, AttributeError):
-                continue
-            if isinstance(key, str) and f == self._file(key):
-                out.append(key)
-        return out
-
-
-def run_cached(engine: Engine, jobs: Sequence[Job], cache: JobCache, *, progress: bool = True, desc: str = "jobs",
-               on_result: Callable[[Job, dict], object] | None = None) -> dict[str, dict]:
-    """Run the jobs `cache` does not hold yet, storing each as it returns; {key: result} for all
-    jobs in their order, every result as read back from the cache (the same types whether it ran
-    now or earlier). on_result(job, result) is called for the jobs run now, after they are stored."""
-    jobs = list(jobs)
-    todo = [j for j in jobs if not cache.done(j.key)]
-
-    def store(job, result):
-        cache.put(job.key, result)
-        if on_result is not None:
-            on_result(job, result)
-
-    engine.run(todo, on_result=store, progress=progress, desc=desc)
-    return {j.key: cache.get(j.key) for j in jobs}
-
-
-# ------------------------------------------------------------------------------------------ payloads
-
-
-def pack_folder(path: str | os.PathLike) -> bytes:
-    """The folder's files as an uncompressed tar in memory, byte-identical for identical files
-    (sorted names, zero times and owners)."""
-    path = Path(path)
-    buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tar:
-        for f in sorted(p for p in path.rglob("*") if p.is_file()):
-            data = f.read_bytes()
-            info = tarfile.TarInfo(f.relative_to(path).as_posix())
-            info.size, info.mtime, info.mode = len(data), 0, 0o644
-            tar.addfile(info, io.BytesIO(data))
-    return buf.getvalue()
-
-
-def unpack_folder(data: bytes, dest: str | os.PathLike) -> Path:
-    """Write a `pack_folder` tar to `dest`, replacing it in one rename (atomic_directory)."""
-    dest = Path(dest)
-    with tarfile.open(fileobj=io.BytesIO(data), mode="r") as tar, atomic_directory(dest) as stage:
-        tar.extractall(stage, filter="data")  # refuses absolute paths, "..", links out of the folder
-    return dest
-
-
-def dataset_payload(ds) -> dict:
-    """A Dataset as plain arrays plus its content hash (checked again in the worker)."""
-    return {"t": np.asarray(ds.t), "tau": np.asarray(ds.tau), "nu": np.asarray(ds.nu), "eta": np.asarray(ds.eta),
-            "meta": dict(ds.meta), "hash": ds.content_hash()}
-
-
-def payload_dataset(d: Mapping[str, Any]):
-    """The Dataset of a `dataset_payload`, refused if its content no longer matches the hash."""
-    from ..data.dataset import Dataset
-
-    ds = Dataset(t=np.array(d["t"], float), tau=np.array(d["tau"], float), nu=np.array(d["nu"], float),
-                 eta=np.array(d["eta"], float), meta=dict(d.get("meta") or {}))
-    if d.get("hash") is not None and ds.content_hash() != d["hash"]:
-        raise ValueError(f"dataset content hash {ds.content_hash()[:12]} differs from the job's {d['hash'][:12]}")
-    return ds
-
-
-def train_predictor_job(payload: Mapping[str, Any]) -> dict:
-    """A job function: fit one predictor and return its artifact and training record.
-
-    payload: model (registry name), horizon, config (overrides of the model's config, e.g.
-    layers, width, epochs, seed), train and optional val (`dataset_payload`). Returns model,
-    horizon, config (the full config used), training, history, artifact_hash, artifact
-    (`pack_folder` of the saved model folder) and fit_seconds.
-    """
-    import tempfile
-    from dataclasses import asdict, is_dataclass
-
-    from ..models import predictor_class
-
-    train = payload_dataset(payload["train"])
-    val = payload_dataset(payload["val"]) if payload.get("val") is not None else None
-    config = {"torch_threads": 1, **dict(payload.get("config") or {})}
-    t0 = time.perf_counter()
-    model = predictor_class(payload["model"])(horizon=int(payload["horizon"]), **config)
-    epochs = max(1, int(getattr(getattr(model, "config", None), "epochs", 0) or 1))
-    model.fit(train, val, progress=False, callback=lambda epoch, *_: report_progress(epoch / epochs))
-    fit_s = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory(prefix="usv-nmpc-job-") as tmp:
-        artifact = pack_folder(model.save(Path(tmp) / "model"))
-    cfg = getattr(model, "config", None)
-    return {"model": payload["model"], "horizon": int(payload["horizon"]),
-            "config": asdict(cfg) if is_dataclass(cfg) else config,
-            "training": dict(getattr(model, "training", {}) or {}),
-            "history": [list(row) for row in getattr(model, "history", [])],
-            "artifact_hash": model.artifact_hash(), "artifact": artifact, "fit_seconds": fit_s}
-
+# The cache and the payload helpers live in their own modules; the engine's API names them too.
+from .job_cache import JobCache, run_cached  # noqa: E402
+from .job_payloads import (dataset_payload, pack_folder, payload_dataset, train_predictor_job,  # noqa: E402
+                           unpack_folder)
 
 __all__ = ["ENGINES", "Engine", "EngineError", "Job", "JobCache", "JobError", "LocalEngine", "RayEngine",
            "dataset_payload", "make_engine", "pack_folder", "payload_dataset", "report_progress", "run_cached",
-           "train_predictor_job", "unpack_folder", "usable_cores"]
+           "single_thread_torch", "train_predictor_job", "unpack_folder", "usable_cores"]
