@@ -343,9 +343,9 @@ class LocalEngine(Engine):
     def close(self) -> None:
         self._stop()
 
-    def __del__(self):
+    def __del__(self):  # an engine dropped without close(): its workers are idle, let them exit
         try:
-            self._stop(kill=True)
+            self._stop()
         except Exception:  # interpreter shutting down
             pass
 
