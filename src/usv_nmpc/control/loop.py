@@ -46,24 +46,42 @@ def run_loop(plant, controller, task: LoopTask, *, progress: bool = False, desc:
     ts = float(getattr(plant, "ts", TS))
     controller.reset()
     task.start(controller, ts)
-    obs = plant.reset()
+    obs = _checked(plant.reset(), None, None, ts, controller)
     t_start = float(obs.t)
     bar = progress_bar(total=task.max_steps, desc=desc, unit="step", enabled=progress)
     gc_was_enabled = gc.isenabled()
     gc.disable()
+    k = 0
     try:
         while True:
             t = float(obs.t) - t_start
             tau = task.on_stale(t, obs) if is_stale(obs) else task.act(controller, t, obs)
             if tau is None:
                 break
-            obs = plant.step(tau)
+            obs = _checked(plant.step(tau), k, float(obs.t), ts, controller)
+            k += 1
             bar.update(1)
     finally:
         if gc_was_enabled:
             gc.enable()
         bar.close()
     return obs, t_start
+
+
+def _checked(obs, step, prev_t, ts: float, controller):
+    """The plant's observation, or, when it is unusable (NaN, wrong shape, time going backwards:
+    plant.base.check_observation), a stale stand-in (zero thrust) and one more controller.failures["plant_fault"]."""
+    from ..plant.base import Observation, PlantOutputError, check_observation
+
+    try:
+        check_observation(obs, step=step, prev_t=prev_t)
+        return obs
+    except PlantOutputError as exc:
+        controller.failures["plant_fault"] = controller.failures.get("plant_fault", 0) + 1
+        nan = np.full(3, np.nan)
+        t = (prev_t + ts) if prev_t is not None else 0.0
+        return Observation(t=t, nu=nan, eta=nan.copy(), true_nu=nan.copy(), true_eta=nan.copy(),
+                           info={"stale": True, "plant_fault": str(exc)})
 
 
 @dataclass
