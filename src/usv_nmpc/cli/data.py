@@ -9,11 +9,26 @@ from .args import add_force, add_plant, existing_file, nonneg_float, nonneg_int,
 
 
 def _range_summary(ds) -> str:
-    """u/v/r ranges next to the Table 4.4 limits, e.g. 'u [-1.80, 2.73] (Tab. 4.4 [-1.78, 2.68])'."""
+    """u/v/r ranges next to the boat's declared ones (sidecar plant_limits), else Table 4.4's (the Heron),
+    e.g. 'u [-1.80, 2.73] (Tab. 4.4 [-1.78, 2.68])' or 'u [-3.27, 3.27] (TwinBoat [-3.30, 3.30])'."""
+    lo, hi, whose = NU_MIN, NU_MAX, "Tab. 4.4"
+    raw = (ds.meta or {}).get("plant_limits")
+    if isinstance(raw, dict):
+        from ..plant.base import PlantLimits
+
+        try:
+            lim = PlantLimits.from_dict(raw)
+        except ValueError:
+            lim = None
+        if lim is not None and lim.has_velocity_ranges:
+            lo, hi, whose = lim.nu_min, lim.nu_max, lim.name
+        elif lim is not None:
+            whose = None  # a boat without velocity ranges: nothing to compare with
     parts = []
     for i, name in enumerate(NU_NAMES):
         col = ds.nu[:, i]
-        parts.append(f"{name} [{col.min():.2f}, {col.max():.2f}] (Tab. 4.4 [{NU_MIN[i]:.2f}, {NU_MAX[i]:.2f}])")
+        parts.append(f"{name} [{col.min():.2f}, {col.max():.2f}]"
+                     + (f" ({whose} [{lo[i]:.2f}, {hi[i]:.2f}])" if whose else ""))
     return ", ".join(parts)
 
 

@@ -142,11 +142,15 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
 
     runs = {}
     for name, model in models.items():
+        boat = builtin() if plant == "builtin" else other()
+        try:
+            check_same_boat(model_boat(model), plant_limits(boat), "the plant", name)  # before any solver build
+        except ValueError:
+            getattr(boat, "close", lambda: None)()
+            raise
         ctrl = (controllers or {}).get(name) or controller_for(model, horizon)
         if controllers is not None:
             controllers[name] = ctrl
-        boat = builtin() if plant == "builtin" else other()
-        check_same_boat(model_boat(model), plant_limits(boat), "the plant", name)
         try:
             runs[name] = run_mission(boat, ctrl, mission, progress=progress)
         finally:

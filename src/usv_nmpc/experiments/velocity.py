@@ -84,13 +84,13 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
     duration = task.duration if duration is None else float(duration)
     sigma = task.noise_std if noise_std is None else float(noise_std)
     boat = model_boat(model)
-    if controller is None:
-        opts = options or VelocityOcpOptions(horizon=horizon)
-        controller = RtiController(model, opts)
     if plant is None:
         plant = (HeronPlant(seed=seed, noise_std=sigma) if plant_spec == "builtin" and not plant_args
                  else make_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
-    check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))
+    check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))  # before any build
+    if controller is None:
+        opts = options or VelocityOcpOptions(horizon=horizon)
+        controller = RtiController(model, opts)
     scale = refs.boat_scale(boat.nu_min, boat.nu_max)
     log = run_closed_loop(plant, controller, refs.scaled(task.reference(duration), scale), duration,
                           progress=progress)
