@@ -292,3 +292,30 @@ def test_reproduce_on_the_example_boat_end_to_end(twinboat, tmp_path, capsys):
     assert "**Boat:** TwinBoat: thrust [-50, 50] N per thruster" in report
     assert "Not the thesis's Heron" in report and "| thesis mean |" not in report
     assert "of the measured top speed 3.30 m/s" in report  # the S map's speed scaled to this boat
+
+
+class NoLimitsBoat:
+    """The example boat without declared limits (a plant spec of this module: test_your_boat:NoLimitsBoat)."""
+
+    def __new__(cls, seed: int = 0, noise_std: float = 0.0):
+        _ensure_twinboat()
+        import twinboat
+
+        boat = twinboat.TwinBoat(seed=seed, noise_std=noise_std)
+        boat.limits = None  # an instance attribute hides the class's declared limits
+        return boat
+
+
+def test_a_boat_without_limits_works_from_data_with_a_warning(tmp_path, capsys):
+    study = _write(tmp_path, '[study]\nquick = true\nonly = ["fossen"]\n[data]\nquick_train_duration = 120.0\n'
+                             'quick_val_duration = 40.0\n')
+    out = tmp_path / "study"
+    code = main(["reproduce", "--out", str(out), "--config", str(study), "--plant", "test_your_boat:NoLimitsBoat",
+                 "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "declares no limits" in err  # said, not silently assumed
+    (fossen,) = (out / "stages").glob("fossen-*")
+    boat = json.loads((fossen / "fossen" / "model.json").read_text())["boat"]
+    assert boat["thrust_source"] == boat["velocity_source"] == "data" and boat["plant_limits"] is None
+    assert "boat without declared limits" in (out / "report.md").read_text()

@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import traceback
+import warnings
 
 from ..utils.errors import Interrupted, UserError
 from .args import EXIT_DEGRADED, EXIT_USAGE
@@ -59,6 +60,10 @@ def _error_line(exc: BaseException) -> str:
     return " ".join(text.split("\n")[0].split()) or type(exc).__name__
 
 
+def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"usv-nmpc: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("USV_NMPC_DEBUG") == "1"  # anywhere on the line
@@ -77,7 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread (a test runner's worker): keep the default
         old = None
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():  # a warning is one line for the user, not a source listing
+            warnings.simplefilter("default")
+            warnings.showwarning = _print_warning
+            return int(args.func(args) or 0)
     except KeyboardInterrupt as exc:
         if debug:
             traceback.print_exc()

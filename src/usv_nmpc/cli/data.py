@@ -20,8 +20,9 @@ def _range_summary(ds) -> str:
             lim = PlantLimits.from_dict(raw)
         except ValueError:
             lim = None
-        if lim is not None and lim.has_velocity_ranges:
-            lo, hi, whose = lim.nu_min, lim.nu_max, lim.name
+        if lim is not None and lim.has_velocity_ranges:  # the Heron's are Table 4.4's
+            lo, hi = lim.nu_min, lim.nu_max
+            whose = "Tab. 4.4" if (list(lo), list(hi)) == (list(NU_MIN), list(NU_MAX)) else lim.name
         elif lim is not None:
             whose = None  # a boat without velocity ranges: nothing to compare with
     parts = []

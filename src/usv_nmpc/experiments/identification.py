@@ -27,7 +27,7 @@ from .latency import LATENCIES, latency_study
 from .study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
                            networks, selected_architectures, study_horizons, study_models, thesis_epochs)
 from .sweep import FULL_GRID, SMALL_GRID, run_sweep
-from .tables import format_mse_table
+from .tables import format_mse_table, study_is_on_the_heron, without_thesis_columns
 
 LR_SCHEDULE = f"compressed to the epochs, halving period >= {MIN_LR_STEP}"
 
@@ -68,7 +68,9 @@ def _identified_stage(name: str):
 
     return Stage(name, f"identify the {label(name)} model", run, requires=("data",),
                  publish=lambda results, res: results.__setitem__(name, res[name]),
-                 report=lambda ctx, res: f"## {section.heading}\n\n" + section.tables(res[name]),
+                 report=lambda ctx, res: f"## {section.heading}\n\n" + (
+                     section.tables(res[name]) if study_is_on_the_heron(ctx)
+                     else without_thesis_columns(section.tables(res[name]))),
                  summary=lambda res: section.summary(res[name]), weight=1.0)
 
 
@@ -210,7 +212,8 @@ def _report_identification(ctx, result: dict) -> str:
     lines = ["## Identification (thesis 4.4.3, Table 4.5)", "",
              "Validation MSE(H), eq. (4.7), in physical units; all models on the same validation windows "
              f"({', '.join(f'H = {h}: {n}' for h, n in result['windows'].items())}){rolled}.",
-             "", format_mse_table(result["identification_mse"])]
+             "", format_mse_table(result["identification_mse"],
+                                  **({} if study_is_on_the_heron(ctx) else {"thesis": {}}))]
     if result.get("noisy_models_clean_val_mse"):
         lines += format_noisy_table(result)
     for f in result["figures"]:

@@ -339,6 +339,8 @@ def _run(ctx, folder: Path) -> dict:
     boat = model_boat(next(iter(models.values()))) if models else None
     heron = boat is None or boat.is_heron
     top = (ctx.result("data").get("top_speed") or {}).get("top_speed")
+    if top is None and boat is not None and boat.velocity_source == "data" and not s["plant"].startswith("ws://"):
+        top = float(boat.nu_max[0])  # no thrust limits to go full ahead with: the fastest surge in the training data
     docs, controllers, speeds = {}, {}, {}
     for tag in s["maps"]:
         mission = get_mission(tag)

@@ -41,3 +41,37 @@ def format_mse_table(mse: Mapping[str, Mapping[str, float]], thesis: Mapping = T
 def _thesis_has(thesis, name: str) -> bool:
     base = name.split(" ")[0]
     return name == base and any(base in v for v in thesis.values())
+
+
+def without_thesis_columns(md: str) -> str:
+    """The markdown with every table's thesis columns (header naming 'thesis' or 'difference') removed:
+    the report of a study on another boat, whose numbers the thesis's do not describe."""
+    out, drop = [], None
+    for line in md.splitlines():
+        if not line.startswith("|"):
+            out.append(line)
+            drop = None
+            continue
+        cells = line.strip().strip("|").split("|")
+        if drop is None:  # a table's header row
+            drop = {i for i, c in enumerate(cells) if "thesis" in c.lower() or "difference" in c.lower()}
+        out.append("| " + " | ".join(c.strip() for i, c in enumerate(cells) if i not in drop) + " |")
+    return "\n".join(out) + ("\n" if md.endswith("\n") else "")
+
+
+def study_is_on_the_heron(ctx) -> bool:
+    """The study's boat is the thesis's Heron with its limits (the data stage's plant limits)."""
+    from ..models.boat import BoatRecord, HERON_LIMITS
+
+    try:
+        data = ctx.result("data")
+    except KeyError:
+        return True
+    raw = data.get("plant_limits", HERON_LIMITS.to_dict())
+    if raw is None:
+        return False
+    from ..plant.base import PlantLimits
+
+    lim = PlantLimits.from_dict(raw)
+    return BoatRecord(lim.name, (lim.F_left, lim.F_right), (lim.u, lim.v, lim.r) if lim.u else ((0, 1),) * 3,
+                      limits=lim).is_heron
