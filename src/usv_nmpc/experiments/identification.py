@@ -23,10 +23,10 @@ from .captions import figure_md
 from .evaluation import evaluate_horizon
 from .identification_figures import horizon_figures, latency_order, plot_rmse_growth
 from .jobs import run_jobs
-from .latency import LATENCIES, latency_study
+from .latency import LATENCIES, latency_jobs, latency_study
 from .study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
                            networks, selected_architectures, study_horizons, study_models, thesis_epochs)
-from .sweep import FULL_GRID, SMALL_GRID, run_sweep
+from .sweep import FULL_GRID, SMALL_GRID, run_sweep, sweep_jobs
 from .tables import format_mse_table, study_is_on_the_heron, without_thesis_columns
 
 LR_SCHEDULE = f"compressed to the epochs, halving period >= {MIN_LR_STEP}"
@@ -107,7 +107,8 @@ def model_key(model: str, horizon: int, noisy: bool = False) -> str:
     return f"{model}_H{int(horizon)}" + ("_noisy" if noisy else "")
 
 
-def _run_neural(ctx, folder: Path) -> dict:
+def _neural_jobs(ctx, folder: Path | None = None) -> list[dict]:
+    """The neural stage's training jobs; with `folder`, each model is written to folder/<key>."""
     from ..data.dataset import read_dataset
 
     s = neural_settings(ctx)
@@ -123,9 +124,15 @@ def _run_neural(ctx, folder: Path) -> dict:
                 if noisy:
                     cfg["noise_std"] = s["noise_std"]  # augmented inputs, clean targets (docs/noise-training.md)
                 ev = {"val": val, "val_noisy": val_n} if noisy else {"val": val}
-                jobs.append({"key": key, "model": m, "horizon": H, "config": cfg,
-                             "train": train, "val": val, "eval": ev, "save_to": str(folder / key)})
-    res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models")
+                jobs.append({"key": key, "model": m, "horizon": H, "config": cfg, "train": train, "val": val,
+                             "eval": ev, "save": True, "save_to": None if folder is None else str(folder / key)})
+    return jobs
+
+
+def _run_neural(ctx, folder: Path) -> dict:
+    jobs = _neural_jobs(ctx, folder)
+    res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models",
+                   engine=ctx.engine, cache=ctx.job_cache("neural"))
     out: dict = {"models": {}, "noisy_models": {}, "training": {}}
     for job, r in zip(jobs, res):
         key = job["key"]
@@ -258,7 +265,17 @@ def _run_sweep(ctx, folder: Path) -> dict:
     train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
     return run_sweep(train, val, horizons=s["horizons"], widths=s["widths"], layers=s["layers"],
                      models=list(s["epochs"]), epochs=s["epochs"], seed=s["seed"],
-                     workers=ctx.options.get("workers"), progress=ctx.progress, out_dir=folder)
+                     workers=ctx.options.get("workers"), progress=ctx.progress, out_dir=folder,
+                     engine=ctx.engine, cache=ctx.job_cache("sweep"))
+
+
+def _sweep_jobs(ctx) -> list[dict]:
+    from ..data.dataset import read_dataset
+
+    s = sweep_settings(ctx)
+    train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
+    return sweep_jobs(train, val, horizons=s["horizons"], widths=s["widths"], layers=s["layers"],
+                      models=list(s["epochs"]), epochs=s["epochs"], seed=s["seed"])
 
 
 def _publish_sweep(results: dict, result: dict) -> None:
@@ -306,7 +323,13 @@ def _run_latency(ctx, folder: Path) -> dict:
     s = latency_settings(ctx)
     return latency_study(s["latencies"], s["train_duration"], s["val_duration"], s["epochs"], horizon=s["horizon"],
                          seed=s["seed"], models=list(s["epochs"]), workers=ctx.options.get("workers"),
-                         progress=ctx.progress, out_dir=folder)
+                         progress=ctx.progress, out_dir=folder, engine=ctx.engine, cache=ctx.job_cache("latency"))
+
+
+def _latency_jobs(ctx) -> list[dict]:
+    s = latency_settings(ctx)
+    return latency_jobs(s["latencies"], s["train_duration"], s["val_duration"], s["epochs"], horizon=s["horizon"],
+                        seed=s["seed"], models=list(s["epochs"]))[0]
 
 
 def _publish_latency(results: dict, result: dict) -> None:
@@ -343,13 +366,16 @@ def stages() -> list:
     return [
         *[_identified_stage(m) for m in fixed],
         Stage("neural", f"Train the selected {_and(networks())} models (clean and noise-trained)", _run_neural,
-              settings=neural_settings, requires=("data",), summary=_summary_neural, weight=300.0),
+              settings=neural_settings, requires=("data",), summary=_summary_neural, weight=300.0,
+              jobs=_neural_jobs),
         Stage("identification", "Evaluate the models (Table 4.5, Figs. 4.8-4.13)", _run_identification,
               settings=identification_settings, requires=("data", *fixed, "neural"),
               publish=_publish_identification, report=_report_identification, summary=_summary_identification,
               weight=10.0),
         Stage("sweep", "Architecture sweeps (Figs. 4.5-4.7)", _run_sweep, settings=sweep_settings,
-              requires=("data",), publish=_publish_sweep, report=_report_sweep, summary=_summary_sweep, weight=350.0),
+              requires=("data",), publish=_publish_sweep, report=_report_sweep, summary=_summary_sweep, weight=350.0,
+              jobs=_sweep_jobs),
         Stage("latency", "Prediction error against actuation latency", _run_latency, settings=latency_settings,
-              publish=_publish_latency, report=_report_latency, summary=_summary_latency, weight=200.0),
+              publish=_publish_latency, report=_report_latency, summary=_summary_latency, weight=200.0,
+              jobs=_latency_jobs),
     ]

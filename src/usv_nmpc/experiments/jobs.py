@@ -1,20 +1,25 @@
 """Training jobs of the study: one network per job, seeded, evaluated where it was trained.
 
 A job is a dict {"key", "model", "horizon", "config", "train", "val", "eval", "save_to"}; the
-datasets may be Dataset objects or CSV paths. `run_jobs` hands them to the engine
-(`engine.LocalEngine`: spawned processes with one torch thread each, so the numbers do not depend
-on the worker count), longest first by the model's `estimate_train_seconds`, with one progress bar
-in percent of the estimated work (jobs done, rate, time left).
+datasets may be Dataset objects or CSV paths. `run_jobs` hands them to an engine (engine.py: the
+local process pool or Ray; one torch thread per job, so the numbers do not depend on the engine or
+the worker count), longest first by the model's `estimate_train_seconds`. Each distinct dataset
+is one top-level payload value shared by every job (Ray puts it in the object store once); a job
+with "save_to" gets its trained model back as bytes and the driver writes the folder (no shared
+file system). With a JobCache, every result is stored the moment it returns and a rerun runs only
+the jobs that had not.
 """
 from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from ..models.base import Predictor
 from ..models.registry import model_info, predictor_class
-from .engine import Job, LocalEngine, dataset_payload, payload_dataset, report_progress
+from .engine import (Engine, Job, JobCache, LocalEngine, dataset_payload, pack_folder, payload_dataset,
+                     report_progress, run_cached, unpack_folder)
 from .evaluation import evaluate_horizon
 
 JOB_FUNCTION = "usv_nmpc.experiments.jobs:train_job"
@@ -66,10 +71,20 @@ def _unpack(obj):
 
 def train_job(payload: Mapping) -> dict:
     """The engine's job function: fit one network, evaluate MSE(H) on each dataset in "eval",
-    save it to "save_to" if given. Reports each epoch to the progress bar."""
+    return the model folder as bytes ("artifact") if job["save"]. Datasets are named by the job
+    and held in the payload's top-level keys. Reports each epoch to the progress bar."""
     job = payload["job"]
+    data = {}
+
+    def get(name):
+        if name is None:
+            return None
+        if name not in data:
+            data[name] = _unpack(payload[name])
+        return data[name]
+
     t0 = time.perf_counter()
-    train, val = _unpack(job["train"]), _unpack(job.get("val"))
+    train, val = get(job["train"]), get(job.get("val"))
     cfg = dict(job.get("config", {}))
     cfg.setdefault("torch_threads", 1)
     epochs = max(1, job_epochs(job))
@@ -84,30 +99,73 @@ def train_job(payload: Mapping) -> dict:
     if ran:
         out["seconds_per_epoch"] = fit_s / ran
     for tag, ds in (job.get("eval") or {}).items():
-        ev = evaluate_horizon({job["model"]: model}, _unpack(ds), job["horizon"])
+        ev = evaluate_horizon({job["model"]: model}, get(ds), job["horizon"])
         out["mse"][tag] = ev.mse[job["model"]]
         out.setdefault("rmse_per_step", {})[tag] = ev.rmse_per_step[job["model"]].tolist()
-    if job.get("save_to"):
-        model.save(job["save_to"])
-        out["saved"] = str(job["save_to"])
+    if job.get("save"):
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="usv-nmpc-job-") as tmp:
+            out["artifact"] = pack_folder(model.save(Path(tmp) / "model"))
     return out
 
 
-def run_jobs(jobs: Sequence[dict], *, workers: int | None = None, progress: bool = True,
-             desc: str = "training") -> list[dict]:
-    """Run training jobs on the local engine; results in job order.
+def engine_jobs(jobs: Sequence[dict], prefix: str = "") -> list[Job]:
+    """The engine's Jobs of training-job dicts (keys prefixed by `prefix`; "save": True or a "save_to"
+    folder: the model comes back as bytes; the folder itself is not in the payload). Each distinct dataset
+    becomes one top-level payload value ("data0", "data1", ...) held by every job that uses it."""
+    shared: dict[int, tuple[str, Any]] = {}  # id(dataset or path) -> (payload key, packed value)
 
-    workers: processes (default: the usable cores, at most one per job); 1 runs in this process.
+    def name(ds):
+        if ds is None:
+            return None
+        if id(ds) not in shared:
+            shared[id(ds)] = (f"data{len(shared)}", _pack(ds))
+        return shared[id(ds)][0]
+
+    tasks = []
+    for i, job in enumerate(jobs):
+        key = prefix + str(job.get("key", i))
+        small = {k: v for k, v in job.items() if k not in ("train", "val", "eval", "save_to")}
+        small.update(train=name(job["train"]), val=name(job.get("val")),
+                     save=bool(job.get("save_to") or job.get("save")),
+                     eval={tag: name(ds) for tag, ds in (job.get("eval") or {}).items()})
+        used = {small["train"], small["val"], *small["eval"].values()} - {None}
+        data = {n: v for n, v in shared.values() if n in used}
+        tasks.append(Job(key=key, fn=JOB_FUNCTION, payload={"job": small, **data}, cost=max(job_cost(job), 1e-9)))
+    return tasks
+
+
+def run_jobs(jobs: Sequence[dict], *, workers: int | None = None, progress: bool = True,
+             desc: str = "training", engine: Engine | None = None, cache: JobCache | None = None) -> list[dict]:
+    """Run training jobs; results in job order.
+
+    engine: where they run (default: a LocalEngine of `workers` processes, the usable cores, made
+    and closed here). cache: a JobCache that keeps each finished job (a rerun runs only the
+    others). A job with "save_to" has its model folder written there by this process; its result
+    says so in "saved" (the bytes are not kept in the returned result).
     A failing job raises engine.JobError (a RuntimeError) naming its key.
     """
     jobs = list(jobs)
     if not jobs:
         return []
-    keys = [str(j.get("key", i)) for i, j in enumerate(jobs)]
-    tasks = []
-    for key, job in zip(keys, jobs):
-        packed = {**job, "train": _pack(job["train"]), "val": _pack(job.get("val")),
-                  "eval": {tag: _pack(ds) for tag, ds in (job.get("eval") or {}).items()}}
-        tasks.append(Job(key=key, fn=JOB_FUNCTION, payload={"job": packed}, cost=max(job_cost(job), 1e-9)))
-    results = LocalEngine(workers).run(tasks, progress=progress, desc=desc)
-    return [results[k] for k in keys]
+    tasks = engine_jobs(jobs)
+    own = engine is None
+    engine = LocalEngine(workers) if own else engine
+    try:
+        if cache is not None:
+            results = run_cached(engine, tasks, cache, progress=progress, desc=desc)
+        else:
+            results = engine.run(tasks, progress=progress, desc=desc)
+    finally:
+        if own:
+            engine.close()
+    out = []
+    for job, task in zip(jobs, tasks):
+        r = dict(results[task.key])
+        artifact = r.pop("artifact", None)
+        if job.get("save_to"):
+            unpack_folder(artifact, job["save_to"])
+            r["saved"] = str(job["save_to"])
+        out.append(r)
+    return out

@@ -19,38 +19,21 @@ LATENCIES = (0.0, 0.025, 0.05, 0.1)  # [s] actuation latencies of the latency st
 def latency_study(latencies: Sequence[float] = LATENCIES, train_duration: float = 764.1, val_duration: float = 180.0,
                   epochs: Mapping[str, int] | int | None = None, *, horizon: int = 20, seed: int = 0,
                   val_seed: int | None = None, models: Sequence[str] | None = None, workers: int | None = None,
-                  progress: bool = True, out_dir=None) -> dict:
+                  progress: bool = True, out_dir=None, engine=None, cache=None) -> dict:
     """Validation MSE(H) of the identified models and the selected networks against the actuation latency [s].
 
     Every latency gets its own training and validation data (same excitation seeds for all
     latencies, so only the plant differs) and its own identification and training.
-    Returns {"latencies_ms", "horizon", "mse": {model: [per latency]}, "figure"}.
+    Returns {"latencies_ms", "horizon", "mse": {model: [per latency]}, "figure"}. engine, cache: as
+    jobs.run_jobs.
     """
-    from ..data.collect import collect_dataset
-
     models = networks() if models is None else list(models)
     val_seed = seed + 1 if val_seed is None else int(val_seed)
-    lats = [float(x) for x in latencies]
-    if not lats or any(not math.isfinite(x) or x < 0 for x in lats):
-        raise ValueError(f"latencies must be finite and >= 0 s, got {latencies}")
     ep = epochs_map(epochs, models)
-    fixed = identified_models()
-    data, fixed_mse, jobs = {}, {m: [] for m in fixed}, []
-    for L in lats:
-        kw = {"latency": L}
-        train = collect_dataset(train_duration, seed, plant_kwargs=kw, progress=False)
-        val = collect_dataset(val_duration, val_seed, plant_kwargs=kw, progress=False)
-        data[L] = (train, val)
-        for m in fixed:
-            model = predictor_class(m)().fit(train, val, progress=False)
-            fixed_mse[m].append(evaluate_horizon({m: model}, val, horizon).mse[m])
-        for m in models:
-            cfg = dict(model_info(m).architecture, seed=int(seed))
-            if ep[m] is not None:
-                cfg["epochs"] = ep[m]
-            jobs.append({"key": f"{m} latency={1000 * L:g} ms", "model": m, "horizon": int(horizon), "config": cfg,
-                         "train": train, "val": val, "eval": {"val": val}})
-    res = run_jobs(jobs, workers=workers, progress=progress, desc="latency study")
+    jobs, fixed_mse = latency_jobs(latencies, train_duration, val_duration, ep, horizon=horizon, seed=seed,
+                                   val_seed=val_seed, models=models)
+    lats = [float(x) for x in latencies]
+    res = run_jobs(jobs, workers=workers, progress=progress, desc="latency study", engine=engine, cache=cache)
     mse = dict(fixed_mse)
     for m in models:
         mse[m] = [float(r["mse"]["val"]) for j, r in zip(jobs, res) if j["model"] == m]
@@ -60,3 +43,34 @@ def latency_study(latencies: Sequence[float] = LATENCIES, train_duration: float 
     if out_dir is not None:
         out["figure"] = plot_latency(out, Path(out_dir) / "latency.png").name
     return out
+
+
+def latency_jobs(latencies: Sequence[float], train_duration: float, val_duration: float, epochs, *, horizon: int,
+                 seed: int, val_seed: int | None = None, models: Sequence[str] | None = None
+                 ) -> tuple[list[dict], dict[str, list[float]]]:
+    """The latency study's training jobs, and the identified models' MSE per latency (fitted here:
+    each latency's data is collected here, once)."""
+    from ..data.collect import collect_dataset
+
+    models = networks() if models is None else list(models)
+    val_seed = seed + 1 if val_seed is None else int(val_seed)
+    lats = [float(x) for x in latencies]
+    if not lats or any(not math.isfinite(x) or x < 0 for x in lats):
+        raise ValueError(f"latencies must be finite and >= 0 s, got {latencies}")
+    ep = epochs_map(epochs, models)
+    fixed = identified_models()
+    fixed_mse, jobs = {m: [] for m in fixed}, []
+    for L in lats:
+        kw = {"latency": L}
+        train = collect_dataset(train_duration, seed, plant_kwargs=kw, progress=False)
+        val = collect_dataset(val_duration, val_seed, plant_kwargs=kw, progress=False)
+        for m in fixed:
+            model = predictor_class(m)().fit(train, val, progress=False)
+            fixed_mse[m].append(evaluate_horizon({m: model}, val, horizon).mse[m])
+        for m in models:
+            cfg = dict(model_info(m).architecture, seed=int(seed))
+            if ep[m] is not None:
+                cfg["epochs"] = ep[m]
+            jobs.append({"key": f"{m} latency={1000 * L:g} ms", "model": m, "horizon": int(horizon), "config": cfg,
+                         "train": train, "val": val, "eval": {"val": val}})
+    return jobs, fixed_mse

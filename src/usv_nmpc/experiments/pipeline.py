@@ -9,11 +9,12 @@ stage is one entry in `experiments.reproduce.stages()`.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from ..utils.io import atomic_directory, atomic_write_json, clean_stale_partials, sha256_json
 
@@ -25,6 +26,7 @@ class RunContext:
     out: Path
     quick: bool = False
     options: dict = field(default_factory=dict)  # reproduce flags: full_sweep, seeds, progress, ...
+    engine: Any = None  # engine.Engine of the run (one for every stage); None: each job list makes its own
     _dirs: dict = field(default_factory=dict)
     _results: dict = field(default_factory=dict)
     _keys: dict = field(default_factory=dict)
@@ -41,6 +43,13 @@ class RunContext:
 
     def stage_dir(self, name: str) -> Path:
         return self._dirs[name]
+
+    def job_cache(self, name: str):
+        """The JobCache of stage `name`'s training jobs, DIR/jobs/<name>-<key>: outside the stage's
+        folder, so a killed run's finished jobs survive it (removed when the stage finishes)."""
+        from .job_cache import JobCache
+
+        return JobCache(self.out / "jobs" / f"{name}-{self._keys[name]}")
 
     def path(self, name: str, key: str) -> Path:
         """A file a finished stage wrote: its result[key] is relative to its folder."""
@@ -60,6 +69,10 @@ class Stage:
     report: Callable[[RunContext, dict], str] | None = None  # markdown section for report.md
     summary: Callable[[dict], str] | None = None  # one line for the terminal at the end
     weight: float = 1.0  # rough cost: seconds of a full run on 2 cores, for the overall time-left estimate
+    enabled: Callable[[RunContext], bool] | None = None  # False: left out of a run unless --only names it
+    # The stage's training jobs (jobs.py dicts) without running them, so `reproduce --seeds N` can
+    # submit every seed's at once; run() then finds them in ctx.job_cache(name).
+    jobs: Callable[[RunContext], list] | None = None
 
 
 class StageError(RuntimeError):
@@ -111,6 +124,7 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
             finally:
                 ctx._dirs[stage.name] = folder
             ctx._results[stage.name] = result
+            shutil.rmtree(ctx.job_cache(stage.name).folder, ignore_errors=True)  # now in the stage's result
             ran_s += time.perf_counter() - t0
             ran_w += stage.weight
             _log(f"{head}: done in {time.perf_counter() - t0:.1f} s")
