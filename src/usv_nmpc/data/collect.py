@@ -91,7 +91,7 @@ def collect(plant, thrusts: np.ndarray, *, progress: bool = True) -> RawLog:
     if not np.all(np.isfinite(thrusts)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(thrusts), axis=1))[0])
         raise ValueError(f"thrusts row {bad} is not finite: {thrusts[bad].tolist()}")
-    from tqdm.auto import tqdm
+    from ..utils.progress import progress_bar
 
     ts = float(getattr(plant, "ts", TS))
     obs = plant.reset()
@@ -102,8 +102,7 @@ def collect(plant, thrusts: np.ndarray, *, progress: bool = True) -> RawLog:
     if has_truth:
         odom_true.append(_odom_rows(obs, "odom_true"))
     cmd = np.zeros((len(thrusts), 3))
-    bar = tqdm(total=len(thrusts), desc="collect", unit="step", disable=None if progress else True,
-               leave=False, mininterval=0.5)
+    bar = progress_bar(total=len(thrusts), desc="collect", unit="step", enabled=progress, mininterval=0.5)
     try:
         for k, tau in enumerate(thrusts):
             prev_t = float(obs.t)

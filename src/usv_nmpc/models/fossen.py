@@ -19,7 +19,6 @@ at the scale of Table 4.3's 0.007278; a mean over states as well would be 3x sma
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -357,12 +356,10 @@ class _Progress:
     with the current pass and cost; shown only on a TTY and when asked."""
 
     def __init__(self, enabled: bool, desc: str):
-        self.bar = None
-        self.pass_no = 1
-        if enabled and sys.stderr.isatty():
-            from tqdm import tqdm
+        from ..utils.progress import progress_bar
 
-            self.bar = tqdm(total=None, desc=desc, unit="sim", leave=False, mininterval=0.2)
+        self.pass_no = 1
+        self.bar = progress_bar(total=None, desc=desc, unit="sim", enabled=enabled, mininterval=0.2)
 
     def update(self, cost: float) -> None:
         if self.bar is not None:

@@ -125,7 +125,8 @@ def train_network(net, train_inputs: Sequence, train_target, val_inputs: Sequenc
     the training early (the best checkpoint so far is kept).
     """
     import torch
-    from tqdm.auto import tqdm
+
+    from ..utils.progress import progress_bar
 
     n = len(train_target)
     gen = torch.Generator().manual_seed(int(seed))
@@ -146,8 +147,7 @@ def train_network(net, train_inputs: Sequence, train_target, val_inputs: Sequenc
     best_epoch = 0
     history = []
     t0 = time.perf_counter()
-    bar = tqdm(range(1, epochs + 1), desc=desc, unit="epoch", disable=None if progress else True,
-               dynamic_ncols=True, leave=False)
+    bar = progress_bar(range(1, epochs + 1), desc=desc, unit="epoch", enabled=progress)
     net.train()
     epoch = 0
     for epoch in bar:
