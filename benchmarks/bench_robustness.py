@@ -1,0 +1,116 @@
+"""Core-seconds of one robustness grid point (#15), and what the grids cost on one machine and on Ray.
+
+Measures one job of the robustness stage (experiments/robustness_job.py) in this process on a small
+point: the thesis's point (sigma 0.1, 50 ms, no current), short data (--train-s / --val-s), the
+quick epoch budget, but H = 20 and the full task durations (30 s noisy surge and yaw, the S map), so
+the flights and the solver builds are what a real point runs. CPU time is this process's plus its
+children's (gcc builds the solvers), split into data, training, solver builds and flights.
+
+A full point differs only in its data (764.1 s / 180 s) and epochs (the "robustness" budget): the
+training is then the registry's `estimate_train_seconds` (thesis-size data), scaled by how this
+machine's measured small training compares with the same estimate. Every job runs on one core, so the
+grid's wall time on N workers is ceil(jobs / N) x a point's core-seconds (jobs of equal size).
+Peer: one noisy-surge flight of the identified model, warm solver, timed in the same process.
+
+    .venv/bin/python benchmarks/bench_robustness.py [--seed 7] [--train-s 150] [--val-s 50]
+A seed not used before compiles every solver (cold, as in a real grid); the same seed again loads them.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import resource
+import time
+
+from usv_nmpc.experiments.engine import single_thread_torch, usable_cores
+from usv_nmpc.experiments.pipeline import RunContext
+from usv_nmpc.experiments.robustness import RobustnessConfig, grid_points, make_jobs, robustness_settings
+from usv_nmpc.experiments.robustness_job import robustness_job
+from usv_nmpc.experiments.study_models import budget_epochs
+from usv_nmpc.models import registry
+
+
+def cpu_seconds() -> float:
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def point_payload(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
+    from usv_nmpc.experiments.velocity import TASKS
+
+    cfg = RobustnessConfig()
+    ctx = RunContext(out=None, quick=True, options={"seed": seed})
+    small = robustness_settings(ctx)
+    small["points"] = [small["default_point"]]
+    job = small["job"]
+    job.update(horizon=cfg.horizon, train_duration=train_s, val_duration=val_s,
+               durations_s={t: TASKS[t].duration for t in job["durations_s"]})
+    return make_jobs(small)[0].payload, job
+
+
+def peer_seconds(seed: int) -> float:
+    """One noisy-surge flight of the first identified model on a warm solver [core-s]."""
+    from usv_nmpc.data.collect import collect_dataset
+    from usv_nmpc.experiments.velocity import run_velocity_task
+    from usv_nmpc.plant.heron import HeronPlant
+
+    name = next(m for m in registry.available_models() if not registry.model_info(m).is_network)
+    train = collect_dataset(150.0, 2 * seed, progress=False)
+    model = registry.predictor_class(name)().fit(train, None, progress=False)
+    run_velocity_task(model, "noisy-surge", 20, seed=seed, duration=2.0, plant=HeronPlant(seed=seed, noise_std=0.1))
+    c0 = cpu_seconds()
+    run_velocity_task(model, "noisy-surge", 20, seed=seed, plant=HeronPlant(seed=seed, noise_std=0.1))
+    return cpu_seconds() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--train-s", type=float, default=150.0)
+    ap.add_argument("--val-s", type=float, default=50.0)
+    a = ap.parse_args()
+    single_thread_torch()
+    payload, job = point_payload(a.seed, a.train_s, a.val_s)
+    c0, w0 = cpu_seconds(), time.perf_counter()
+    res = robustness_job(payload)
+    core, wall = cpu_seconds() - c0, time.perf_counter() - w0
+    sec = res["seconds"]
+    train_s = sum(sec["training"].values())
+    build_s, fly_s = sum(sec["solver_builds"].values()), sum(sec["closed_loop"].values())
+    peer = peer_seconds(a.seed)
+
+    cfg = RobustnessConfig()
+    full_epochs = budget_epochs(cfg.epochs_budget)
+    arch = {m: registry.model_info(m).architecture for m in full_epochs}
+    est = lambda epochs: sum(registry.predictor_class(m).estimate_train_seconds(  # noqa: E731
+        cfg.horizon, arch[m]["layers"], arch[m]["width"], epochs[m]) for m in epochs)
+    data_ratio = (cfg.train_duration + cfg.val_duration) / (a.train_s + a.val_s)
+    calib = train_s / max(est(job["epochs"]) / ((cfg.train_duration) / a.train_s), 1e-9)
+    full_train = est(full_epochs) * calib
+    other = core - train_s - sec["data"]  # builds, flights, evaluation, in core-seconds
+    full_point = sec["data"] * data_ratio + full_train + max(other, build_s + fly_s)
+
+    print(f"machine: {platform.processor() or platform.machine()}, {usable_cores()} usable cores, "
+          f"Python {platform.python_version()}")
+    print(f"small point (sigma 0.1, 50 ms, no current; {a.train_s:g} s / {a.val_s:g} s data, epochs {job['epochs']}, "
+          f"H = {job['horizon']}, tasks {job['tasks']}): {core:.1f} core-s ({wall:.1f} s wall)")
+    print(f"  data {sec['data']:.1f} s, training {train_s:.1f} s, solver builds {build_s:.1f} s "
+          f"({sec['solvers_compiled']} compiled), flights {fly_s:.1f} s")
+    print(f"  peer: one noisy-surge flight (identified model, warm solver) {peer:.2f} core-s; "
+          f"the small point = {core / max(peer, 1e-9):.0f} x that")
+    print(f"full point ({cfg.train_duration:g} s / {cfg.val_duration:g} s data, epochs {full_epochs}): "
+          f"about {full_point:.0f} core-s (training {full_train:.0f} s = registry estimate x {calib:.2f} measured)")
+    coarse, full = len(grid_points(cfg)) * cfg.seeds, len(grid_points(RobustnessConfig(full_grid=True))) * cfg.seeds
+    cores = usable_cores()
+    print(f"\n| grid | jobs | core-hours | this machine ({cores} workers) | " +
+          " | ".join(f"{n} Ray workers" for n in (8, 32, 108)) + " |")
+    print("|---|---:|---:|---:|" + "---:|" * 3)
+    for name, n_jobs in (("coarse (default)", coarse), ("full", full)):
+        walls = [math.ceil(n_jobs / n) * full_point / 3600 for n in (cores, 8, 32, 108)]
+        print(f"| {name} | {n_jobs} | {n_jobs * full_point / 3600:.1f} | " + " | ".join(f"{w:.2f} h" for w in walls)
+              + " |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,243 @@
+"""Closed-loop robustness (issue #15): where learned predictors pay off under noise, latency and current.
+
+A grid over measurement noise sigma, actuation latency and a constant water current. At every
+point and seed one engine job (robustness_job.py) collects data at the point's latency, identifies
+and trains every registered model on it and flies the noisy velocity tasks and the S map on a Heron
+with the point's noise, latency and current. Jobs are cached one per (point, seed) outside the stage
+folder, under settings that do not include the grid, so adding a point or a seed runs only the new
+jobs. Tables and the reading are in robustness_tables.py, the figures in robustness_figures.py.
+
+Default grid (coarse): the default point (sigma 0.1, 50 ms, no current: the thesis's) and each axis's
+extremes with the other axes at their defaults: 6 points; `full_grid` runs every combination (36).
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..config import NOISE_STD
+from ..utils.io import sha256_json
+from .robustness_job import AUGMENT, S_MAP, TRAINING_VARIANTS
+from .study_models import budget_epochs, identified_models, networks, selected_architectures
+
+JOB_FUNCTION = "usv_nmpc.experiments.robustness_job:robustness_job"
+AXES = ("noise_std", "latency_ms", "current")  # grid axes, in table order
+AXIS_UNITS = {"noise_std": "", "latency_ms": "ms", "current": "m/s"}
+AXIS_TITLES = {"noise_std": "measurement noise sigma", "latency_ms": "actuation latency [ms]",
+               "current": "water current [m/s]"}
+VELOCITY_TASKS = ("noisy-surge", "noisy-yaw")  # thesis 4.5.3, Tables 4.7 / 4.8
+QUICK_TASK_S = 12.0  # --quick: as the velocity stage's quick runs (velocity.QUICK_DURATION_S)
+
+
+@dataclass
+class RobustnessConfig:
+    """The robustness stage's settings (study file table [robustness]); defaults: issue #15 and the thesis."""
+
+    enabled: bool = True  # part of the default reproduce; false drops it (unless --only names it)
+    full_grid: bool = False  # every combination of the axes (36 points) instead of the coarse cross (6)
+    noise_stds: list[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])  # sigma on (u, v, r) (#15)
+    latencies_ms: list[float] = field(default_factory=lambda: [0.0, 50.0, 100.0])  # actuation latency (#15)
+    currents: list[float] = field(default_factory=lambda: [0.0, 0.2, 0.4])  # constant water current [m/s] (#15)
+    default_noise_std: float = NOISE_STD  # thesis 4.5.3 / 4.6
+    default_latency_ms: float = 50.0  # heron.md "Latency" (HeronParams.latency)
+    default_current: float = 0.0  # the thesis runs had none (heron.md "Rigid body")
+    current_direction_deg: float = 90.0  # flowing toward world +y (ENU, from the south): across the S map's lead-in
+    current_in_data: bool = False  # false: the current acts in the closed loop only (a mismatch no model saw)
+    noise_training: str = AUGMENT  # thesis 4.5.3's rule; "none": networks trained on the clean data as is
+    seeds: int = 3  # data, training and plant noise drawn again per seed (mean +- std)
+    horizon: int = 20  # thesis 4.5.3 and 4.6: H = 20 (quick runs: the quick horizon)
+    tasks: list[str] = field(default_factory=lambda: [*VELOCITY_TASKS, S_MAP])
+    epochs_budget: str = "robustness"  # thesis_study.EPOCH_BUDGETS entry; "neural_noisy" = the noisy stage's
+    train_duration: float = 764.1  # [s] thesis 4.2
+    val_duration: float = 180.0  # [s] thesis 4.2
+    quick_train_duration: float = 150.0  # [s] as reproduce --quick's data
+    quick_val_duration: float = 50.0
+
+    def check(self) -> "RobustnessConfig":
+        bad = []
+        for name in ("noise_stds", "latencies_ms", "currents"):
+            vals = getattr(self, name)
+            if not vals or any(v < 0 for v in vals):
+                bad.append(f"'{name}' must be a non-empty list of values >= 0, got {vals}")
+        for axis, name in zip(AXES, ("noise_stds", "latencies_ms", "currents")):
+            d = getattr(self, f"default_{axis}")
+            if d not in getattr(self, name):
+                bad.append(f"'default_{axis}' = {d} is not one of '{name}' {getattr(self, name)}")
+        if self.noise_training not in TRAINING_VARIANTS:
+            bad.append(f"'noise_training' must be one of {list(TRAINING_VARIANTS)}, got {self.noise_training!r}")
+        if self.seeds < 1 or self.horizon < 1:
+            bad.append(f"'seeds' and 'horizon' must be >= 1, got {self.seeds}, {self.horizon}")
+        unknown = [t for t in self.tasks if t not in (*VELOCITY_TASKS, S_MAP)]
+        if unknown or not self.tasks:
+            bad.append(f"'tasks' takes {[*VELOCITY_TASKS, S_MAP]}, got {self.tasks}")
+        if bad:
+            raise ValueError("robustness: " + "; ".join(bad))
+        return self
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    noise_std: float  # sigma on the measured (u, v, r)
+    latency_ms: float  # actuation latency [ms]
+    current: float  # water current speed [m/s]
+
+    @property
+    def key(self) -> str:
+        return f"sigma={self.noise_std:g} latency={self.latency_ms:g}ms current={self.current:g}"
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def default_point(cfg: RobustnessConfig) -> GridPoint:
+    return GridPoint(cfg.default_noise_std, cfg.default_latency_ms, cfg.default_current)
+
+
+def grid_points(cfg: RobustnessConfig, quick: bool = False) -> list[GridPoint]:
+    """The points of a run: the full product, or the default point plus each axis's extremes.
+
+    quick: the default point and the noisiest one only (the pipeline end to end, not a result)."""
+    axes = (cfg.noise_stds, cfg.latencies_ms, cfg.currents)
+    d = default_point(cfg)
+    if cfg.full_grid and not quick:
+        return [GridPoint(*map(float, v)) for v in itertools.product(*axes)]
+    pts = [d]
+    for i, vals in enumerate(axes):
+        for v in (min(vals), max(vals)):
+            p = list(asdict(d).values())
+            p[i] = float(v)
+            if GridPoint(*p) not in pts:
+                pts.append(GridPoint(*p))
+    if quick:
+        noisy = GridPoint(max(cfg.noise_stds), d.latency_ms, d.current)
+        return [d] + ([noisy] if noisy != d else [])
+    return pts
+
+
+def robustness_config(ctx) -> RobustnessConfig:
+    raw = dict(ctx.options.get("robustness") or {})
+    return RobustnessConfig(**raw).check()
+
+
+def robustness_settings(ctx) -> dict:
+    """What determines the stage: the shared job settings, the points and the seeds."""
+    cfg = robustness_config(ctx)
+    job = job_settings(ctx, cfg)
+    base = int(ctx.options.get("seed", 0))
+    seeds = [base] if ctx.quick else [base + k for k in range(cfg.seeds)]
+    return {"job": job, "points": [p.as_dict() for p in grid_points(cfg, ctx.quick)], "seeds": seeds,
+            "default_point": default_point(cfg).as_dict(), "full_grid": bool(cfg.full_grid and not ctx.quick)}
+
+
+def job_settings(ctx, cfg: RobustnessConfig) -> dict:
+    """Everything a job needs but its point and seed: the cache key of the jobs."""
+    from .. import __version__
+    from .study_models import study_horizons
+
+    H = max(study_horizons(ctx)) if ctx.quick else int(cfg.horizon)
+    budget = "robustness_quick" if ctx.quick else cfg.epochs_budget
+    scale = float(ctx.options.get("epochs_scale", 1.0))
+    epochs = {m: max(1, int(round(e * scale))) for m, e in budget_epochs(budget).items()}
+    from .velocity import TASKS
+
+    dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
+    return {"version": __version__, "identified": identified_models(), "networks": networks(),
+            "architectures": selected_architectures(), "epochs": epochs, "horizon": H,
+            "tasks": list(cfg.tasks), "durations_s": dur,
+            "train_duration": cfg.quick_train_duration if ctx.quick else cfg.train_duration,
+            "val_duration": cfg.quick_val_duration if ctx.quick else cfg.val_duration,
+            "noise_training": cfg.noise_training, "current_in_data": bool(cfg.current_in_data),
+            "current_direction_deg": float(cfg.current_direction_deg)}
+
+
+def job_key(point: dict, seed: int) -> str:
+    return f"{GridPoint(**point).key} seed={int(seed)}"
+
+
+def make_jobs(settings: dict) -> list:
+    """One engine Job per (point, seed), costed by the networks' training estimates."""
+    from ..models.registry import predictor_class
+    from .engine import Job
+
+    js = settings["job"]
+    train_cost = sum(predictor_class(m).estimate_train_seconds(js["horizon"], js["architectures"][m]["layers"],
+                                                               js["architectures"][m]["width"], js["epochs"][m])
+                     for m in js["networks"]) if js["networks"] else 1.0
+    jobs = []
+    for point in settings["points"]:
+        for seed in settings["seeds"]:
+            jobs.append(Job(key=job_key(point, seed), fn=JOB_FUNCTION, payload={**js, "point": point, "seed": seed},
+                            cost=float(train_cost) + 30.0))  # + builds and flights, roughly
+    return jobs
+
+
+def cache_folder(out: Path, settings: dict) -> Path:
+    """Where the jobs are cached: keyed by the job settings only (not the grid, not the seeds)."""
+    return Path(out) / "cache" / f"robustness-{sha256_json(settings['job'])[:12]}"
+
+
+def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | None = None, progress: bool = True,
+                   engine_name: str = "local", address: str | None = None) -> dict:
+    """Run (or load from the cache) every job of `settings`; returns the stage's result."""
+    from .engine import JobCache, make_engine, run_cached
+
+    jobs = make_jobs(settings)
+    cache = JobCache(cache_folder(out, settings))
+    before = {j.key for j in jobs if cache.done(j.key)}
+    fresh: list[str] = []
+    own = engine is None
+    engine = engine or make_engine(engine_name, address=address or None, workers=workers)
+    try:
+        res = run_cached(engine, jobs, cache, progress=progress, desc="robustness grid",
+                         on_result=lambda job, r: fresh.append(job.key))
+    finally:
+        if own:
+            engine.close()
+    return {"settings": settings, "jobs": {j.key: res[j.key] for j in jobs}, "jobs_run": len(fresh),
+            "jobs_cached": len(before), "cache": cache.folder.relative_to(out).as_posix()}
+
+
+# ---------------------------------------------------------------- the stage
+def _run(ctx, folder: Path) -> dict:
+    from .robustness_figures import draw_figures
+    from .robustness_tables import aggregate
+
+    s = robustness_settings(ctx)
+    # The run's one engine (reproduce's [study] engine / ray_address), else local processes.
+    res = run_robustness(ctx.out, s, engine=getattr(ctx, "engine", None), workers=ctx.options.get("workers"),
+                         progress=ctx.progress)
+    res["table"] = aggregate(res)
+    res["figures"] = draw_figures(res["table"], folder)
+    return res
+
+
+def _report(ctx, res: dict) -> str:
+    from .robustness_tables import format_report
+
+    return format_report(res, f"stages/{ctx.stage_dir('robustness').name}", quick=ctx.quick)
+
+
+def _summary(res: dict) -> str:
+    from .robustness_tables import reading
+
+    lines = reading(res["table"])
+    return f"{len(res['settings']['points'])} points x {len(res['settings']['seeds'])} seeds " \
+           f"({res['jobs_run']} run, {res['jobs_cached']} cached); " + (lines[0] if lines else "")
+
+
+def _publish(doc: dict, res: dict) -> None:
+    doc["robustness"] = {"table": res["table"], "points": res["settings"]["points"],
+                         "seeds": res["settings"]["seeds"]}
+
+
+def _enabled(ctx) -> bool:
+    return robustness_config(ctx).enabled
+
+
+def stages() -> list:
+    from .pipeline import Stage
+
+    return [Stage("robustness", "Closed-loop robustness over noise x latency x current (#15)", _run,
+                  settings=robustness_settings, publish=_publish, report=_report, summary=_summary,
+                  enabled=_enabled, weight=600.0)]

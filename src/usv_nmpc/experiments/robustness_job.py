@@ -1,0 +1,128 @@
+"""One job of the robustness study: one grid point and one seed, everything from data to closed loop.
+
+Runs in an engine worker (experiments/engine.py), so its payload is plain data and it reads no
+file: it collects its own data on the built-in Heron at the point's actuation latency, identifies
+every non-network model and trains every network on it (noise augmentation matched to the point's
+sigma), then flies the velocity tasks and the S map on a Heron with the point's measurement noise,
+latency and water current. The current is in the closed loop only (unless the payload says
+otherwise): the models never saw it, which is the mismatch the study asks about.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Mapping
+
+AUGMENT = "augment"  # thesis 4.5.3: inputs augmented with the point's sigma, clean targets, clean-val checkpoint
+NO_AUGMENT = "none"  # trained on the clean data as is (the clean networks' rule)
+TRAINING_VARIANTS = (AUGMENT, NO_AUGMENT)
+S_MAP = "s"  # the S map of thesis 4.6.2 (control.missions)
+
+
+def current_vector(speed: float, direction_deg: float) -> tuple[float, float]:
+    """World ENU current [m/s] of `speed` flowing toward `direction_deg` (counter-clockwise from east)."""
+    a = math.radians(direction_deg)
+    return float(speed * math.cos(a)), float(speed * math.sin(a))
+
+
+def training_variant(noise_std: float, rule: str) -> str:
+    """The training variant a network gets at a point of sigma `noise_std` (recorded in the result)."""
+    if rule not in TRAINING_VARIANTS:
+        raise ValueError(f"noise training rule must be one of {TRAINING_VARIANTS}, got {rule!r}")
+    if rule == NO_AUGMENT or noise_std == 0.0:
+        return "clean data, no augmentation"
+    return f"input augmentation sigma = {noise_std:g}, clean targets, clean-validation checkpoint"
+
+
+def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = True, current: bool = True,
+           initial_eta=(0.0, 0.0, 0.0)):
+    from ..plant.disturbance import Disturbance
+    from ..plant.heron import HeronPlant
+
+    c = float(point["current"]) if current else 0.0
+    dist = Disturbance(current_velocity=current_vector(c, direction_deg)) if c else None
+    return HeronPlant(seed=seed, noise_std=float(point["noise_std"]) if noisy else 0.0,
+                      latency=float(point["latency_ms"]) / 1000.0, disturbance=dist, initial_eta=initial_eta)
+
+
+def _models(p: Mapping, train, val) -> tuple[dict, dict]:
+    from ..models.registry import predictor_class
+    from .engine import report_progress
+    from .jobs import train_model
+
+    point, seed = p["point"], int(p["seed"])
+    variant = training_variant(float(point["noise_std"]), p["noise_training"])
+    models, training = {}, {}
+    names = list(p["identified"]) + list(p["networks"])
+    for i, name in enumerate(names):
+        t0 = time.perf_counter()
+        if name in p["identified"]:
+            models[name] = predictor_class(name)().fit(train, val, progress=False)
+            training[name] = {"variant": "identified on the clean data", "fit_seconds": time.perf_counter() - t0}
+        else:
+            cfg = dict(p["architectures"][name], epochs=int(p["epochs"][name]), seed=seed, torch_threads=1)
+            if p["noise_training"] == AUGMENT and float(point["noise_std"]) > 0:
+                cfg["noise_std"] = float(point["noise_std"])
+            models[name] = train_model(name, train, val, int(p["horizon"]), **cfg)
+            training[name] = {"variant": variant, "epochs": cfg["epochs"], "fit_seconds": time.perf_counter() - t0}
+        report_progress(0.5 * (i + 1) / len(names))
+    return models, training
+
+
+def robustness_job(payload: Mapping[str, Any]) -> dict:
+    """The engine's job function (see the module docstring); returns the point's numbers per model."""
+    from ..control.mission_run import run_mission
+    from ..control.missions import get_mission
+    from ..data.collect import collect_dataset
+    from .engine import report_progress
+    from .evaluation import evaluate_horizon
+    from .position import controller_for, path_metrics
+    from .velocity import run_velocity_task
+
+    p = payload
+    point, seed, H, direction = p["point"], int(p["seed"]), int(p["horizon"]), float(p["current_direction_deg"])
+    t0 = time.perf_counter()
+    data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]))  # noqa: E731
+    train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
+    val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
+    t_data = time.perf_counter() - t0
+    models, training = _models(p, train, val)
+    open_loop = {k: float(v) for k, v in evaluate_horizon(models, val, H).mse.items()}
+    fit: dict = {t: {} for t in p["tasks"] if t != S_MAP}
+    s_map: dict = {}
+    build_s, loop_s, builds = {}, {}, 0
+    runs = len(models) * len(p["tasks"])
+    done = 0
+    for name, model in models.items():
+        build_s[name], loop_s[name] = 0.0, 0.0
+        for task in p["tasks"]:
+            t1 = time.perf_counter()
+            if task == S_MAP:
+                mission = get_mission(S_MAP)
+                ctrl = controller_for(model, H)
+                b, compiled = ctrl.ocp.handle.seconds, ctrl.ocp.handle.built
+                plant = _plant(point, seed, direction, initial_eta=mission.start)
+                run = run_mission(plant, ctrl, mission, record_predictions=False)
+                s_map[name] = {**path_metrics(mission, run.true_eta[:, :2]), "status": run.status,
+                               "completion_s": run.completion_s, "qp_failures": int(sum(run.failures.values()))}
+            else:
+                plant = _plant(point, seed, direction)
+                _, met = run_velocity_task(model, task, H, seed=seed, duration=float(p["durations_s"][task]),
+                                           noise_std=float(point["noise_std"]), plant=plant)
+                b, compiled = met["build_s"], met["solver_built"]
+                fit[task][name] = float(met["fit"])
+            build_s[name] += b
+            builds += int(bool(compiled))
+            loop_s[name] += time.perf_counter() - t1 - b
+            done += 1
+            report_progress(0.5 + 0.5 * done / runs)
+    return {"point": dict(point), "seed": seed, "horizon": H, "fit": fit, "s_map": s_map,
+            "open_loop_mse": open_loop, "training": training,
+            "seconds": {"data": t_data, "training": {k: v["fit_seconds"] for k, v in training.items()},
+                        "solver_builds": build_s, "solvers_compiled": builds, "closed_loop": loop_s,
+                        "total": time.perf_counter() - t0},
+            "rows": {"train": len(train), "val": len(val)}}
+
+
+__all__ = ["AUGMENT", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "robustness_job",
+           "training_variant"]

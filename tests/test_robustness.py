@@ -1,0 +1,154 @@
+"""The closed-loop robustness stage (#15): its grid, its cache by (point, seed), its reading."""
+import copy
+import math
+
+import pytest
+
+from usv_nmpc.experiments.pipeline import RunContext
+from usv_nmpc.experiments.robustness import (GridPoint, RobustnessConfig, default_point, grid_points,
+                                             robustness_settings, run_robustness)
+from usv_nmpc.experiments.robustness_tables import aggregate, format_table, reading
+from usv_nmpc.models.registry import available_models, label
+
+
+def test_coarse_grid_is_the_default_point_plus_each_axis_extremes_with_the_others_at_default():
+    cfg = RobustnessConfig()
+    d = default_point(cfg)
+    assert d == GridPoint(0.1, 50.0, 0.0)  # the thesis's point
+    pts = grid_points(cfg)
+    assert pts[0] == d and len(pts) == len(set(pts)) == 6
+    assert {p.noise_std for p in pts} == {0.0, 0.1, 0.2} and {p.latency_ms for p in pts} == {0.0, 50.0, 100.0}
+    assert {p.current for p in pts} == {0.0, 0.4}
+    for p in pts[1:]:  # every other point leaves exactly one axis
+        assert sum(a != b for a, b in zip((p.noise_std, p.latency_ms, p.current), (0.1, 50.0, 0.0))) == 1
+    full = grid_points(RobustnessConfig(full_grid=True))
+    assert len(full) == len(set(full)) == 4 * 3 * 3 and set(pts) <= set(full)
+    assert grid_points(cfg, quick=True) == [d, GridPoint(0.2, 50.0, 0.0)]
+
+
+def test_a_default_outside_its_axis_or_an_unknown_rule_is_one_error_naming_the_key():
+    with pytest.raises(ValueError, match="default_latency_ms"):
+        RobustnessConfig(latencies_ms=[0.0, 100.0]).check()
+    with pytest.raises(ValueError, match="noise_training"):
+        RobustnessConfig(noise_training="sometimes").check()
+
+
+def test_study_file_robustness_table_sets_the_grid(tmp_path):
+    from usv_nmpc.experiments.study import StudyFileError, load_study
+
+    f = tmp_path / "s.toml"
+    f.write_text("[robustness]\nfull_grid = true\nseeds = 2\ncurrents = [0.0, 0.3]\n")
+    cfg = load_study(f)
+    assert cfg.robustness.full_grid and cfg.options()["robustness"]["currents"] == [0.0, 0.3]
+    f.write_text("[robustness]\nnoise = 0.1\n")
+    with pytest.raises(StudyFileError, match=r"s.toml:2: unknown key 'robustness.noise'"):
+        load_study(f)
+
+
+def _fake_result(learned_fit_at_100ms: float) -> dict:
+    """A result of two seeds at three latencies: the identified model flat at 80 %, a network
+    below it at 0 and 50 ms and at `learned_fit_at_100ms` at 100 ms."""
+    from usv_nmpc.models.registry import model_info
+
+    models = available_models()
+
+    nets = [m for m in models if model_info(m).is_network]
+    phys = [m for m in models if not model_info(m).is_network]
+    net = nets[0]
+    points = [GridPoint(0.1, L, 0.0).as_dict() for L in (0.0, 50.0, 100.0)]
+    jobs = {}
+    for p in points:
+        for seed in (0, 1):
+            fit = {m: 80.0 + 0.1 * seed for m in phys}
+            fit.update({m: 60.0 + seed for m in nets})
+            if p["latency_ms"] == 100.0:
+                fit[net] = learned_fit_at_100ms + seed
+            jobs[f"{GridPoint(**p).key} seed={seed}"] = {
+                "fit": {"noisy-surge": fit}, "s_map": {},
+                "open_loop_mse": {m: 1e-3 * (1 + p["latency_ms"] / 100) for m in models},
+                "training": {m: {"variant": "v"} for m in models}}
+    settings = {"points": points, "seeds": [0, 1], "default_point": points[1], "job": {"horizon": 20}}
+    return {"settings": settings, "jobs": jobs}, net, phys[0]
+
+
+def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_the_numbers():
+    res, net, phys = _fake_result(learned_fit_at_100ms=90.0)
+    table = aggregate(res)
+    lines = reading(table)
+    lat = [s for s in lines if s.startswith("actuation latency") and "noisy-surge" in s]
+    assert lat and f"{label(net)} overtakes {label(phys)} at 100 ms" in lat[0]
+    assert "beyond" in lat[0]  # a 9.5-point margin against a seed std of about 1
+    md = format_table(table)
+    assert md.count("(thesis)") == len(available_models())  # the thesis's point marked on each model's row
+
+    res, net, phys = _fake_result(learned_fit_at_100ms=70.0)
+    lat = [s for s in reading(aggregate(res)) if s.startswith("actuation latency")]
+    assert lat and f"the identified {label(phys)} stays ahead at every value" in lat[0]
+
+
+def test_reading_compares_the_thesis_noisy_fit_with_the_seed_spread():
+    from usv_nmpc.config import THESIS_NOISY_FIT
+
+    res, net, phys = _fake_result(90.0)
+    lines = [s for s in reading(aggregate(res)) if "vs thesis" in s]
+    named = {m for m in THESIS_NOISY_FIT["surge"] if m in available_models()}
+    assert len(lines) == len(named)  # one line per model the thesis tabulates
+    # Seeds 60 and 61 (std 0.71): every network is far outside 2 std of the thesis's 83-91 %.
+    assert all("outside" in s for s in lines if not s.startswith(label(phys)))
+
+
+# ------------------------------------------------------------------ the stage on a tiny grid (slow)
+TINY = {"tasks": ["noisy-surge"], "quick_train_duration": 80.0, "quick_val_duration": 30.0}
+
+
+@pytest.fixture(scope="module")
+def tiny_grid(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robustness")
+    ctx = RunContext(out=out, quick=True, options={"robustness": TINY, "progress": False})
+    settings = robustness_settings(ctx)
+    settings["job"]["durations_s"] = {"noisy-surge": 6.0}
+    assert len(settings["points"]) == 2
+    return out, settings, run_robustness(out, settings, workers=1, progress=False)
+
+
+@pytest.mark.slow
+def test_tiny_grid_table_has_both_points_and_every_registered_model(tiny_grid):
+    out, settings, res = tiny_grid
+    assert res["jobs_run"] == 2 and res["jobs_cached"] == 0
+    table = aggregate(res)
+    assert table["models"] == available_models()
+    for p in settings["points"]:
+        rows = [r for r in table["rows"] if r["point"] == p]
+        assert [r["model"] for r in rows] == available_models()
+        assert all(math.isfinite(r["noisy-surge"]["mean"]) and math.isfinite(r["open_loop_mse"]["mean"])
+                   for r in rows)
+    noisy = next(r for r in table["rows"] if r["point"]["noise_std"] == 0.2 and r["variant"] != "identified on "
+                 "the clean data")
+    assert "augmentation sigma = 0.2" in noisy["variant"]  # the training variant is recorded per point
+    md = format_table(table)
+    n = len(available_models())
+    assert md.count("\n| 0.1 (thesis) |") == n and md.count("\n| 0.2 |") == n
+
+
+@pytest.mark.slow
+def test_adding_a_point_runs_only_that_point(tiny_grid):
+    out, settings, res = tiny_grid
+    more = copy.deepcopy(settings)
+    more["points"].append(GridPoint(0.1, 0.0, 0.0).as_dict())
+    res2 = run_robustness(out, more, workers=1, progress=False)
+    assert res2["jobs_run"] == 1 and res2["jobs_cached"] == 2
+    for key, r in res["jobs"].items():  # the cached points come back with the same numbers
+        assert res2["jobs"][key]["fit"] == r["fit"]
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_numbers(tiny_grid):
+    from usv_nmpc.experiments.robustness import make_jobs
+    from usv_nmpc.experiments.robustness_job import robustness_job
+
+    out, settings, res = tiny_grid
+    job = make_jobs(settings)[0]
+    again = robustness_job(job.payload)
+    cached = res["jobs"][job.key]
+    assert again["fit"] == cached["fit"]
+    assert again["open_loop_mse"] == cached["open_loop_mse"]
