@@ -81,6 +81,8 @@ class MissionTask:
         self.k0 = len(controller.timing.prep)
 
     def on_stale(self, t, obs):
+        if isinstance(obs.info, dict) and obs.info.get("plant_fault"):  # NaN / bad shape / time back (loop.py)
+            return self._stop("diverged", f"unusable plant output: {obs.info['plant_fault']}")
         lim = self.mission.limits  # never act on stale state: zero thrust until fresh data returns
         self.stale_s += self.ts
         if self.stale_s > lim.stuck_time_s:

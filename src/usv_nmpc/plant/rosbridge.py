@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import TS
-from .base import Observation, check_thrust
+from .base import Observation, PlantLimits, check_thrust
 from .heron import HERON_LIMITS
 from .thrusters import thrust_to_command
 
@@ -263,9 +263,16 @@ class RosbridgePlant:
         self._last_obs = obs
         return obs
 
+    def command(self, thrust: np.ndarray) -> tuple[float, float]:
+        """(F_left, F_right) [N] -> the normalized (left, right) of cmd_type: the Heron's Table 4.1 inverted.
+        Another boat behind rosbridge: subclass, set `limits` and override this with its own thrust map."""
+        c = np.clip(thrust_to_command(thrust), -1.0, 1.0)
+        return float(c[0]), float(c[1])
+
     def step(self, tau) -> Observation:
         """Publish (F_left, F_right) [N] and return the odometry sample Ts later on the odometry clock."""
-        arr = check_thrust(tau)
+        lim = self.limits if isinstance(self.limits, PlantLimits) else HERON_LIMITS
+        arr = check_thrust(tau, lim.tau_min, lim.tau_max)
         if self._last_obs is None:
             raise RuntimeError("call reset() before step()")
         cfg = self.config
@@ -277,8 +284,7 @@ class RosbridgePlant:
         if use_zero:
             cmd = (0.0, 0.0)
         else:
-            c = np.clip(thrust_to_command(arr), -1.0, 1.0)
-            cmd = (float(c[0]), float(c[1]))
+            cmd = self.command(arr)
         self._publish(*cmd)
         timeout = cfg.step_timeout if cfg.step_timeout is not None else cfg.stale_after
         start = time.monotonic()
