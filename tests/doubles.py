@@ -3,8 +3,9 @@ the benchmarks (which put tests/ on sys.path and `import doubles`).
 
 They produce `Transition`s exactly as trained models would (the OCP code sees nothing else):
 - `random_seq2seq(H)`: encoder/decoder LSTM, hidden 32, 1 layer, MLP head 32 (3.2.4, 4.4.3);
-  recursive, x = [nu, h, c], analytic Jacobian in hooks.jacobian and the C step from
-  hooks.lstm_step (analytic=False: plain AD; c_code=False: the MX Jacobian only).
+  recursive, x = [nu, h, c], analytic Jacobian in hooks.jacobian, the C step from
+  hooks.lstm_step and the C encoder from hooks.lstm_encoder, as the shipped Seq2Seq has them
+  (analytic=False: plain AD and the NumPy encoder; c_code=False: the MX Jacobian only).
 - `random_msmlp(H)`: 2 x 64 tanh MLP on [nu_hist (5x3), tau_hist (4x2), plan (2H)] -> 3H with the
   residual on nu_k (3.2.2); condensed.
 Weights are drawn with a seed; they are scaled to keep rollouts bounded, not to be accurate.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from usv_nmpc.config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN
-from usv_nmpc.models.base import CodegenHooks, LstmStep, Transition
+from usv_nmpc.models.base import CodegenHooks, LstmEncoder, LstmStep, Transition
 from usv_nmpc.models.lstm_jacobian import decoder_transition
 from usv_nmpc.utils.io import sha256_json
 
@@ -67,7 +68,11 @@ class SyntheticModel:
         x, u, x_next, nu, jac = decoder_transition(step)
         hooks = CodegenHooks()
         if self.analytic:
-            hooks = CodegenHooks(jacobian=jac, lstm_step=step if self.c_code else None)
+            # the C step and, like the shipped Seq2Seq (models/seq2seq.py), the C encoder for x0
+            enc = LstmEncoder(w["enc_W_ih"], w["enc_W_hh"], w["enc_b"], np.zeros_like(w["enc_b"]),
+                              tuple(np.concatenate([_NU_MID, _TAU_MID])), tuple(np.concatenate([_NU_HALF, _TAU_HALF])),
+                              self.vel_history) if self.c_code and self.vel_history == self.thrust_history else None
+            hooks = CodegenHooks(jacobian=jac, lstm_step=step if self.c_code else None, lstm_encoder=enc)
         return Transition("recursive", x, u, x_next, nu, self._encode, name=self.name, hooks=hooks)
 
     # ---- MS-MLP ----------------------------------------------------------------------------

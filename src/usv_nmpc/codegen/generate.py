@@ -11,7 +11,7 @@ from typing import Callable
 
 import os
 
-from . import acados_patches, dynamics, stage_io
+from . import acados_patches, dynamics, rti_step, stage_io
 from .sources import X0Source
 
 CODEGEN = 6  # bump when the generated code changes in a way the other key parts do not show
@@ -41,6 +41,8 @@ class SolverCode:
         value + Jacobian only, not exact Hessians).
     cond_alg: HPIPM full-condensing algorithm (0 "N2-nx3", acados's fixed choice; 1 "N3-nx2").
     stage_io: dimensions of the custom_update stage I/O, or None.
+    rti_step: our SQP_RTI step in place of acados's (codegen/rti_step.py; it lives in the stage
+        I/O's custom-update file, so it needs stage_io).
     """
 
     jacobian: object | None = None
@@ -49,12 +51,15 @@ class SolverCode:
     gauss_newton: bool = True
     cond_alg: int | None = None
     stage_io: StageDims | None = None
+    rti_step: bool = False
 
     def __post_init__(self):
         if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
             raise ValueError("the C step and x0 map need Gauss-Newton (they carry no exact Hessian)")
         if self.x0 is not None and self.step_source is None:
             raise ValueError("the compiled x0 map comes with a C step: give step_source too")
+        if self.rti_step and self.stage_io is None:
+            raise ValueError("the RTI step is compiled into the stage I/O's custom update: give stage_io too")
 
     def cache_key(self) -> dict:
         """What these additions change in the compiled solver (sources by their text)."""
@@ -62,6 +67,8 @@ class SolverCode:
 
         key = {"codegen": CODEGEN, "custom_jacobian": self.jacobian is not None,
                "stage_io": stage_io.CODEGEN if self.stage_io is not None else 0}
+        if self.rti_step:
+            key["rti_step"] = rti_step.CODEGEN
         if self.step_source is not None:
             key["c_fun_jac"] = sha256_json({"src": self.step_source("f")})[:20]  # a fixed name: the code itself
         if self.x0 is not None:
@@ -99,6 +106,6 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
         if code.stage_io is not None:
             d = code.stage_io
             stage_io.write_sources(ocp.code_export_directory, ocp.model.name,
-                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x))
+                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step)
 
     return hook

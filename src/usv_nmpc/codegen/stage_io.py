@@ -20,6 +20,8 @@ import os
 
 import numpy as np
 
+from . import rti_step as _rti
+
 SOURCE = "usv_nmpc_stage_io.c"
 HEADER = "usv_nmpc_stage_io.h"
 CODEGEN = 2  # bump when the C below changes (part of the solver cache keys)
@@ -40,19 +42,22 @@ def enable(ocp) -> None:
     so.custom_update_copy = False  # we write them into the export directory ourselves
 
 
-def write_sources(code_dir: str, name: str, dims: dict) -> None:
-    """Write the C files into the code export directory (after generation, before `make`)."""
-    header, source = c_sources(name, **dims)
+def write_sources(code_dir: str, name: str, dims: dict, rti_step: bool = False) -> None:
+    """Write the C files into the code export directory (after generation, before `make`);
+    rti_step: also our SQP_RTI step (codegen/rti_step.py), installed by the init function."""
+    header, source = c_sources(name, **dims, rti_step=rti_step)
     for fname, text in ((HEADER, header), (SOURCE, source)):
         with open(os.path.join(code_dir, fname), "w") as fh:
             fh.write(text)
 
 
-def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int) -> tuple[str, str]:
-    """(header, source) of the custom update for solver `name` with these dimensions."""
+def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int, rti_step: bool = False) -> tuple[str, str]:
+    """(header, source) of the custom update for solver `name` with these dimensions (and, with
+    rti_step, the RTI step of codegen/rti_step.py put in place by the init function)."""
     if not 0 < ny_x <= ny:
         raise ValueError(f"stage I/O: need 0 < ny_x <= ny, got ny_x={ny_x}, ny={ny}")
     cap = f"{name}_solver_capsule"
+    step_inc, step_c, step_init = (_rti.INCLUDES, _rti.STEP, _rti.INSTALL) if rti_step else ("", "", "")
     header = f"""#ifndef USV_NMPC_STAGE_IO_{name}
 #define USV_NMPC_STAGE_IO_{name}
 #include "acados_solver_{name}.h"
@@ -67,14 +72,18 @@ USV_NMPC_LOCAL int custom_update_terminate_function({cap}* capsule);
 #include <string.h>
 #include "acados_c/ocp_nlp_interface.h"
 #include "{HEADER}"
-
+{step_inc}{step_c}
 #define N_ {N}
 #define NX_ {nx}
 #define NU_ {nu}
 #define NY_ {ny}
 #define NYX_ {ny_x}
 
-int custom_update_init_function({cap}* capsule) {{ (void) capsule; return 0; }}
+int custom_update_init_function({cap}* capsule)
+{{
+    (void) capsule;
+{step_init}    return 0;
+}}
 int custom_update_terminate_function({cap}* capsule) {{ (void) capsule; return 0; }}
 
 int custom_update_function({cap}* capsule, double* data, int data_len)

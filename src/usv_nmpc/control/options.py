@@ -34,6 +34,9 @@ class AcadosOptions:
     # recursive OCPs: x0, references and warm start in one C call per update (codegen/stage_io.py)
     # instead of ~4H + 5 wrapper calls (~0.1 ms at H = 20); False keeps the Python set/get path
     c_stage_io: bool = True
+    # recursive OCPs with the stage I/O: acados's SQP_RTI step without the temporary QP it re-creates
+    # (and zeroes) twice per call (codegen/rti_step.py; same calls, same numbers); False: acados's own
+    c_rti_step: bool = True
 
     # fields that do not change the compiled code (the wrapper; the stage I/O is in the codegen key)
     RUN_TIME: ClassVar[tuple[str, ...]] = ("use_cython", "c_stage_io")

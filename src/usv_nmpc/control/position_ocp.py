@@ -23,7 +23,7 @@ from ..models.base import Transition
 from . import acados_env
 from .options import PositionOcpOptions
 from .pose import NY, NY_X, PoseModel, pose_model
-from .solver import SolveAndRead, apply_acados_options, build_solver, model_x0_source, solver_key, stage_dims
+from .solver import SolveAndRead, apply_acados_options, build_solver, model_x0_source, rti_step_for, solver_key, stage_dims
 from .weights import check_weights
 
 
@@ -151,7 +151,8 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     code = SolverCode(jacobian=pm.jac_xu, step_source=step,
                       x0=model_x0_source(transition, options, step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg,
-                      stage_io=stage_dims(options, H, int(pm.x.shape[0]), NY, NY_X) if recursive else None)
+                      stage_io=stage_dims(options, H, int(pm.x.shape[0]), NY, NY_X) if recursive else None,
+                      rti_step=rti_step_for(options, recursive))
     key = solver_key("position", transition, options, model_hash, code, n_inner=pm.n_inner)
     # placeholders: the weights are set at run time (`set_weights`) and are not part of the key
     Q = np.ones(NY_X) if options.Q is None else np.asarray(options.Q)

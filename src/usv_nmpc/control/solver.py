@@ -103,6 +103,11 @@ def stage_dims(options: AcadosOptions, N: int, nx: int, ny: int, ny_x: int) -> S
     return StageDims(N=N, nx=nx, nu=2, ny=ny, ny_x=ny_x) if options.c_stage_io else None
 
 
+def rti_step_for(options: AcadosOptions, recursive: bool) -> bool:
+    """Our SQP_RTI step (codegen/rti_step.py) goes into the stage I/O's file: recursive OCPs with it."""
+    return bool(options.c_rti_step and options.c_stage_io and recursive)
+
+
 def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.ndarray, np.ndarray | None]:
     """One solver call; returns (status, plan (H, 2), state trajectory (H+1, nx) or None if condensed)."""
     status = int(solver.solve())

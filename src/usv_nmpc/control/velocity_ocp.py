@@ -38,8 +38,8 @@ from ..codegen.x0 import CInitialState
 from ..models.base import Transition
 from . import acados_env
 from .options import VelocityOcpOptions
-from .solver import (SolveAndRead, apply_acados_options, build_solver, linear_output, model_x0_source, solver_key,
-                     stage_dims)
+from .solver import (SolveAndRead, apply_acados_options, build_solver, linear_output, model_x0_source, rti_step_for,
+                     solver_key, stage_dims)
 
 
 @dataclass
@@ -128,7 +128,8 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     # the C step covers value + Jacobian only, not the exact Hessian's code
     step = sources.model_step_source(tr.hooks) if gn else None
     code = SolverCode(jacobian=tr.hooks.jacobian, step_source=step, x0=model_x0_source(tr, options, step is not None),
-                      gauss_newton=gn, cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3))
+                      gauss_newton=gn, cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3),
+                      rti_step=rti_step_for(options, True))
     key = solver_key("velocity", tr, options, model_hash, code, sqp, nx=nx,
                      cost="LINEAR_LS" if Vnu is not None else "NONLINEAR_LS")
 
