@@ -60,7 +60,7 @@ def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
         for later in ("identification", "velocity", "position"):
             assert "dummy_physics" in stages[later].requires
         assert "dummy_physics" in reproduce.seeded_stages()
-        assert "dummy_physics.fit_" in reproduce.seed_table_prefixes()
+        assert "dummy_physics" in reproduce.seed_summary_keys()
     finally:
         unregister("dummy_physics")
 
@@ -130,10 +130,12 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
+# The robustness grid (#15) trains and flies every model again at each point: tested on its own in
+# tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress"]) == 0
+    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress", "--no-robustness"]) == 0
     return out
 
 
@@ -147,7 +149,9 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
     assert set(fossen["fit_train"]) == {"u", "v", "r"}
     for key in ("identification_mse", "velocity", "position"):
         assert key in doc, f"results.json lacks '{key}'"
-    assert set(doc["identification_mse"]["5"]) == {"fossen", "msmlp", "seq2seq"}
+    from usv_nmpc.models.registry import available_models
+
+    assert set(doc["identification_mse"]["5"]) == set(available_models())  # every registered model
     bad = [(p, v) for p, v in _numbers({k: doc[k] for k in ("fossen", "identification_mse", "velocity", "position")})
            if not math.isfinite(v)]
     assert not bad, f"non-finite numbers in results.json: {bad[:5]}"
@@ -165,7 +169,7 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
 @pytest.mark.slow
 def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
-    assert main(["reproduce", "--out", str(quick_run), "--quick", "--no-progress"]) == 0
+    assert main(["reproduce", "--out", str(quick_run), "--quick", "--no-progress", "--no-robustness"]) == 0
     after = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
     assert before == after  # no stage ran again
     (quick_run / "report.md").unlink()
@@ -187,7 +191,7 @@ def test_unreadable_dataset_fails_its_stage_with_what_and_what_to_do(quick_run, 
     lines = train.read_text().splitlines()
     lines[5] = lines[5].replace(lines[5].split(",")[3], "nan", 1)  # a non-finite surge velocity in row 6
     train.write_text("\n".join(lines) + "\n")
-    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress"]) == 1
+    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress", "--no-robustness"]) == 1
     err = capsys.readouterr().err
     assert "stage 'fossen' failed" in err and str(train) in err and "row 6" in err and "'u'" in err
     assert "rerun the same command to resume" in err
@@ -202,7 +206,7 @@ def test_missing_compiler_fails_the_control_stage_with_what_to_install(quick_run
     os.symlink(sys.executable, bin_dir / "python")
     env = dict(os.environ, PATH=str(bin_dir), USV_NMPC_CACHE=str(tmp_path / "cold-cache"))
     proc = subprocess.run([sys.executable, "-m", "usv_nmpc.cli", "reproduce", "--out", str(out), "--quick",
-                           "--no-progress"], env=env, capture_output=True, text=True, timeout=600)
+                           "--no-progress", "--no-robustness"], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert "stage 'velocity' failed" in proc.stderr
     assert "gcc" in proc.stderr and "install" in proc.stderr.lower(), proc.stderr[-2000:]
