@@ -319,3 +319,21 @@ def test_a_boat_without_limits_works_from_data_with_a_warning(tmp_path, capsys):
     boat = json.loads((fossen / "fossen" / "model.json").read_text())["boat"]
     assert boat["thrust_source"] == boat["velocity_source"] == "data" and boat["plant_limits"] is None
     assert "boat without declared limits" in (out / "report.md").read_text()
+
+
+def test_control_position_flies_a_plugin_boat_from_its_own_start(twin_data, tmp_path, capsys):
+    """`control position --plant twinboat`: the mission is flown in the boat's frame, bounded by its 50 N."""
+    model = FossenModel().fit(*twin_data, progress=False)
+    model.save(tmp_path / "fossen")
+    out = tmp_path / "run"
+    code = main(["control", "position", "--map", "s", "--model", "fossen", "--model-dir", str(tmp_path / "fossen"),
+                 "--plant", "twinboat", "--out", str(out), "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    doc = json.loads((out / "s_metrics.json").read_text())
+    assert doc["metrics"]["fossen"]["status"] == "completed"
+    rows = list(csv.DictReader((out / doc["files"]["log_fossen"]).open()))
+    tau = [float(r[k]) for r in rows for k in ("F_left", "F_right")]
+    assert max(tau) > THRUST_MAX and max(tau) <= 50.0 + 1e-6
+    assert main(["control", "position", "--map", "s", "--model", "fossen", "--model-dir", str(tmp_path / "fossen"),
+                 "--out", str(tmp_path / "heron"), "--no-progress"]) == 2  # the Heron: not the model's boat
+    assert "identified on TwinBoat" in capsys.readouterr().err

@@ -18,7 +18,7 @@ from ..models.metrics import fit_defined, fit_note, format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
 from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir,
-                   plant_address, positive_float, positive_int, require_output)
+                   positive_float, positive_int, require_output)
 from .modelpaths import default_model, find_model, load_model
 
 TASKS = ("yaw", "surge", "noisy-surge", "noisy-yaw")
@@ -44,11 +44,7 @@ def _warn_realtime(what: str, timing: dict) -> None:
               f"the loop is no longer real-time (a shorter --horizon is faster)", file=sys.stderr)
 
 
-def _add_run_options(p: argparse.ArgumentParser, plant: bool = True) -> None:
-    if plant:
-        p.add_argument("--plant", default="builtin", metavar="PLANT", type=plant_address,
-                       help="where the boat is: 'builtin' (default) or ws://HOST:PORT for a boat behind rosbridge "
-                            "(Gazebo, a real Heron, `usv-nmpc serve-sim`)")
+def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-stale", type=fraction, default=0.05, metavar="F",
                    help="fraction of steps with stale observations above which the run is degraded (exit 3; "
                         "default 0.05)")
@@ -85,7 +81,7 @@ def _add_velocity(sub) -> None:
                    help="thrust weights (default 0.5 0.5, Section 4.5)")
     p.add_argument("--Qf", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
                    help="terminal weights (default Q)")
-    _add_run_options(p, plant=False)
+    _add_run_options(p)
     add_plant(p, "the boat to control")
     p.set_defaults(func=_run_velocity)
 
@@ -163,6 +159,7 @@ def _add_position(sub) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--gif", action="store_true", help="also write an animation (GIF)")
     _add_run_options(p)
+    add_plant(p, "the boat to fly (a plugin boat flies the mission from wherever its reset() puts it)")
     p.set_defaults(func=_run_position)
 
 
@@ -170,7 +167,11 @@ def _run_position(args: argparse.Namespace) -> int:
     from ..control.missions import get_mission
     from ..experiments.position import run_scenario
 
+    from ..models.boat import model_boat
+    from ..plant.factory import parse_plant_args
+
     out = require_output(args.out, args.force)
+    parse_plant_args(args.plant_arg)  # a malformed --plant-arg fails here, before anything is loaded or built
     mission = get_mission(args.map)  # a bad mission file fails here, before any model or solver
     names = list(dict.fromkeys(args.models or [default_model()]))
     models = {}
@@ -180,7 +181,8 @@ def _run_position(args: argparse.Namespace) -> int:
     degraded = False
     with atomic_directory(out, force=args.force) as stage:
         doc = run_scenario(mission, models, stage, horizon=args.horizon, noise_std=args.noise_std, seed=args.seed,
-                           gif=args.gif, progress=not args.no_progress, plant=args.plant)
+                           gif=args.gif, progress=not args.no_progress, plant=args.plant, plant_args=args.plant_arg,
+                           hull=model_boat(next(iter(models.values()))).hull)
         for name, m in doc["metrics"].items():
             fails = {k: v for k, v in (m.get("failures") or {}).items() if k != "stale_s"}
             steps = int(round(float(m.get("duration_s") or 0.0) / TS)) + 1

@@ -60,18 +60,11 @@ def without_thesis_columns(md: str) -> str:
 
 
 def study_is_on_the_heron(ctx) -> bool:
-    """The study's boat is the thesis's Heron with its limits (the data stage's plant limits)."""
-    from ..models.boat import BoatRecord, HERON_LIMITS
+    """The study's boat is the thesis's Heron with its limits (from the data stage's plant limits)."""
+    from .reproduce import study_boat
 
     try:
         data = ctx.result("data")
     except KeyError:
         return True
-    raw = data.get("plant_limits", HERON_LIMITS.to_dict())
-    if raw is None:
-        return False
-    from ..plant.base import PlantLimits
-
-    lim = PlantLimits.from_dict(raw)
-    return BoatRecord(lim.name, (lim.F_left, lim.F_right), (lim.u, lim.v, lim.r) if lim.u else ((0, 1),) * 3,
-                      limits=lim).is_heron
+    return study_boat(data).is_heron
