@@ -10,6 +10,24 @@ from ..utils.io import atomic_write_bytes
 from .dataset import Dataset
 
 
+def _limits(ds: Dataset):
+    """(thrust lines, (nu_min, nu_max) or None, legend text): the boat's limits from the sidecar, else the Heron's."""
+    raw = ds.meta.get("plant_limits", "heron") if isinstance(ds.meta, dict) else "heron"
+    if raw == "heron":
+        return (THRUST_MIN, THRUST_MAX), (NU_MIN, NU_MAX), "Tab. 4.1, 4.4"
+    if raw is None:
+        return (), None, "none declared"
+    from ..plant.base import PlantLimits
+
+    from ..plant.heron import HERON_LIMITS
+
+    lim = PlantLimits.from_dict(raw)
+    if lim == HERON_LIMITS:
+        return (THRUST_MIN, THRUST_MAX), (NU_MIN, NU_MAX), "Tab. 4.1, 4.4"
+    lines = sorted({*lim.F_left, *lim.F_right})
+    return tuple(lines), ((lim.nu_min, lim.nu_max) if lim.has_velocity_ranges else None), lim.name
+
+
 def plot_dataset(ds: Dataset, path: str | Path, t0: float | None = None, t1: float | None = None,
                  title: str | None = None) -> Path:
     """Save a PNG of F_left/F_right, u, v, r over [t0, t1] (default: the whole record).
@@ -34,13 +52,14 @@ def plot_dataset(ds: Dataset, path: str | Path, t0: float | None = None, t1: flo
         raise ValueError(f"plot window [{lo}, {hi}] s holds fewer than 2 samples of the dataset "
                          f"(t = {t[0]:.1f} ... {t[-1]:.1f} s)")
     ts, tau, nu = t[sel], ds.tau[sel], ds.nu[sel]
+    thrust_lim, nu_lim, whose = _limits(ds)
 
     fig, axes = plt.subplots(4, 1, figsize=(10, 8.5), sharex=True, constrained_layout=True)
     ax = axes[0]
     ax.step(ts, tau[:, 0], where="post", color="tab:blue", lw=1.2, label="$F_1$ (left)")
     ax.step(ts, tau[:, 1], where="post", color="tab:orange", lw=1.2, label="$F_2$ (right)")
-    for lim in (THRUST_MIN, THRUST_MAX):
-        ax.axhline(lim, color="0.6", ls="--", lw=0.8, label="limits (Tab. 4.1, 4.4)" if lim == THRUST_MIN else None)
+    for k, lim in enumerate(thrust_lim):
+        ax.axhline(lim, color="0.6", ls="--", lw=0.8, label=f"limits ({whose})" if k == 0 else None)
     ax.set_ylabel("thrust [N]")
     ax.legend(loc="upper left", bbox_to_anchor=(0.0, 1.22), ncol=3, fontsize=9, frameon=False)
     specs = [("u", "surge $u$ [m/s]", "tab:green"), ("v", "sway $v$ [m/s]", "tab:purple"),
@@ -48,7 +67,7 @@ def plot_dataset(ds: Dataset, path: str | Path, t0: float | None = None, t1: flo
     for i, (name, label, color) in enumerate(specs):
         ax = axes[i + 1]
         ax.plot(ts, nu[:, i], color=color, lw=1.2)
-        for lim in (NU_MIN[i], NU_MAX[i]):
+        for lim in (nu_lim[0][i], nu_lim[1][i]) if nu_lim is not None else ():
             ax.axhline(lim, color="0.6", ls="--", lw=0.8)
         ax.set_ylabel(label)
     for ax in axes:
