@@ -31,6 +31,7 @@ def _study(args: argparse.Namespace):
     over = {"study.quick": args.quick, "study.full_sweep": args.full_sweep, "study.seeds": args.seeds,
             "study.seed": args.seed, "study.thesis_epochs": args.thesis_epochs, "study.epochs_scale": args.epochs_scale,
             "study.workers": args.workers, "study.gif": args.gif, "study.only": args.only,
+            "study.engine": args.engine, "study.ray_address": args.ray_address,
             "study.progress": False if args.no_progress else None, "plant.spec": args.plant,
             "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None}
     cfg = resolve(args.config, over)
@@ -104,6 +105,10 @@ def register(sub) -> None:
     p.add_argument("--epochs-scale", type=positive_float, default=None, metavar="F",
                    help="scale every epoch count by F (default 1)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel training processes (default: cores)")
+    p.add_argument("--engine", choices=("local", "ray"), default=None,
+                   help="where the training jobs run: local processes (default) or Ray (docs/cluster.md)")
+    p.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                   help="the Ray head's host:port (default auto: $RAY_ADDRESS, else a local Ray for the run)")
     p.add_argument("--gif", action="store_true", default=None, help="also write an animation of each position run")
     p.add_argument("--only", nargs="+", metavar="STAGE", default=None,
                    help="run only these stages (and what they need)")

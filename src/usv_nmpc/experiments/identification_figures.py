@@ -49,6 +49,36 @@ def plot_rmse_growth(ev: HorizonEvaluation, path, title: str | None = None) -> P
     return save_figure(fig, path, dpi=120)
 
 
+def plot_rmse_spread(detail: dict, path, n_seeds: int) -> Path:
+    """Figs. 4.8/4.10/4.12 over seeds: mean RMSE of u, v, r against the step ahead, band mean ± std.
+    detail: an evaluation's to_dict() merged over the seeds (seeds.merge_results)."""
+    plt = pyplot()
+    H = int(detail["horizon"])
+    t = np.arange(1, H + 1) * TS
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), constrained_layout=True)
+    for i, (ax, state) in enumerate(zip(axes, ("u", "v", "r"))):
+        for k, name in enumerate(in_study_order(detail["rmse_per_step"])):
+            r = detail["rmse_per_step"][name][state]
+            mean = np.array([float(v) for v in r])
+            std = np.array([getattr(v, "std", 0.0) for v in r])
+            c = color(name, k + 3)
+            mse = detail["mse"][name]
+            ax.plot(t, mean, marker="o", ms=3, lw=1.6, color=c,
+                    label=f"{label(name)} (MSE {mse:.2e})" if i == 0 else None)
+            ax.fill_between(t, np.maximum(mean - std, 0), mean + std, color=c, alpha=0.2, lw=0)
+        ax.set_title(STATE_LABELS[i].split(" [")[0])
+        ax.set_xlabel("prediction time ahead [s]")
+        ax.set_ylabel("RMSE " + STATE_LABELS[i].split(" ", 1)[1])
+        ax.set_xlim(0, H * TS * 1.02)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
+    fig.suptitle(f"Horizon-wise RMSE growth on the validation set, H = {H} ({H * TS:.1f} s): mean over "
+                 f"{n_seeds} seeds, band ± 1 std")
+    return save_figure(fig, path, dpi=120)
+
+
 def segment_anchors(ev: HorizonEvaluation, seed: int = 0, duration: float = 15.0,
                     spacing: int | None = None) -> tuple[int, int, np.ndarray]:
     """A seeded random stretch of the validation record and the anchors predicted from in it.
@@ -133,10 +163,11 @@ def plot_sweep_heatmap(sweep: dict, horizon: int, path, selected: Mapping[str, d
         im = ax.imshow(g, norm=norm, cmap="viridis_r", aspect="auto", origin="lower")
         for i in range(len(layers)):
             for j in range(len(widths)):
-                v = grids[m][i, j]
-                txt = "failed" if not np.isfinite(v) else f"{v:.2e}"
+                v, raw = grids[m][i, j], sweep["mse"][m][H][i][j]
+                txt = "failed" if not np.isfinite(v) else f"{raw:.2e}".replace(" ± ", "\n± ")  # seeds.MeanStd
                 dark = np.isfinite(v) and v > 0 and norm(v) > 0.55
-                ax.text(j, i, txt, ha="center", va="center", fontsize=9, color="white" if dark else "black")
+                ax.text(j, i, txt, ha="center", va="center", fontsize=9 if "±" not in txt else 8,
+                        color="white" if dark else "black")
         sel = selected.get(m)
         note = ""
         if sel and sel["layers"] in layers and sel["width"] in widths:
@@ -152,7 +183,9 @@ def plot_sweep_heatmap(sweep: dict, horizon: int, path, selected: Mapping[str, d
         ax.set_title(f"{label(m)}" + (f" ({ep} epoch{'s' if ep != 1 else ''})" if ep else "") + note)
     cb = fig.colorbar(im, ax=axes[0].tolist(), shrink=0.9)
     cb.set_label("validation MSE (physical units)")
-    fig.suptitle(f"Validation MSE, H = {H} ({int(H) * TS:.1f} s); red box: selected architecture")
+    n = max((getattr(v, "n", 1) for m in models for row in sweep["mse"][m][H] for v in row), default=1)
+    fig.suptitle(f"Validation MSE, H = {H} ({int(H) * TS:.1f} s); red box: selected architecture"
+                 + (f"; cells: mean ± std over {n} seeds" if n > 1 else ""))
     return save_figure(fig, path, dpi=120)
 
 
@@ -161,7 +194,13 @@ def plot_latency(study: dict, path) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4.2), constrained_layout=True)
     x = study["latencies_ms"]
     for k, name in enumerate(latency_order(study["mse"])):
-        ax.plot(x, study["mse"][name], marker="o", lw=1.8, color=color(name, k + 3), label=label(name))
+        y = study["mse"][name]
+        spread = [getattr(v, "std", 0.0) for v in y]  # over seeds (seeds.MeanStd), else 0
+        if any(spread):
+            ax.errorbar(x, y, yerr=spread, marker="o", lw=1.8, capsize=3, color=color(name, k + 3),
+                        label=f"{label(name)} (mean ± std, {max(getattr(v, 'n', 1) for v in y)} seeds)")
+        else:
+            ax.plot(x, y, marker="o", lw=1.8, color=color(name, k + 3), label=label(name))
     ax.set_yscale("log")
     ax.set_xticks(x)
     ax.axvline(50.0, color="gray", ls="--", lw=1)  # the built-in plant's default latency (heron.md)

@@ -110,18 +110,20 @@ def train_job(payload: Mapping) -> dict:
     return out
 
 
-def engine_jobs(jobs: Sequence[dict], prefix: str = "") -> list[Job]:
+def engine_jobs(jobs: Sequence[dict], prefix: str = "", shared: dict | None = None) -> list[Job]:
     """The engine's Jobs of training-job dicts (keys prefixed by `prefix`; "save": True or a "save_to"
-    folder: the model comes back as bytes; the folder itself is not in the payload). Each distinct dataset
-    becomes one top-level payload value ("data0", "data1", ...) held by every job that uses it."""
-    shared: dict[int, tuple[str, Any]] = {}  # id(dataset or path) -> (payload key, packed value)
+    folder: the model comes back as bytes; the folder itself is not in the payload). Each distinct
+    dataset (by content) becomes one top-level payload value ("data0", "data1", ...), the same object
+    in every job that uses it; pass one `shared` dict to several calls to share across them too."""
+    shared = {} if shared is None else shared  # dataset content hash or path -> (payload key, packed value)
 
     def name(ds):
         if ds is None:
             return None
-        if id(ds) not in shared:
-            shared[id(ds)] = (f"data{len(shared)}", _pack(ds))
-        return shared[id(ds)][0]
+        ident = ds.content_hash() if hasattr(ds, "content_hash") else str(ds)
+        if ident not in shared:
+            shared[ident] = (f"data{len(shared)}", _pack(ds))
+        return shared[ident][0]
 
     tasks = []
     for i, job in enumerate(jobs):

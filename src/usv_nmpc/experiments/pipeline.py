@@ -135,6 +135,25 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
     return dict(ctx._results)
 
 
+def pending_jobs(ctx: RunContext, stages: list[Stage], name: str) -> list | None:
+    """Stage `name`'s training jobs without running the stage (the stages it needs run or load
+    first); None when it has finished already or has no `jobs`."""
+    by_name = {s.name: s for s in stages}
+    need, todo = set(), list(by_name[name].requires)
+    while todo:
+        n = todo.pop()
+        if n not in need:
+            need.add(n)
+            todo.extend(by_name[n].requires)
+    run_stages(ctx, [s for s in stages if s.name in need])
+    stage = by_name[name]
+    key = stage_key(ctx, stage)
+    ctx._keys[name], ctx._dirs[name] = key, ctx.out / "stages" / f"{name}-{key}"
+    if stage.jobs is None or (ctx._dirs[name] / RESULT_FILE).is_file():
+        return None
+    return stage.jobs(ctx)
+
+
 def load_stages(ctx: RunContext, stages: list[Stage]) -> dict:
     """Load the results of finished stages without running anything (for `usv-nmpc report`)."""
     root = ctx.out / "stages"

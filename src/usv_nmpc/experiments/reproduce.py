@@ -195,21 +195,15 @@ def build_report(ctx: RunContext, all_stages: list[Stage], results: dict) -> str
     return "\n".join(parts)
 
 
-# Stages repeated for every extra seed of --seeds (the sweeps and the latency study are run once),
-# results.json keys summarised as mean +- std over seeds, and the rows of that table. Each
-# identified model's stage and results.json block carry its name.
+# Stages repeated for every extra seed of --seeds (their reports show mean +- std over the seeds),
+# and the results.json keys summarised in results.json "seeds". Each identified model's stage and
+# results.json block carry its name.
 def seeded_stages() -> tuple[str, ...]:
-    return ("data", *identified_models(), "neural", "identification", "velocity", "position")
+    return ("data", *identified_models(), "neural", "identification", "sweep", "latency", "velocity", "position")
 
 
 def seed_summary_keys() -> tuple[str, ...]:
-    return (*identified_models(), "identification_mse", "velocity", "position")
-
-
-def seed_table_prefixes() -> tuple[str, ...]:
-    fixed = tuple(f"{m}.{k}" for m in identified_models() for k in ("fit_", "mse_train", "mse_val"))
-    return (*fixed, "identification_mse.", "velocity.fit.", "velocity.noisy_fit.", "position.star.completion_s.",
-            "position.s.")
+    return (*identified_models(), "identification_mse", "sweep_mse", "latency_mse", "velocity", "position")
 
 
 def _leaves(obj, prefix=""):
@@ -234,47 +228,68 @@ def seed_statistics(docs: list[dict]) -> dict:
             "values": {p: v.tolist() for p, v in vals.items()}}
 
 
-def format_seed_table(stats: dict) -> str:
-    rows = [f"## Across {stats['n']} seeds (mean ± std)\n",
-            "The thesis reports single runs; here data, initialization and noise were drawn again for each "
-            "seed (`--seeds`). Rows are the results.json paths.\n", "| quantity | mean ± std |", "|---|---|"]
-    for p in stats["mean"]:
-        if not p.startswith(seed_table_prefixes()) or ".timing_ms." in p:
-            continue
-        rows.append(f"| `{p}` | {stats['mean'][p]:.4g} ± {stats['std'][p]:.2g} |")
-    return "\n".join(rows) + "\n"
-
-
 def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = None,
-              only: list[str] | None = None, seeds: int = 1) -> dict:
-    """Run the study; with seeds > 1 the seeded stages run again for seeds 1 .. seeds-1."""
+              only: list[str] | None = None, seeds: int = 1, engine=None) -> dict:
+    """Run the study on one engine for every stage: `engine` (kept open), else the one options
+    "engine" ("local" | "ray") and "ray_address" name, made here and closed at the end. With
+    seeds > 1 the seeded stages run for seeds 1 .. seeds-1 too, all seeds' training jobs
+    submitted to the engine at once; the report shows mean ± std over the seeds."""
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
     t0 = time.perf_counter()
     opts = dict(options or {}, seed=int((options or {}).get("seed", 0)))
     select_models(opts.get("models"))  # the study file's [models] compare; empty = every registered model
+    own = engine is None
     try:
-        return _reproduce_seeds(Path(out), quick, opts, only, seeds, t0)
+        if own:
+            from .engine import make_engine
+
+            engine = make_engine(str(opts.get("engine") or "local"), opts.get("ray_address") or None,
+                                 opts.get("workers"))
+        return _reproduce_seeds(Path(out), quick, opts, only, seeds, t0, engine)
     finally:
         select_models(None)
+        if own and engine is not None:
+            engine.close()
 
 
-def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: float) -> dict:
-    doc = _reproduce_one(Path(out), quick, opts, only, write=seeds == 1)
-    if seeds > 1:
-        docs = [doc]
-        for k in range(1, seeds):
-            print(f"=== seed {k} of {seeds - 1} extra ===", file=sys.stderr, flush=True)
-            keep = [s for s in seeded_stages() if not only or s in only]
-            docs.append(_reproduce_one(Path(out), quick, dict(opts, seed=opts["seed"] + k), keep, write=False))
-        doc = _reproduce_one(Path(out), quick, opts, only, write=True, seed_stats=seed_statistics(docs))
-    doc["wall_time_s"] = round(time.perf_counter() - t0, 1)
-    atomic_write_json(Path(out) / "results.json", doc)
-    return doc
+def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: float, engine) -> dict:
+    from .seeds import submit_seed_jobs
+
+    runs = [_plan(out, quick, opts, only, engine)]
+    for k in range(1, seeds):
+        keep = [s for s in seeded_stages() if not only or s in only]
+        if keep:
+            runs.append(_plan(out, quick, dict(opts, seed=opts["seed"] + k), keep, engine))
+    if len(runs) > 1:
+        submit_seed_jobs(runs, seeded_stages(), engine, progress=runs[0][0].progress)
+    results = []
+    for k, (ctx, all_stages) in enumerate(runs):
+        if k:
+            print(f"=== seed {ctx.options['seed']} ({k + 1} of {seeds}) ===", file=sys.stderr, flush=True)
+        results.append(run_stages(ctx, all_stages))
+    ctx, all_stages = runs[0]
+    seed_stats = seed_results = None
+    if len(runs) > 1:
+        seed_stats = seed_statistics([build_results(c, s, r) for (c, s), r in zip(runs, results)])
+        seed_results = merge_seeds(ctx, results)
+    return write_outputs(ctx, all_stages, results[0], wall_time_s=round(time.perf_counter() - t0, 1),
+                         seed_stats=seed_stats, seed_results=seed_results)
 
 
-def _reproduce_one(out: Path, quick: bool, opts: dict, only, write: bool, seed_stats: dict | None = None) -> dict:
-    ctx = RunContext(out=out, quick=quick, options=opts)
+def merge_seeds(ctx: RunContext, results: list[dict]) -> dict:
+    """The seeded stages' results merged over the seeds (seeds.merge_results), metric figures
+    redrawn with the spread in DIR/seeds/."""
+    from .seeds import merge_results, spread_figures
+
+    names = [n for n in seeded_stages() if all(n in r for r in results)]
+    merged = {n: merge_results([r[n] for r in results]) for n in names}
+    return spread_figures(merged, ctx.out / "seeds", len(results))
+
+
+def _plan(out: Path, quick: bool, opts: dict, only, engine) -> tuple[RunContext, list[Stage]]:
+    """A seed's run: its context and the stages it runs."""
+    ctx = RunContext(out=out, quick=quick, options=opts, engine=engine)
     ctx.out.mkdir(parents=True, exist_ok=True)
     all_stages = stages()
     if only:
@@ -289,14 +304,13 @@ def _reproduce_one(out: Path, quick: bool, opts: dict, only, write: bool, seed_s
                 keep.add(name)
                 todo.extend(by_name[name].requires)
         all_stages = [s for s in all_stages if s.name in keep]
-    results = run_stages(ctx, all_stages)
-    if not write:
-        return build_results(ctx, all_stages, results)
-    return write_outputs(ctx, all_stages, results, wall_time_s=None, seed_stats=seed_stats)
+    return ctx, all_stages
 
 
 def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_time_s: float | None,
-                  seed_stats: dict | None = None) -> dict:
+                  seed_stats: dict | None = None, seed_results: dict | None = None) -> dict:
+    """results.json (the first seed's numbers, plus "seeds": mean/std/values per quantity), report.md
+    and report.html (with seed_results: every seeded stage's tables as mean ± std over the seeds)."""
     from .report_html import markdown_to_html
 
     doc = build_results(ctx, all_stages, results)
@@ -305,9 +319,12 @@ def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_
                       if s.summary and s.name in results]
     if seed_stats:
         doc["seeds"] = seed_stats
-    md = build_report(ctx, all_stages, results)
-    if seed_stats:
-        md += "\n" + format_seed_table(seed_stats)
+    md = build_report(ctx, all_stages, {**results, **(seed_results or {})})
+    if seed_results:
+        from .seeds import seed_note
+
+        head, _, rest = md.partition("\n")
+        md = f"{head}\n\n{seed_note(seed_stats['n'], int(ctx.options.get('seed', 0)))}{rest}"
     atomic_write_json(ctx.out / "results.json", doc)
     atomic_write_text(ctx.out / "report.md", md)
     atomic_write_text(ctx.out / "report.html", markdown_to_html(md, ctx.out))
@@ -328,7 +345,15 @@ def rebuild_report(out: str | Path) -> dict:
         results = load_stages(ctx, all_stages)
         if not results:
             raise FileNotFoundError(f"{out}/stages: no finished stage matches the settings in results.json")
+        n = int((old.get("seeds") or {}).get("n", 1))
+        seed_results = None
+        if n > 1:  # the other seeds' finished stages
+            first = int(ctx.options.get("seed", 0))
+            per = [results] + [load_stages(RunContext(out=out, quick=ctx.quick,
+                                                      options=dict(ctx.options, seed=first + k)), all_stages)
+                               for k in range(1, n)]
+            seed_results = merge_seeds(ctx, per)
         return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"),
-                             seed_stats=old.get("seeds"))
+                             seed_stats=old.get("seeds"), seed_results=seed_results)
     finally:
         select_models(None)

@@ -6,7 +6,8 @@ and values of the wrong type are one error naming the key, the file and its line
 no line numbers: the line is found by scanning the text for the key in its table). The resolved
 configuration goes to DIR/study.resolved.json beside results.json.
 
-    [study]    quick, seed, seeds, full_sweep, thesis_epochs, epochs_scale, workers, gif, only, progress
+    [study]    quick, seed, seeds, full_sweep, thesis_epochs, epochs_scale, workers, gif, only, progress,
+               engine, ray_address
     [plant]    spec ("builtin", "ws://HOST:PORT", "pkg.mod:factory", a registered name); [plant.args]
     [models]   compare (registry names; empty = every registered model), horizons, quick_horizons
     [data]     train/val durations (full and quick runs), seeds, noise_std
@@ -41,6 +42,8 @@ class StudySection:
     gif: bool = False  # an animation of each position run
     only: list[str] = field(default_factory=list)  # run only these stages (and what they need); empty = all
     progress: bool = True  # progress bars (on a terminal)
+    engine: str = "local"  # where training jobs run: "local" processes or "ray" (docs/cluster.md)
+    ray_address: str = "auto"  # the Ray cluster: "auto" = $RAY_ADDRESS, else a local Ray for the run
 
 
 @dataclass
@@ -105,6 +108,7 @@ class StudyConfig:
         s = self.study
         return {"full_sweep": s.full_sweep, "thesis_epochs": s.thesis_epochs, "epochs_scale": s.epochs_scale,
                 "seed": s.seed, "workers": s.workers or None, "gif": s.gif,
+                "engine": s.engine, "ray_address": s.ray_address,
                 "plant": self.plant.spec, "plant_args": dict(self.plant.args),
                 "models": list(self.models.compare), "horizons": list(self.models.horizons),
                 "quick_horizons": list(self.models.quick_horizons), "data": dataclasses.asdict(self.data),
@@ -204,6 +208,10 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
         bad("study.seeds", f"must be >= 1, got {s.seeds}")
     if not s.epochs_scale > 0:
         bad("study.epochs_scale", f"must be > 0, got {s.epochs_scale}")
+    if s.engine not in ("local", "ray"):
+        bad("study.engine", f"must be 'local' or 'ray', got {s.engine!r}")
+    if not s.ray_address:
+        bad("study.ray_address", "must be 'auto' or a Ray address host:port")
     if s.workers < 0:
         bad("study.workers", f"must be >= 0 (0 = the usable cores), got {s.workers}")
     for k in ("train_duration", "val_duration", "quick_train_duration", "quick_val_duration"):
