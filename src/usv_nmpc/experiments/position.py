@@ -314,12 +314,12 @@ def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, 
 
     spec = spec or {}
     if spec.get("u_ref"):
-        return float(spec["u_ref"]), f"{spec['u_ref']:g} m/s (study file)"
+        return float(spec["u_ref"]), "study file"
     frac = spec.get("u_ref_fraction")
     how = "study file"
     if not frac:
         if heron:
-            return float(mission.u_ref), f"{mission.u_ref:g} m/s (thesis 4.6)"
+            return float(mission.u_ref), "thesis 4.6"
         frac, how = mission.u_ref / HERON_TOP_SPEED, f"the thesis's {mission.u_ref:g} / {HERON_TOP_SPEED} m/s"
     if not top_speed:
         raise ValueError(f"mission '{mission.name}': its speed is a fraction of the boat's top speed, which was not "
