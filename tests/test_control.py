@@ -350,3 +350,47 @@ def test_options_reject_bad_condensing_settings():
         VelocityOcpOptions(hpipm_cond_alg=2)
     with pytest.raises(ValueError, match="hpipm_mode"):
         VelocityOcpOptions(hpipm_mode="FAST")
+
+
+def test_our_rti_step_is_in_place_and_gives_acados_own_thrusts(fossen, fossen_controller):
+    """codegen/rti_step.py replaces acados's SQP_RTI step (one workspace cast, no temporary QP):
+    a solver without it is another build and flies the same closed loop to the last bit."""
+    theirs = RtiController(fossen, VelocityOcpOptions(horizon=H, c_rti_step=False))
+    assert fossen_controller.ocp.io.runs_our_rti_step() and not theirs.ocp.io.runs_our_rti_step()
+    assert fossen_controller.ocp.handle.meta["key_obj"] != theirs.ocp.handle.meta["key_obj"]
+    ref = refs.yaw_task(3.0)
+    for c in (fossen_controller, theirs):
+        c.reset()
+    nu = np.array([0.2, 0.0, 0.0])
+    for k in range(20):
+        w = ref.window(0.1 * k, H)
+        tau_ours, tau_theirs = fossen_controller(nu, w), theirs(nu, w)
+        np.testing.assert_array_equal(tau_ours, tau_theirs)
+        np.testing.assert_array_equal(fossen_controller.ocp.states(), theirs.ocp.states())
+        nu = fossen_controller.ocp.states()[1]
+
+
+def test_condensing_rule_keeps_the_thesis_horizons_and_switches_long_ones():
+    from usv_nmpc.control.condensing import N2_NX3, N3_NX2, cond_alg_for
+
+    for nx in (3, 35, 67, 71):  # Fossen, GRU, Seq2Seq, Seq2Seq position: the thesis's horizons as computed
+        assert all(cond_alg_for(nx, 2, h) == N3_NX2 for h in (5, 12, 20))
+    assert cond_alg_for(67, 2, 40) == N3_NX2 and cond_alg_for(67, 2, 80) == N2_NX3  # measured crossover
+    assert cond_alg_for(3, 2, 40) == N2_NX3
+
+
+def test_chosen_condensing_gives_the_reference_first_thrust(fossen):
+    """At H = 40 the rule picks N2-nx3 for Fossen; the first update (and plan) equals the reference
+    configuration's (N3-nx2, the thesis's set-up) on the same problem: the same OCP."""
+    Hl = 40
+    chosen = RtiController(fossen, VelocityOcpOptions(horizon=Hl))
+    reference = RtiController(fossen, VelocityOcpOptions(horizon=Hl, hpipm_cond_alg=1))
+    assert chosen.ocp.options.hpipm_cond_alg == 0 and reference.ocp.options.hpipm_cond_alg == 1
+    w = refs.yaw_task(6.0).window(0.0, Hl)
+    for scale in (1.0, 0.05):  # the task's first plan (mostly on the bounds) and an interior one
+        chosen.reset()
+        reference.reset()
+        tau_c, tau_r = chosen(np.zeros(3), scale * w), reference(np.zeros(3), scale * w)
+        assert chosen.statuses[-1] == 0 and reference.statuses[-1] == 0
+        np.testing.assert_allclose(tau_c, tau_r, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(chosen.plan, reference.plan, rtol=0, atol=1e-6)

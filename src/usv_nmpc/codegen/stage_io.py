@@ -7,6 +7,8 @@ the Cython interface (~9 us through ctypes), i.e. ~0.1 ms of a Seq2Seq update at
 ours takes one flat buffer and does all of it with acados's C setters:
 
     prepare  [0, flags, x0 (nx), ref (H+1, ny_x), u_guess (H, nu)?, x_traj (H+1, nx)?]
+    solve    [3, the same]  prepare, the RTI step, then [0, status, plan (H, nu), ...] in place
+    step     [4, out]             out = 1 if the solver runs our RTI step (codegen/rti_step.py)
     plan     [1, out (H, nu)]         the solution's inputs, written in place
     states   [2, out (H+1, nx)]       the solution's states, written in place
 
@@ -24,14 +26,14 @@ from . import rti_step as _rti
 
 SOURCE = "usv_nmpc_stage_io.c"
 HEADER = "usv_nmpc_stage_io.h"
-CODEGEN = 2  # bump when the C below changes (part of the solver cache keys)
+CODEGEN = 3  # bump when the C below changes (part of the solver cache keys)
 
 SET_X0_GUESS = 1  # x_0 of the iterate = x0
 SHIFT = 2  # x_i <- x_{i+1} (i = 1..H-1), x_H kept: the previous solution shifted by one
 TRAJ = 4  # x_traj (H+1, nx) follows in the buffer
 U_GUESS = 8  # u_guess (H, nu) follows in the buffer
 
-_OP_PREPARE, _OP_PLAN, _OP_STATES = 0.0, 1.0, 2.0
+_OP_PREPARE, _OP_PLAN, _OP_STATES, _OP_SOLVE = 0.0, 1.0, 2.0, 3.0
 
 
 def enable(ocp) -> None:
@@ -101,7 +103,12 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
         data[0] = 0;
         return 0;
     }}
-    if (op != 0 || data_len < 2) {{ data[0] = -1; return 1; }}
+    if (op == 4 && data_len == 2) {{  /* which RTI step the solver runs: 1 ours (codegen/rti_step.py), 0 acados's */
+        data[1] = {"config->evaluate == &usv_rti_step" if rti_step else "0"};
+        data[0] = 0;
+        return 0;
+    }}
+    if ((op != 0 && op != 3) || data_len < 2) {{ data[0] = -1; return 1; }}
     int flags = (int) data[1];
     int expected = 2 + NX_ + (N_ + 1) * NYX_ + ((flags & {U_GUESS}) ? N_ * NU_ : 0)
                    + ((flags & {TRAJ}) ? (N_ + 1) * NX_ : 0);
@@ -134,6 +141,11 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
     }}
     if (flags & {SET_X0_GUESS})
         ocp_nlp_out_set(config, dims, out, 0, "x", x0);
+    if (op == 3) {{  /* and the RTI step, the plan written over the (consumed) inputs */
+        data[1] = (double) {name}_acados_solve(capsule);
+        for (i = 0; i < N_; i++)
+            ocp_nlp_out_get(config, dims, out, i, "u", data + 2 + i * NU_);
+    }}
     data[0] = 0;
     return 0;
 }}
@@ -155,19 +167,42 @@ class StageIO:
             raise RuntimeError(f"stage I/O ({what}): the solver's custom update rejected a buffer of {buf.size} "
                                f"values (H={self.H}, nx={self.nx}, nu={self.nu}, ny_x={self.ny_x})")
 
-    def prepare(self, x0, ref, u_guess=None, shift: bool = False, x_traj=None, x0_guess: bool = False) -> None:
-        """x0 (nx,); ref (H+1, ny_x); u_guess (H, nu); shift the iterate's states, or set x_traj (H+1, nx)."""
+    def _buffer(self, op: float, x0, ref, u_guess, shift: bool, x_traj, x0_guess: bool) -> np.ndarray:
+        nx, H, ny_x, nu = self.nx, self.H, self.ny_x, self.nu
+        x0, ref = np.ravel(x0), np.ravel(ref)
         flags = (SET_X0_GUESS if x0_guess else 0) | (SHIFT if shift else 0)
-        parts = [np.array([_OP_PREPARE, 0.0]), np.ravel(x0), np.ravel(ref)]
+        n = 2 + x0.size + ref.size
+        nu_g = 0 if u_guess is None else H * nu
+        nx_t = 0 if x_traj is None else (H + 1) * nx
+        buf = np.empty(n + nu_g + nx_t)
+        buf[0] = op
+        buf[2:2 + x0.size] = x0
+        buf[2 + x0.size:n] = ref
         if u_guess is not None:
             flags |= U_GUESS
-            parts.append(np.ravel(u_guess))
+            buf[n:n + nu_g] = np.ravel(u_guess)
         if x_traj is not None:
             flags |= TRAJ
-            parts.append(np.ravel(x_traj))
-        buf = np.concatenate(parts).astype(float, copy=False)
+            buf[n + nu_g:] = np.ravel(x_traj)
         buf[1] = flags
-        self._call(buf, "prepare")
+        return buf
+
+    def prepare(self, x0, ref, u_guess=None, shift: bool = False, x_traj=None, x0_guess: bool = False) -> None:
+        """x0 (nx,); ref (H+1, ny_x); u_guess (H, nu); shift the iterate's states, or set x_traj (H+1, nx)."""
+        self._call(self._buffer(_OP_PREPARE, x0, ref, u_guess, shift, x_traj, x0_guess), "prepare")
+
+    def solve(self, x0, ref, u_guess=None, shift: bool = False, x_traj=None, x0_guess: bool = False
+              ) -> tuple[int, np.ndarray]:
+        """`prepare` with these arguments and the RTI step in the same C call: (status, plan (H, nu))."""
+        buf = self._buffer(_OP_SOLVE, x0, ref, u_guess, shift, x_traj, x0_guess)
+        self._call(buf, "solve")
+        return int(buf[1]), buf[2:2 + self.H * self.nu].reshape(self.H, self.nu).copy()
+
+    def runs_our_rti_step(self) -> bool:
+        """Whether the solver's SQP_RTI step is codegen/rti_step.py's (put in place at its creation)."""
+        b = np.array([4.0, 0.0])
+        self._call(b, "step")
+        return bool(b[1])
 
     def plan(self) -> np.ndarray:
         """(H, nu) inputs of the last solution."""

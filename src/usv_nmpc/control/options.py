@@ -27,7 +27,9 @@ class AcadosOptions:
     tol: float = 1e-4  # stopping tolerance of a full "SQP" solve (not used by RTI); cost scale is Q ~ 1e4
     sqp_max_iter: int = 30  # iteration cap of the converged reference solve (benchmark only)
     qp_solver_cond_ric_alg: int = 1  # HPIPM condensing Riccati: 1 square-root (acados default), 0 classical
-    hpipm_cond_alg: int = 1  # HPIPM full condensing: 0 "N2-nx3" (acados's fixed choice), 1 "N3-nx2" (cheaper for nx >> nu)
+    # HPIPM full condensing: 0 "N2-nx3" (acados's fixed choice), 1 "N3-nx2" (cheaper for nx >> nu N);
+    # None: per (nx, H) by the measured rule of control/condensing.py (N3-nx2 at the thesis's horizons)
+    hpipm_cond_alg: int | None = None
     hpipm_mode: str = "BALANCE"  # acados default; HPIPM IPM tuning (SPEED_ABS, SPEED, BALANCE, ROBUST)
     ext_fun_compile_flags: str = "-O2"  # C flags of the generated model/cost code (acados default)
     use_cython: bool = True  # Cython wrapper: ~1 us per set/get instead of ~9 us (ctypes)
@@ -45,8 +47,9 @@ class AcadosOptions:
         if int(self.horizon) != self.horizon or self.horizon < 1:
             raise ValueError(f"horizon must be a positive integer number of steps, got {self.horizon!r}")
         self.horizon = int(self.horizon)
-        if self.hpipm_cond_alg not in (0, 1):
-            raise ValueError(f"hpipm_cond_alg must be 0 (N2-nx3) or 1 (N3-nx2), got {self.hpipm_cond_alg!r}")
+        if self.hpipm_cond_alg not in (None, 0, 1):
+            raise ValueError(f"hpipm_cond_alg must be 0 (N2-nx3), 1 (N3-nx2) or None (by horizon and state size), "
+                             f"got {self.hpipm_cond_alg!r}")
         if self.hpipm_mode not in ("SPEED_ABS", "SPEED", "BALANCE", "ROBUST"):
             raise ValueError(f"hpipm_mode must be SPEED_ABS, SPEED, BALANCE or ROBUST, got {self.hpipm_mode!r}")
         if self.thrust_min is not None and self.thrust_max is not None and not self.thrust_min < self.thrust_max:

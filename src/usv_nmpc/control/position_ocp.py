@@ -20,7 +20,7 @@ from ..codegen.generate import SolverCode
 from ..codegen.stage_io import StageIO
 from ..codegen.x0 import CInitialState
 from ..models.base import Transition
-from . import acados_env
+from . import acados_env, condensing
 from .options import PositionOcpOptions
 from .pose import NY, NY_X, PoseModel, pose_model
 from .solver import SolveAndRead, apply_acados_options, build_solver, model_x0_source, rti_step_for, solver_key, stage_dims
@@ -52,6 +52,7 @@ class PositionOcp(SolveAndRead):
     _x_guess: np.ndarray | None = field(default=None, repr=False)
     _x0: np.ndarray | None = field(default=None, repr=False)
     _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
+    _pending: tuple | None = field(default=None, repr=False)  # C path: the prepared update, run by `solve`
 
     @property
     def solver(self):
@@ -61,6 +62,7 @@ class PositionOcp(SolveAndRead):
         self.solver.reset()  # zeroes the iterate; the weights stay set
         self._x_guess = None
         self._iterate = False
+        self._pending = None
 
     @property
     def weights(self) -> tuple | None:
@@ -97,10 +99,10 @@ class PositionOcp(SolveAndRead):
         s, H = self.solver, self.horizon
         self._x0 = x0
         if self.io is not None:
-            if self._iterate:
-                self.io.prepare(x0, ref, u_guess, shift=True, x0_guess=True)
+            if self._iterate:  # set in the same C call as the RTI step (SolveAndRead.solve)
+                self._pending = (x0, ref, u_guess, dict(shift=True, x0_guess=True))
             else:
-                self.io.prepare(x0, ref, u_guess, x_traj=self._rollout_guess(x0, u_guess))
+                self._pending = (x0, ref, u_guess, dict(x_traj=self._rollout_guess(x0, u_guess)))
         elif self.structure == "recursive":
             s.set(0, "lbx", x0)
             s.set(0, "ubx", x0)
@@ -148,6 +150,8 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     # the C fast paths replace generated derivative code, so they need our Gauss-Newton generation
     step = pm.c_fun_jac if gn else None
     recursive = pm.structure == "recursive"
+    options = (condensing.resolve(options, int(pm.x.shape[0]), 2, H) if recursive
+               else condensing.resolve(options, 1, 2 * H, 1))  # one stage: nothing to choose
     code = SolverCode(jacobian=pm.jac_xu, step_source=step,
                       x0=model_x0_source(transition, options, step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg,

@@ -125,14 +125,18 @@ def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.nda
 class SolveAndRead:
     """solve / states / forget_states of a compiled OCP, through the one-call C path (`io`) when
     it has one, else the wrapper's get calls (expects solver, structure, horizon, nx, io,
-    _iterate and _x_guess)."""
+    _iterate and _x_guess; with io, `prepare` leaves its data in _pending for `solve`)."""
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step (or full SQP); returns (status, plan (H, 2))."""
         if self.io is not None:
-            status = int(self.solver.solve())
+            pending, self._pending = getattr(self, "_pending", None), None
+            if pending is not None:  # the prepared update and the RTI step in one C call
+                status, plan = self.io.solve(*pending[:3], **pending[3])
+            else:
+                status, plan = int(self.solver.solve()), self.io.plan()
             self._iterate = True
-            return status, self.io.plan()
+            return status, plan
         status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
         if xg is not None:
             self._x_guess = xg

@@ -36,7 +36,7 @@ from ..codegen.generate import SolverCode
 from ..codegen.stage_io import StageIO
 from ..codegen.x0 import CInitialState
 from ..models.base import Transition
-from . import acados_env
+from . import acados_env, condensing
 from .options import VelocityOcpOptions
 from .solver import (SolveAndRead, apply_acados_options, build_solver, linear_output, model_x0_source, rti_step_for,
                      solver_key, stage_dims)
@@ -58,6 +58,7 @@ class VelocityOcp(SolveAndRead):
     compiled_x0: CInitialState | None = field(default=None, repr=False)  # x0(nu_hist, tau_hist) in C, if any
     io: StageIO | None = field(default=None, repr=False)  # recursive: the one-call C path
     _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
+    _pending: tuple | None = field(default=None, repr=False)  # C path: the prepared update, run by `solve`
 
     @property
     def solver(self):
@@ -68,6 +69,7 @@ class VelocityOcp(SolveAndRead):
         self._u_guess = None
         self._x_guess = None
         self._iterate = False
+        self._pending = None
 
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
         """x0 (nx,) or history (n_hist,); ref (H+1, 3) = nu_ref[k .. k+H]; u_guess (H, 2) warm start."""
@@ -75,7 +77,8 @@ class VelocityOcp(SolveAndRead):
         H = self.horizon
         if self.io is not None:
             warm = u_guess is not None
-            self.io.prepare(x0, ref, u_guess, shift=warm and self._iterate, x0_guess=warm)
+            # set in the same C call as the RTI step (SolveAndRead.solve)
+            self._pending = (x0, ref, u_guess, dict(shift=warm and self._iterate, x0_guess=warm))
         elif self.structure == "recursive":
             s.set(0, "lbx", x0)
             s.set(0, "ubx", x0)
@@ -123,6 +126,7 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     if nu_dim != 2 or tr.nu.shape[0] != 3:
         raise ValueError(f"{tr.name}: recursive Transition needs u in R^2 and nu(x) in R^3, got {u.shape}, {tr.nu.shape}")
     H = options.horizon
+    options = condensing.resolve(options, nx, nu_dim, H)
     Vnu = linear_output(tr.nu, x, u)
     gn = options.gauss_newton
     # the C step covers value + Jacobian only, not the exact Hessian's code
@@ -176,6 +180,7 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
     if tr.nu_horizon is None or tr.nu_horizon.shape[0] != 3 * H or tr.u.shape[0] != 2 * H:
         raise ValueError(f"{tr.name}: condensed Transition needs u in R^{2 * H} and nu_horizon in R^{3 * H}")
     n_hist = tr.x.shape[0]
+    options = condensing.resolve(options, 1, 2 * H, 1)  # one stage: nothing to choose (N3-nx2)
     code = SolverCode(gauss_newton=options.gauss_newton, cond_alg=options.hpipm_cond_alg)
     key = solver_key("velocity", tr, options, model_hash, code, sqp, n_hist=n_hist)
 
