@@ -1,0 +1,126 @@
+"""`reproduce --engine ray` gives the local engine's numbers; `--seeds N` submits every seed's jobs at
+once and reports mean ± std in the single-seed format. Ray on the loopback only."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usv_nmpc.cli import main
+from usv_nmpc.experiments import engine as eng
+from usv_nmpc.experiments.seeds import MeanStd, merge_results
+
+QUICK_SWEEP = ["reproduce", "--quick", "--only", "sweep", "--no-progress", "--workers", "2"]
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+             log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, ray_cluster):
+    """The --quick sweep through the CLI on each engine; every engine.run call's job keys recorded."""
+    calls: list[tuple[str, list[str]]] = []
+    real = eng.Engine.run
+
+    def run(self, jobs, **kw):
+        calls.append((self.name, [j.key for j in jobs]))
+        return real(self, jobs, **kw)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(eng.Engine, "run", run)
+    out = {name: tmp_path_factory.mktemp(name) for name in ("local", "ray")}
+    try:
+        for name, folder in out.items():
+            assert main([*QUICK_SWEEP, "--out", str(folder), "--engine", name]) == 0
+        single = {name: json.loads((folder / "results.json").read_text()) for name, folder in out.items()}
+        n_single = len(calls)
+        # Two seeds in the Ray run's folder: seed 0's stages are cached, seed 1's jobs go in one submission.
+        assert main([*QUICK_SWEEP, "--out", str(out["ray"]), "--engine", "ray", "--seeds", "2"]) == 0
+    finally:
+        mp.undo()
+    return out, single, calls[:n_single], calls[n_single:]
+
+
+@pytest.mark.slow
+def test_quick_sweep_on_ray_gives_the_local_engines_results(runs):
+    out, single, calls, _ = runs
+    local, ray = single["local"]["sweep_mse"], single["ray"]["sweep_mse"]
+    assert ray == local  # every cell to the last digit
+    cells = [v for m in local["mse"].values() for grid in m.values() for row in grid for v in row]
+    assert cells and all(math.isfinite(v) and v > 0 for v in cells)
+    assert [name for name, _ in calls] == ["local", "ray"]  # one job list per engine, each ran there
+    assert calls[0][1] and sorted(calls[0][1]) == sorted(calls[1][1])
+    for folder in out.values():  # the stage's job cache is gone once the stage is finished
+        assert not any((folder / "jobs").iterdir())
+
+
+@pytest.mark.slow
+def test_two_seeds_submit_once_and_report_mean_and_std(runs):
+    out, single, _, calls = runs
+    # Seed 0 was cached; seed 1's sweep jobs were one submission to Ray, and nothing else ran (the
+    # stage itself then found them all in its job cache).
+    calls = [(name, keys) for name, keys in calls if keys]
+    assert [name for name, _ in calls] == ["ray"]
+    sweep = single["ray"]["sweep_mse"]
+    cells = {f"sweep_mse.mse.{m}.{H}": np.ravel(g) for m, hs in sweep["mse"].items() for H, g in hs.items()}
+    assert len(calls[0][1]) == sum(len(v) for v in cells.values())
+    assert all(k.startswith("seed 1 sweep: ") for k in calls[0][1])
+
+    doc = json.loads((out["ray"] / "results.json").read_text())
+    assert doc["sweep_mse"] == sweep  # results.json keeps seed 0's numbers, unchanged by the second seed
+    stats = doc["seeds"]
+    assert stats["n"] == 2
+    # results.json "seeds" holds both seeds' values of every sweep cell, seed 0's first.
+    swept = {p: v for p, v in stats["values"].items() if p.startswith("sweep_mse.mse.")}
+    assert swept and all(len(v) == 2 for v in swept.values())
+    for path, grid in cells.items():
+        assert [stats["values"][f"{path}[{i}][{j}]"][0] for i in range(len(sweep["layers"]))
+                for j in range(len(sweep["widths"]))] == grid.tolist()
+    md = (out["ray"] / "report.md").read_text()
+    assert "**2 seeds**" in md and "seeds/sweep_H5_seeds.png" in md
+    assert (out["ray"] / "seeds" / "sweep_H5_seeds.png").stat().st_size > 10_000
+    # The data table in its single-seed format, each differing value as mean ± std.
+    row = next(line for line in md.splitlines() if line.startswith("| train |"))
+    ranges = row.split("|")[6:9]
+    assert all(" ± " in r for r in ranges), row
+    seed_rows = [json.loads(p.read_text())["summary"]["train"]
+                 for p in sorted((out["ray"] / "stages").glob("data-*/result.json"))]
+    u_max = [s["nu_max"][0] for s in seed_rows]
+    assert len(u_max) == 2 and f"{np.mean(u_max):.2f} ± {np.std(u_max, ddof=1):.2f}" in ranges[0]
+
+
+def test_mean_std_keeps_the_single_seed_format():
+    v = MeanStd([0.001, 0.003])
+    assert float(v) == pytest.approx(0.002) and v.std == pytest.approx(math.sqrt(2e-6))
+    assert f"{v:.6f}" == "0.002000 ± 0.001414"
+    assert f"{v:.2e}" == "2.00e-03 ± 1.41e-03"
+    assert f"{MeanStd([3, 4]):d}" == "4 ± 1" and f"{MeanStd([1, 2])}" == "1, 2"  # counts and seeds
+    merged = merge_results([{"mse": [1.0, 2.0], "name": "a", "n": 5, "only0": 1},
+                            {"mse": [3.0, 2.0], "name": "b", "n": 5}])
+    assert isinstance(merged["mse"][0], MeanStd)
+    assert merged["mse"][1] == 2.0 and not isinstance(merged["mse"][1], MeanStd)
+    assert merged["name"] == "a" and merged["n"] == 5 and merged["only0"] == 1
+
+
+def test_a_stage_table_over_seeds_is_the_single_seed_table_with_spread():
+    from usv_nmpc.experiments import identification as ident
+    from usv_nmpc.experiments.pipeline import RunContext
+
+    report = {s.name: s for s in ident.stages()}["latency"].report
+    seeds = [{"latencies_ms": [0.0, 50.0], "horizon": 5, "train_duration": 120.0, "val_duration": 40.0,
+              "epochs": {}, "mse": {"msmlp": [0.01 * (k + 1), 0.02]}} for k in range(2)]
+    ctx = RunContext(out=Path("."))
+    one = report(ctx, seeds[0]).splitlines()
+    both = report(ctx, merge_results(seeds)).splitlines()
+    assert len(one) == len(both)
+    assert "| 0 | 0.010000 |" in one and "| 0 | 0.015000 ± 0.007071 |" in both
+    assert "| 50 | 0.020000 |" in one and "| 50 | 0.020000 |" in both  # the same in every seed: no ±
