@@ -192,10 +192,14 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             res = evaluate_folders(val, args.models, args.horizons, out_dir=stage, seed=args.seed)
     for s in res["skipped"]:
         print(f"note: {s} not evaluated: its horizon is not among --horizons {args.horizons}", file=sys.stderr)
+    from ..models.boat import boat_from_data
+
+    heron = boat_from_data([val], warn=False).is_heron  # thesis values only describe the Heron
     print(f"Validation MSE(H), eq. (4.7), physical units, on {args.val} "
-          f"({', '.join(f'H = {h}: {n} windows' for h, n in res['windows'].items())}); thesis Table 4.5 beside:")
+          f"({', '.join(f'H = {h}: {n} windows' for h, n in res['windows'].items())})"
+          + ("; thesis Table 4.5 beside:" if heron else f" ({boat_from_data([val], warn=False).name}):"))
     print()
-    print(format_mse_table(res["mse"], markdown=False))
+    print(format_mse_table(res["mse"], markdown=False, **({} if heron else {"thesis": {}})))
     if args.out is not None:
         print(f"wrote {len(res['figures'])} figures and evaluation.json to {args.out}/")
     return 0

@@ -14,7 +14,11 @@ from .identification_figures import horizon_figures
 def evaluate_folders(val, model_dirs: Sequence, horizons: Sequence[int] = HORIZONS, out_dir=None,
                      seed: int = 0) -> dict:
     """Evaluate saved models on a validation Dataset; with out_dir, write figures and evaluation.json."""
+    from ..models.boat import check_data_boat
+
     loaded = [(Path(d), load_predictor(d)) for d in model_dirs]
+    for d, model in loaded:  # a model identified on one boat refuses another boat's record
+        check_data_boat(getattr(model, "boat", None), val, "the validation set", f"{d} ({model.name})")
     groups, skipped = group_by_horizon(loaded, horizons)
     if not groups:
         raise ValueError(f"no model can be evaluated at the horizons {list(horizons)}; skipped: {skipped}")
