@@ -337,3 +337,11 @@ def test_control_position_flies_a_plugin_boat_from_its_own_start(twin_data, tmp_
     assert main(["control", "position", "--map", "s", "--model", "fossen", "--model-dir", str(tmp_path / "fossen"),
                  "--out", str(tmp_path / "heron"), "--no-progress"]) == 2  # the Heron: not the model's boat
     assert "identified on TwinBoat" in capsys.readouterr().err
+
+
+def test_reproduce_refuses_a_bad_plant_setting_before_any_work(twinboat, tmp_path, capsys):
+    out = tmp_path / "study"
+    assert main(["reproduce", "--out", str(out), "--quick", "--plant", "twinboat", "--plant-arg", "mass=3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown setting(s) ['mass']" in err[0] and "noise_std" in err[0]
+    assert not out.exists()
