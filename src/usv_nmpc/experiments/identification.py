@@ -339,6 +339,9 @@ def _publish_latency(results: dict, result: dict) -> None:
 def _report_latency(ctx, result: dict) -> str:
     names = latency_order(result["mse"])
     lines = ["## Prediction error against actuation latency (not in the thesis)", "",
+             *([] if study_is_on_the_heron(ctx) else [
+                 "Run on the built-in Heron, not on the study's boat: the actuation latency is a setting of "
+                 "the Heron simulator.", ""]),
              f"Validation MSE at H = {result['horizon']}; each latency has its own data "
              f"({result['train_duration']:g} s training, {result['val_duration']:g} s validation) and models "
              f"(network epochs {result['epochs']}).", "",
