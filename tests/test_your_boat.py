@@ -118,8 +118,9 @@ def test_undeclared_limits_come_from_data_with_a_margin_and_a_warning(twin_data)
     lo, hi = ds.nu.min(axis=0), ds.nu.max(axis=0)
     np.testing.assert_allclose(rec.normalization().nu.lo, lo - DATA_MARGIN * (hi - lo))
     np.testing.assert_allclose(rec.normalization().nu.hi, hi + DATA_MARGIN * (hi - lo))
-    assert rec.thrust_bounds == (max(ds.tau[:, 0].min(), ds.tau[:, 1].min()),
-                                 min(ds.tau[:, 0].max(), ds.tau[:, 1].max()))  # never more than was seen
+    lo, hi = rec.thrust_bounds  # per thruster: never more than was seen
+    assert np.array_equal(np.broadcast_to(lo, (2,)), ds.tau.min(axis=0))
+    assert np.array_equal(np.broadcast_to(hi, (2,)), ds.tau.max(axis=0))
 
 
 def test_model_folder_records_the_boat_and_refuses_another_boats_data(twin_data, tmp_path):
@@ -142,6 +143,11 @@ def test_nmpc_bounds_default_to_the_models_boat(twin_data):
     assert PositionOcpOptions().bounded_for(FossenModel.thesis()).thrust_max == THRUST_MAX  # no record: Heron
     given = VelocityOcpOptions(thrust_min=-10.0, thrust_max=10.0).bounded_for(model)
     assert (given.thrust_min, given.thrust_max) == (-10.0, 10.0)
+    lop = VelocityOcpOptions(horizon=3, thrust_min=(-40.0, -30.0), thrust_max=[50.0, 45.0])  # one box per thruster
+    lbu, ubu = lop.thrust_box(3)  # the condensed plan [tau_0; tau_1; tau_2]
+    assert lbu.tolist() == [-40.0, -30.0] * 3 and ubu.tolist() == [50.0, 45.0] * 3
+    with pytest.raises(ValueError, match="min < max"):
+        VelocityOcpOptions(thrust_min=(-40.0, 60.0), thrust_max=(50.0, 45.0))
 
 
 # ----------------------------------------------------------------------------- tasks and missions
@@ -345,3 +351,18 @@ def test_reproduce_refuses_a_bad_plant_setting_before_any_work(twinboat, tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown setting(s) ['mass']" in err[0] and "noise_std" in err[0]
     assert not out.exists()
+
+
+def test_each_thruster_is_bounded_by_its_own_range(twin_data):
+    """A boat whose thrusters differ: the NMPC bounds each by its own range (not one box for both)."""
+    from dataclasses import replace
+
+    from usv_nmpc.control.controller import RtiController
+
+    model = FossenModel().fit(*twin_data, progress=False)
+    model.boat = replace(model.boat, thrust=((-40.0, 50.0), (-30.0, 45.0)), limits=None)
+    ctrl = RtiController(model, VelocityOcpOptions(horizon=5))
+    assert (ctrl.options.thrust_min, ctrl.options.thrust_max) == ((-40.0, -30.0), (50.0, 45.0))
+    log = run_closed_loop(make_plant("twinboat"), ctrl, refs.constant(u=3.0), 4.0)
+    assert log.tau[:, 0].max() > 45.0 + 1.0  # the left thruster uses its 50 N
+    assert log.tau[:, 1].max() <= 45.0 + 1e-6 and log.tau[:, 1].min() >= -30.0 - 1e-6

@@ -133,7 +133,7 @@ class RtiController:
             plan = self._fallback()
             self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
             self.ocp.forget_states()
-        lo, hi = self.options.thrust_min, self.options.thrust_max
+        lo, hi = self.options.thrust_box()
         plan = np.clip(plan, lo, hi)  # QP bounds hold up to solver tolerance; the plant checks them exactly
         self._plan = plan
         tau = plan[0].copy()

@@ -4,6 +4,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import ClassVar, Sequence
 
+import numpy as np
+
 from ..config import THRUST_MAX, THRUST_MIN, TS
 from .weights import check_weights
 
@@ -15,10 +17,10 @@ class AcadosOptions:
     """The acados solver settings both OCPs use; defaults are the thesis's (Appendix A)."""
 
     horizon: int = 20  # H [steps of Ts]
-    # Input bounds [N] of both thrusters (eq. 3.8); None: those of the boat the model was identified on
-    # (model.json "boat", models/boat.py), for the Heron Table 4.1's -19.88 / 33.6 N.
-    thrust_min: float | None = None
-    thrust_max: float | None = None
+    # Input bounds [N] (eq. 3.8): one value for both thrusters or a (F_left, F_right) pair; None: those of
+    # the boat the model was identified on (model.json "boat", models/boat.py), the Heron's Table 4.1 -19.88 / 33.6 N.
+    thrust_min: float | tuple[float, float] | None = None
+    thrust_max: float | tuple[float, float] | None = None
     nlp_solver_type: str = "SQP_RTI"  # one SQP step per update (2.2.5, Appendix A)
     hessian_approx: str = "GAUSS_NEWTON"  # 2.2.5, Appendix A
     qp_solver: str = "FULL_CONDENSING_HPIPM"  # 2.2.5, Appendix A
@@ -52,7 +54,14 @@ class AcadosOptions:
                              f"got {self.hpipm_cond_alg!r}")
         if self.hpipm_mode not in ("SPEED_ABS", "SPEED", "BALANCE", "ROBUST"):
             raise ValueError(f"hpipm_mode must be SPEED_ABS, SPEED, BALANCE or ROBUST, got {self.hpipm_mode!r}")
-        if self.thrust_min is not None and self.thrust_max is not None and not self.thrust_min < self.thrust_max:
+        for name in ("thrust_min", "thrust_max"):
+            v = getattr(self, name)
+            if isinstance(v, (list, tuple, np.ndarray)):
+                if len(v) != 2:
+                    raise ValueError(f"{name} must be one value or a (F_left, F_right) pair, got {v!r}")
+                setattr(self, name, (float(v[0]), float(v[1])))
+        if self.thrust_min is not None and self.thrust_max is not None and not np.all(
+                np.asarray(self.thrust_min) < np.asarray(self.thrust_max)):
             raise ValueError(f"thrust bounds must satisfy min < max, got [{self.thrust_min}, {self.thrust_max}] N")
 
     def bounded_for(self, model) -> "AcadosOptions":
@@ -64,6 +73,14 @@ class AcadosOptions:
         lo, hi = thrust_bounds(model) if model is not None else (THRUST_MIN, THRUST_MAX)
         return replace(self, thrust_min=lo if self.thrust_min is None else self.thrust_min,
                        thrust_max=hi if self.thrust_max is None else self.thrust_max)
+
+    def thrust_box(self, steps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(lbu, ubu) of `steps` stacked (F_left, F_right) inputs, from thrust_min / thrust_max (set them first)."""
+        if self.thrust_min is None or self.thrust_max is None:
+            raise ValueError("thrust bounds are unset: call bounded_for(model) first")
+        lo = np.broadcast_to(np.asarray(self.thrust_min, float), (2,))
+        hi = np.broadcast_to(np.asarray(self.thrust_max, float), (2,))
+        return np.tile(lo, steps), np.tile(hi, steps)
 
     @property
     def gauss_newton(self) -> bool:

@@ -198,8 +198,7 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
             nu = 2 * H
             ocp.constraints.x0 = np.zeros(1)
         ocp.model = m
-        ocp.constraints.lbu = np.full(nu, options.thrust_min)
-        ocp.constraints.ubu = np.full(nu, options.thrust_max)
+        ocp.constraints.lbu, ocp.constraints.ubu = options.thrust_box(nu // 2)
         ocp.constraints.idxbu = np.arange(nu)
         apply_acados_options(ocp, options, H if recursive else 1, False)
         return ocp

@@ -160,8 +160,7 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
             m.cost_y_expr_e = tr.nu
         ocp.cost.W, ocp.cost.W_e = W, We
         ocp.cost.yref, ocp.cost.yref_e = np.zeros(5), np.zeros(3)
-        ocp.constraints.lbu = np.full(2, options.thrust_min)
-        ocp.constraints.ubu = np.full(2, options.thrust_max)
+        ocp.constraints.lbu, ocp.constraints.ubu = options.thrust_box()
         ocp.constraints.idxbu = np.array([0, 1])
         ocp.constraints.x0 = np.zeros(nx)
         apply_acados_options(ocp, options, H, sqp)
@@ -206,8 +205,7 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
         ocp.cost.Vx_e = np.ones((1, 1))
         ocp.cost.W_e = np.zeros((1, 1))
         ocp.cost.yref_e = np.zeros(1)
-        ocp.constraints.lbu = np.full(2 * H, options.thrust_min)
-        ocp.constraints.ubu = np.full(2 * H, options.thrust_max)
+        ocp.constraints.lbu, ocp.constraints.ubu = options.thrust_box(H)  # plan = [tau_0; tau_1; ...]
         ocp.constraints.idxbu = np.arange(2 * H)
         ocp.constraints.x0 = np.zeros(1)
         ocp.parameter_values = np.zeros(n_hist)

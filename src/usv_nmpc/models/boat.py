@@ -43,11 +43,13 @@ class BoatRecord:
 
     # ---- derived
     @property
-    def thrust_bounds(self) -> tuple[float, float]:
-        """(min, max) [N] that both thrusters can make: the NMPC's input bounds (one box for both)."""
-        lo = max(self.thrust[0][0], self.thrust[1][0])
-        hi = min(self.thrust[0][1], self.thrust[1][1])
-        return float(lo), float(hi)
+    def thrust_bounds(self) -> tuple:
+        """The NMPC's input bounds [N]: (min, max), each one value when both thrusters share it, else a
+        (F_left, F_right) pair (each thruster bounded by its own range)."""
+        (l0, l1), (r0, r1) = self.thrust
+        lo = float(l0) if l0 == r0 else (float(l0), float(r0))
+        hi = float(l1) if l1 == r1 else (float(l1), float(r1))
+        return lo, hi
 
     @property
     def nu_min(self) -> np.ndarray:
