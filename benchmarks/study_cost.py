@@ -70,7 +70,8 @@ def main(argv=None) -> int:
         count += a.seeds * len(jobs)
         longest = max(longest, max(costs, default=0.0))
         detail = ", ".join(f"{m} {a.seeds * len(c)}, {a.seeds * sum(c) / 3600:.2f}" for m, c in by.items())
-        print(f"{name:<10}{a.seeds * len(jobs):>7}{secs / 3600:>10.2f}{max(costs, default=0) / 60:>11.1f} min  {detail}")
+        print(f"{name:<10}{a.seeds * len(jobs):>7}{secs / 3600:>10.2f}{max(costs, default=0) / 60:>11.1f} min"
+              f"  {detail}")
     print(f"{'total':<10}{count:>7}{total / 3600:>10.2f}{longest / 60:>11.1f} min")
     for c in a.cores:
         print(f"  on {c:>4} cores: wall time >= {max(total / c, longest) / 3600:.2f} h")

@@ -124,3 +124,67 @@ def test_a_stage_table_over_seeds_is_the_single_seed_table_with_spread():
     assert len(one) == len(both)
     assert "| 0 | 0.010000 |" in one and "| 0 | 0.015000 ± 0.007071 |" in both
     assert "| 50 | 0.020000 |" in one and "| 50 | 0.020000 |" in both  # the same in every seed: no ±
+
+
+@pytest.mark.slow
+def test_a_sigkilled_study_resumes_its_stage_with_only_the_missing_jobs(runs, tmp_path):
+    """SIGKILL of `reproduce` mid-sweep, then the same command: only the jobs that had not returned
+    run again (the job cache under OUT/jobs survives the kill) and the numbers are unchanged."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out, single, _, _ = runs
+    study = tmp_path / "study"
+    shutil.copytree(out["local"], study)  # the data stage is cached; the sweep must run again
+    for folder in (study / "stages").glob("sweep-*"):
+        shutil.rmtree(folder)
+    cmd = [sys.executable, "-m", "usv_nmpc.cli", *QUICK_SWEEP, "--out", str(study), "--engine", "local"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list((study / "jobs").glob("sweep-*/*.json"))) >= 3:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the sweep finished before it could be killed"
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool workers (their own process group)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    kept = len(list((study / "jobs").glob("sweep-*/*.json")))
+    assert kept >= 3 and not list((study / "stages").glob("sweep-*/result.json"))
+
+    calls = []
+    real = eng.Engine.run
+
+    def run(self, jobs, **kw):
+        calls.extend(j.key for j in jobs)
+        return real(self, jobs, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(eng.Engine, "run", run)
+        assert main([*QUICK_SWEEP, "--out", str(study), "--engine", "local"]) == 0
+    sweep = single["local"]["sweep_mse"]
+    total = sum(len(g) * len(g[0]) for m in sweep["mse"].values() for g in m.values())
+    assert len(calls) == total - kept  # only the missing jobs ran
+    assert json.loads((study / "results.json").read_text())["sweep_mse"] == sweep
+
+
+def test_rmse_growth_over_seeds_is_redrawn_with_its_band(tmp_path):
+    from usv_nmpc.experiments.seeds import spread_figures
+
+    def detail(scale):
+        steps = [scale * 0.01 * (j + 1) for j in range(5)]
+        return {"horizon": 5, "windows": 40, "mse": {"msmlp": scale * 1e-3},
+                "rmse_per_step": {"msmlp": {"u": steps, "v": steps, "r": steps}}}
+
+    seeds = [{"figures": ["rmse_growth_H5.png", "segment_H5.png"], "details": {"5": detail(s)}} for s in (1.0, 2.0)]
+    merged = spread_figures({"identification": merge_results(seeds)}, tmp_path, 2)
+    figs = merged["identification"]["figures"]
+    assert figs[1] == "segment_H5.png"  # seed 0's example segment stays
+    assert Path(figs[0]) == (tmp_path / "rmse_growth_H5_seeds.png").resolve() and Path(figs[0]).stat().st_size > 10_000
