@@ -214,6 +214,9 @@ def _leaves(obj, prefix=""):
     elif isinstance(obj, dict):
         for k, v in obj.items():
             yield from _leaves(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(obj, list) and len(obj) <= 64:  # sweep grids, latency curves; not long series
+        for i, v in enumerate(obj):
+            yield from _leaves(v, f"{prefix}[{i}]")
 
 
 def seed_statistics(docs: list[dict]) -> dict:
