@@ -268,7 +268,7 @@ def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller
     assert (tmp_path / f"fig_surge_H{H}.png").read_bytes()[:4] == b"\x89PNG"
     md = format_velocity_tables(res)
     assert "Table 4.6" in md and "Table 4.7" in md and "Table 4.8" in md
-    assert "90.56" in md  # the thesis's Seq2Seq noisy surge fit stands beside ours
+    assert "77.32" in md and "87.88" in md  # the thesis's Fossen noisy fits (Tables 4.7/4.8) stand beside ours
 
 
 def _compile_c_function(src: str, name: str, tmp_path):

@@ -518,11 +518,7 @@ def make_engine(name: str = "local", address: str | None = None, workers: int | 
     raise ValueError(f"unknown engine '{name}', expected one of {', '.join(ENGINES)}")
 
 
-# The cache and the payload helpers live in their own modules; the engine's API names them too.
-from .job_cache import JobCache, run_cached  # noqa: E402
-from .job_payloads import (dataset_payload, pack_folder, payload_dataset, train_predictor_job,  # noqa: E402
-                           unpack_folder)
-
-__all__ = ["ENGINES", "Engine", "EngineError", "Job", "JobCache", "JobError", "LocalEngine", "RayEngine",
-           "dataset_payload", "make_engine", "pack_folder", "payload_dataset", "report_progress", "run_cached",
-           "single_thread_torch", "train_predictor_job", "unpack_folder", "usable_cores"]
+# The cache (job_cache.py) and the payload helpers (job_payloads.py) live in their own modules,
+# which import this one: import them from there.
+__all__ = ["ENGINES", "Engine", "EngineError", "Job", "JobError", "LocalEngine", "RayEngine", "make_engine",
+           "report_progress", "single_thread_torch", "usable_cores"]

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..utils.io import atomic_write_bytes, atomic_write_json, read_json
 
-if TYPE_CHECKING:  # pragma: no cover  (engine.py re-exports this module's names)
+if TYPE_CHECKING:  # pragma: no cover
     from .engine import Engine, Job
 
 

@@ -65,7 +65,7 @@ def train_predictor_job(payload: Mapping[str, Any]) -> dict:
     from dataclasses import asdict, is_dataclass
 
     from ..models import predictor_class
-    from .engine import report_progress  # engine.py re-exports this module: import it at call time
+    from .engine import report_progress
 
     train = payload_dataset(payload["train"])
     val = payload_dataset(payload["val"]) if payload.get("val") is not None else None

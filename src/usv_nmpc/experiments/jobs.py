@@ -18,8 +18,9 @@ from typing import Any, Mapping, Sequence
 
 from ..models.base import Predictor
 from ..models.registry import model_info, predictor_class
-from .engine import (Engine, Job, JobCache, LocalEngine, dataset_payload, pack_folder, payload_dataset,
-                     report_progress, run_cached, unpack_folder)
+from .engine import Engine, Job, LocalEngine, report_progress
+from .job_cache import JobCache, run_cached
+from .job_payloads import dataset_payload, pack_folder, payload_dataset, unpack_folder
 from .evaluation import evaluate_horizon
 
 JOB_FUNCTION = "usv_nmpc.experiments.jobs:train_job"
