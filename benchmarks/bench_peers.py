@@ -1,7 +1,7 @@
 """usv-nmpc's velocity NMPC against its peers, timed side by side in one process (issue #14).
 
     .venv/bin/python benchmarks/bench_peers.py [--models DIR] [--horizons 5 12 20 [40 80]]
-        [--updates 150] [--quick] [--condensing [--cond-n 1 2 5 10]] [--json PATH]
+        [--updates 150] [--quick] [--condensing [--cond-n 1 2 5 10]] [--position] [--json PATH]
         [--setup-dompc]
 
 Per model and horizon, the noiseless yaw-rate task (4.5.1) on the built-in Heron, flown by each
@@ -24,6 +24,10 @@ the task's first plan sits mostly on the thrust bounds); the first thrusts must 
 (1e-6 N), else the exit status is 1 (the whole first plan's difference is reported too).
 do-mpc solves the NLP to convergence, so it is compared with usv-nmpc's converged SQP instead.
 Exit status 2: some update fell back to the shifted plan (a QP failure), the run is degraded.
+
+--position: the position NMPC (star map, 4.6.1, noiseless, from its start) of each recursive model,
+usv-nmpc's PositionController against the same OCP written in plain acados
+(benchmarks/peers/position.py), with the same first-thrust check (task reference and 0.05 x it).
 
 --condensing (issue #14.6): FULL_CONDENSING_HPIPM against PARTIAL_CONDENSING_HPIPM with several
 qp_solver_cond_N on the plain-acados OCP, and usv-nmpc's own OCP with both QP solvers (its
@@ -248,6 +252,8 @@ def main(argv=None) -> int:
     ap.add_argument("--updates", type=int, default=150, help="updates per peer per horizon (default 150)")
     ap.add_argument("--quick", action="store_true", help="H = 5 only, 30 updates")
     ap.add_argument("--condensing", action="store_true", help="full vs partial condensing (issue #14.6)")
+    ap.add_argument("--position", action="store_true", help="the position NMPC instead (star map, recursive "
+                    "models; plain-acados position OCP in benchmarks/peers/position.py)")
     ap.add_argument("--cond-n", type=int, nargs="+", default=[1, 2, 5, 10], help="qp_solver_cond_N values "
                     "for --condensing (plus N; those <= N)")
     ap.add_argument("--tol", type=float, default=1e-6, help="first-thrust agreement [N] (default 1e-6)")
@@ -284,11 +290,22 @@ def main(argv=None) -> int:
         models, mnotes = find_models(H, args.models, args.model_names)
         notes += mnotes
         for name, (model, source) in models.items():
-            peers, pnotes = make_peers(name, model, H, args, args.condensing)
-            notes += pnotes
-            checks = same_ocp_check(peers, model, H, reference, args.seed)
-            t0 = time.perf_counter()
-            rec = run_interleaved(peers, reference, n_updates, H, args.seed)
+            if args.position:
+                from peers import position
+
+                if model.transition(H).structure != "recursive":
+                    notes.append(f"{name} H={H}: position peers take recursive models only: skipped")
+                    continue
+                mission, peers = position.make_peers(model, H, TS)
+                checks = position.same_ocp_check(peers, mission, H, TS, args.seed)
+                t0 = time.perf_counter()
+                rec = position.run_interleaved(peers, mission, n_updates, H, TS, args.seed)
+            else:
+                peers, pnotes = make_peers(name, model, H, args, args.condensing)
+                notes += pnotes
+                checks = same_ocp_check(peers, model, H, reference, args.seed)
+                t0 = time.perf_counter()
+                rec = run_interleaved(peers, reference, n_updates, H, args.seed)
             rows = []
             for p, r, chk in zip(peers, rec, checks):
                 row = summarize(r)
@@ -321,7 +338,8 @@ def main(argv=None) -> int:
         print(f"DEGRADED: {fails} updates fell back to the shifted plan (QP failure or non-finite solution)")
     if args.json:
         atomic_write(args.json, json.dumps({"machine": mach, "updates": n_updates, "tolerance": args.tol,
-                                            "condensing": args.condensing, "statistics": "wall: perf_counter "
+                                            "condensing": args.condensing, "position": args.position,
+                                            "statistics": "wall: perf_counter "
                                             "median/mean/p90; cpu: thread_time median/mean; first update left out",
                                             "max_first_thrust_diff": worst,
                                             "max_first_plan_diff": worst_plan, "failures": fails, "notes": notes,

@@ -118,15 +118,17 @@ def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
     return ocp
 
 
-def build_solver(model, tr, H: int, opts: dict, Ts: float):
-    """(ctypes AcadosOcpSolver, build seconds, built now?) from the cache, building it on first use."""
+def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_extra: dict | None = None):
+    """(ctypes AcadosOcpSolver, build seconds, built now?) from the cache, building it on first use.
+    make_ocp(name) -> AcadosOcp replaces the velocity OCP (key_extra then tells the builds apart)."""
     from usv_nmpc.control import acados_env
 
     acados_env.setup()
     at = acados_env.template()
     key = hashlib.sha256(json.dumps({"model": model.artifact_hash(), "H": H, "opts": opts, "Ts": Ts,
                                      "structure": tr.structure, "acados": acados_env.acados_version(),
-                                     "peer": 1}, sort_keys=True, default=str).encode()).hexdigest()[:16]
+                                     "peer": 1, **(key_extra or {})}, sort_keys=True,
+                                    default=str).encode()).hexdigest()[:16]
     root = _cache_dir()
     link = root / key
     t0 = time.perf_counter()
@@ -137,7 +139,8 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float):
         real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
         cwd = os.getcwd()
         try:
-            ocp = _make_ocp(tr, H, opts, f"plain_{key[:12]}", Ts)
+            name = f"plain_{key[:12]}"
+            ocp = _make_ocp(tr, H, opts, name, Ts) if make_ocp is None else make_ocp(name)
             ocp.code_export_directory = str(real)
             with quiet_fd(real / "build.log", (1, 2)):
                 at.AcadosOcpSolver.generate(ocp, json_file=str(real / "acados_ocp.json"))
