@@ -58,7 +58,7 @@ def peer_seconds(seed: int) -> float:
     name = next(m for m in registry.available_models() if not registry.model_info(m).is_network)
     train = collect_dataset(150.0, 2 * seed, progress=False)
     model = registry.predictor_class(name)().fit(train, None, progress=False)
-    run_velocity_task(model, "noisy-surge", 20, seed=seed, duration=2.0, plant=HeronPlant(seed=seed, noise_std=0.1))
+    run_velocity_task(model, "noisy-surge", 20, seed=seed, duration=3.0, plant=HeronPlant(seed=seed, noise_std=0.1))
     c0 = cpu_seconds()
     run_velocity_task(model, "noisy-surge", 20, seed=seed, plant=HeronPlant(seed=seed, noise_std=0.1))
     return cpu_seconds() - c0
@@ -78,6 +78,7 @@ def main() -> None:
     sec = res["seconds"]
     train_s = sum(sec["training"].values())
     build_s, fly_s = sum(sec["solver_builds"].values()), sum(sec["closed_loop"].values())
+    print(f"measured: {core:.1f} core-s, {wall:.1f} s wall; {sec}", flush=True)
     peer = peer_seconds(a.seed)
 
     cfg = RobustnessConfig()

@@ -243,7 +243,10 @@ def latency_trends(table: dict) -> list[str]:
 
 
 def reading(table: dict) -> list[str]:
-    return overtaking(table) + thesis_gaps(table) + latency_trends(table)
+    over = overtaking(table)
+    if not over and not any(len(axis_points(table, a)) > 1 for a in AXES):
+        over = ["No axis has two points in this run: nothing to say on where learned models overtake."]
+    return over + thesis_gaps(table) + latency_trends(table)
 
 
 def format_report(res: dict, rel: str, quick: bool = False) -> str:
