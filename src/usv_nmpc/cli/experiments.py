@@ -33,7 +33,9 @@ def _study(args: argparse.Namespace):
             "study.workers": args.workers, "study.gif": args.gif, "study.only": args.only,
             "study.engine": args.engine, "study.ray_address": args.ray_address,
             "study.progress": False if args.no_progress else None, "plant.spec": args.plant,
-            "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None}
+            "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None,
+            "robustness.enabled": False if args.no_robustness else None,
+            "robustness.full_grid": args.full_robustness}
     cfg = resolve(args.config, over)
     try:
         plant_spec(cfg.plant.spec)
@@ -44,6 +46,59 @@ def _study(args: argparse.Namespace):
 
         getattr(make_plant(cfg.plant.spec, cfg.plant.args, seed=cfg.study.seed), "close", lambda: None)()
     return cfg
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    """`usv-nmpc study robustness`: the robustness stage alone (its own cache under --out)."""
+    from ..experiments.pipeline import StageError
+    from ..experiments.reproduce import reproduce
+    from ..experiments.study import resolve, write_resolved
+
+    out = Path(args.out)
+    _check_study_dir(out, args.force)
+    over = {"study.quick": args.quick, "study.seed": args.seed, "study.epochs_scale": args.epochs_scale,
+            "study.workers": args.workers, "study.progress": False if args.no_progress else None,
+            "robustness.full_grid": args.full_grid, "robustness.seeds": args.seeds,
+            "study.engine": args.engine, "study.ray_address": args.ray_address}
+    cfg = resolve(args.config, over)
+    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
+    out.mkdir(parents=True, exist_ok=True)
+    write_resolved(out, cfg, str(args.config) if args.config else None)
+    try:
+        doc = reproduce(out, quick=cfg.study.quick, options=opts, only=["robustness"])
+    except StageError as exc:
+        print(f"usv-nmpc: failed: {str(exc).splitlines()[0]}; finished grid points are kept under {out}/cache: "
+              f"rerun the same command to resume", file=sys.stderr)
+        if getattr(args, "debug", False):
+            raise
+        return 1
+    _print_summary(doc, out)
+    return 0
+
+
+def _register_study(sub) -> None:
+    p = sub.add_parser("study", help="a study of its own (robustness: noise x latency x current in closed loop)")
+    group = p.add_subparsers(dest="study", metavar="STUDY", required=True, parser_class=type(p))
+    r = group.add_parser("robustness", help="closed-loop fit and S-map distance of every model over a grid of "
+                                            "measurement noise, actuation latency and water current")
+    r.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, cache/)")
+    add_force(r)
+    r.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",
+                   help="a study file; its [robustness] table sets the grid (see experiments/robustness.py)")
+    r.add_argument("--quick", action="store_true", default=None,
+                   help="two points, one seed, tiny epochs, short tasks: a first look")
+    r.add_argument("--full-grid", action="store_true", default=None,
+                   help="every combination of the axes (36 points) instead of the default point and the extremes")
+    r.add_argument("--seeds", type=positive_int, default=None, metavar="N", help="seeds per point (default 3)")
+    r.add_argument("--seed", type=nonneg_int, default=None, help="the first seed (default 0)")
+    r.add_argument("--epochs-scale", type=positive_float, default=None, metavar="F", help="scale every epoch count")
+    r.add_argument("--engine", choices=("local", "ray"), default=None,
+                   help="where the grid points run: local processes (default) or a Ray cluster")
+    r.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="the Ray head (default auto: $RAY_ADDRESS, else a local Ray)")
+    r.add_argument("--workers", type=positive_int, default=None, help="local processes (default: cores)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.set_defaults(func=_robustness)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -113,12 +168,17 @@ def register(sub) -> None:
     p.add_argument("--only", nargs="+", metavar="STAGE", default=None,
                    help="run only these stages (and what they need)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-robustness", action="store_true", help="leave out the robustness grid (#15)")
+    p.add_argument("--full-robustness", action="store_true", default=None,
+                   help="the robustness stage on the full noise x latency x current grid (36 points)")
     from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP
 
     p.add_argument("--plant", default=None, metavar="PLANT", type=plant_spec,
                    help=f"the boat of the study (default builtin): {PLANT_HELP}")
     p.add_argument("--plant-arg", action="append", default=[], metavar="KEY=VALUE", help=PLANT_ARG_HELP)
     p.set_defaults(func=_reproduce)
+
+    _register_study(sub)
 
     p = sub.add_parser("report", help="rebuild report.html / report.md / results.json from a finished study")
     p.add_argument("dir", type=existing_dir, help="the folder given to `reproduce --out`")

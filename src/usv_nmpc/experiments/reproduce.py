@@ -157,6 +157,7 @@ STAGE_MODULES = (
     "usv_nmpc.experiments.identification",  # identified models, neural training, Table 4.5, sweeps, latency
     "usv_nmpc.experiments.velocity",  # Tables 4.6-4.8
     "usv_nmpc.experiments.position",  # Tables 4.9-4.11
+    "usv_nmpc.experiments.robustness",  # closed loop over noise x latency x current (#15)
 )
 
 
@@ -295,6 +296,8 @@ def _plan(out: Path, quick: bool, opts: dict, only, engine) -> tuple[RunContext,
     ctx = RunContext(out=out, quick=quick, options=opts, engine=engine)
     ctx.out.mkdir(parents=True, exist_ok=True)
     all_stages = stages()
+    # A stage switched off by the study (e.g. [robustness] enabled = false) runs only when --only names it.
+    all_stages = [s for s in all_stages if s.enabled is None or s.enabled(ctx) or s.name in (only or ())]
     if only:
         by_name = {s.name: s for s in all_stages}
         unknown = sorted(set(only) - set(by_name))

@@ -180,7 +180,8 @@ def cache_folder(out: Path, settings: dict) -> Path:
 def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | None = None, progress: bool = True,
                    engine_name: str = "local", address: str | None = None) -> dict:
     """Run (or load from the cache) every job of `settings`; returns the stage's result."""
-    from .engine import JobCache, make_engine, run_cached
+    from .engine import make_engine
+    from .job_cache import JobCache, run_cached
 
     jobs = make_jobs(settings)
     cache = JobCache(cache_folder(out, settings))

@@ -13,6 +13,7 @@ configuration goes to DIR/study.resolved.json beside results.json.
     [data]     train/val durations (full and quick runs), seeds, noise_std
     [tasks]    velocity (task names), missions (map names)
     [missions.star], [missions.s]   u_ref [m/s] or u_ref_fraction (of the boat's measured top speed)
+    [robustness]  the closed-loop robustness grid (experiments/robustness.py RobustnessConfig)
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from ..config import HORIZONS, NOISE_STD
 from ..utils.errors import UsageError
+from .robustness import RobustnessConfig
 
 STUDY_FILE_NAME = "study.resolved.json"
 
@@ -99,6 +101,7 @@ class StudyConfig:
     data: DataSection = field(default_factory=DataSection)
     tasks: TasksSection = field(default_factory=TasksSection)
     missions: MissionsSection = field(default_factory=MissionsSection)
+    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)  # issue #15
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -114,7 +117,8 @@ class StudyConfig:
                 "quick_horizons": list(self.models.quick_horizons), "data": dataclasses.asdict(self.data),
                 "noise_std": self.data.noise_std, "velocity_tasks": list(self.tasks.velocity),
                 "missions": list(self.tasks.missions),
-                "mission_speeds": dataclasses.asdict(self.missions)}
+                "mission_speeds": dataclasses.asdict(self.missions),
+                "robustness": dataclasses.asdict(self.robustness)}
 
 
 class StudyFileError(UsageError):
@@ -241,6 +245,10 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
         sp = getattr(cfg.missions, name)
         if sp.u_ref < 0 or sp.u_ref_fraction < 0 or (sp.u_ref > 0 and sp.u_ref_fraction > 0):
             bad(f"missions.{name}", "gives u_ref [m/s] or u_ref_fraction (of the top speed), one of them, positive")
+    try:
+        cfg.robustness.check()
+    except ValueError as exc:
+        raise StudyFileError(f"{where}: {exc}") from None
     if cfg.study.only:
         from .reproduce import stages
 
