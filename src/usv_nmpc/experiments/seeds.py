@@ -23,8 +23,9 @@ _SPEC = re.compile(r"^(?P<head>(?:.?[<>=^])?[-+ ]?z?#?0?\d*[,_]?)(?P<prec>\.\d+)
 
 class MeanStd(float):
     """A number over seeds: the mean as a float, with .std (sample, ddof = 1), .values and .n;
-    formats as "mean ± std", both in the format spec given (an integer spec becomes fixed point;
-    whole numbers without a spec, e.g. the seeds themselves, are listed)."""
+    formats as "mean ± std", both in the format spec given (an integer spec becomes fixed point, a
+    general one gives the std two significant digits; whole numbers without a spec, e.g. the seeds
+    themselves, are listed)."""
 
     std: float
     values: list
@@ -50,7 +51,7 @@ class MeanStd(float):
         kind = "f" if m["type"] in ("d", "n") else m["type"]
         prec = m["prec"] or (".0" if m["type"] in ("d", "n") else "")
         mean_spec = m["head"] + prec + kind
-        std_spec = prec + kind
+        std_spec = ".2g" if kind in ("g", "G", "") else prec + kind  # significant digits: two for the spread
         return f"{float(self):{mean_spec}} ± {self.std:{std_spec}}"
 
     def __str__(self) -> str:

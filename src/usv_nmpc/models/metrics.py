@@ -52,7 +52,9 @@ def fit_defined(fit) -> bool:
 
 def format_fit(fit, spec: str = ".2f", unit: str = " %") -> str:
     """A fit for people: '92.67 %', or 'undefined' (NaN / None: eq. 4.8 on a constant reference)."""
-    return format(float(fit), spec) + unit if fit_defined(fit) else "undefined"
+    if not fit_defined(fit):
+        return "undefined"
+    return format(fit if isinstance(fit, float) else float(fit), spec) + unit  # a float subclass: its own format
 
 
 def fit_note(what: str = "the reference") -> str:
