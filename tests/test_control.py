@@ -271,6 +271,28 @@ def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller
     assert "77.32" in md and "87.88" in md  # the thesis's Fossen noisy fits (Tables 4.7/4.8) stand beside ours
 
 
+def test_velocity_table_states_speed_against_plain_acados_timed_in_the_same_run(fossen, tmp_path):
+    """Table 4.6 gains a "x plain acados" column: plain acados flown beside ours in the same process,
+    with the first-thrust check (same OCP) recorded; thread CPU per update beside the wall clock."""
+    from usv_nmpc.experiments.velocity import format_velocity_tables, run_velocity_study
+
+    res = run_velocity_study({H: {"fossen": fossen}}, {}, tmp_path, progress=False, horizons=(H,),
+                             duration={"yaw": 2.0}, tasks=["yaw"], peers={"enabled": True, "updates": 8})
+    t = res["timing_ms"][str(H)]["fossen"]
+    assert 0 < t["cpu_median"] and np.isfinite(t["cpu_mean"])
+    peer = t["peer"]
+    assert peer["first_thrust_diff"] <= 1e-6 and peer["first_thrust_ok"]
+    assert peer["usv_nmpc"]["n"] == peer["plain_acados"]["n"] == 7  # the cold first update left out
+    ratio = peer["plain_acados"]["cpu_median_ms"] / peer["usv_nmpc"]["cpu_median_ms"]
+    assert np.isfinite(peer["ratio_cpu_median"]) and peer["ratio_cpu_median"] == pytest.approx(ratio)
+    md = format_velocity_tables(res)
+    header = next(line for line in md.splitlines() if line.startswith("| model | H |"))
+    row = next(line for line in md.splitlines() if line.startswith(f"| Fossen | {H} |"))
+    col = header.split("|").index(" × plain acados ")
+    assert row.split("|")[col].strip() == f"{peer['ratio_cpu_median']:.2f}x"
+    assert "thread-CPU median" in md and "First thrust vs plain acados" in md
+
+
 def _compile_c_function(src: str, name: str, tmp_path):
     """Build a CasADi-ABI C function into a shared library and return a NumPy caller (x, u) -> (x_next, d x_next / d [u; x])."""
     import ctypes

@@ -14,10 +14,12 @@ from .velocity_ocp import VelocityOcp, build_velocity_ocp
 
 @dataclass
 class UpdateTiming:
-    """Per-update wall times [s]."""
+    """Per-update wall times [s], and the calling thread's CPU time of each update [s]
+    (time.thread_time: leaves out preemptions by other processes on a shared machine, issue #14.5)."""
 
     prep: list = field(default_factory=list)
     solve: list = field(default_factory=list)
+    cpu: list = field(default_factory=list)
 
     def summary_ms(self, skip: int = 1) -> dict:
         """Mean/max in ms; the first `skip` updates (cold start, page faults) are left out."""
@@ -27,11 +29,14 @@ class UpdateTiming:
             return {"mean": float("nan"), "median": float("nan"), "max": float("nan"), "prep_mean": float("nan"),
                     "prep_max": float("nan"), "solve_mean": float("nan"), "solve_max": float("nan"), "n": 0}
         tot = p + s
+        c = np.asarray(self.cpu[skip:] or self.cpu) * 1e3
+        cpu = {"cpu_mean": float(c.mean()), "cpu_median": float(np.median(c)), "cpu_max": float(c.max())} \
+            if c.size == tot.size else {}
         # The median shows the solver without the 10-100 ms preemptions a shared machine adds to mean and max.
         return {"mean": float(tot.mean()), "median": float(np.median(tot)), "max": float(tot.max()),
                 "prep_mean": float(p.mean()),
                 "prep_max": float(p.max()), "solve_mean": float(s.mean()), "solve_max": float(s.max()),
-                "n": int(tot.size)}
+                "n": int(tot.size), **cpu}
 
 
 class RtiController:
@@ -101,7 +106,7 @@ class RtiController:
 
     def __call__(self, nu_measured, ref_window) -> np.ndarray:
         """One update: returns (F_left, F_right) [N] to hold for the next Ts."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         nu = np.asarray(nu_measured, dtype=float).reshape(3)
         ref = np.asarray(ref_window, dtype=float)
         if ref.shape != (self.horizon + 1, self.ref_width):
@@ -114,6 +119,7 @@ class RtiController:
             self._plan = plan
             self.timing.prep.append(time.perf_counter() - t0)
             self.timing.solve.append(0.0)
+            self.timing.cpu.append(time.thread_time() - c0)
             self.statuses.append(-1)
             self._push(plan[0])
             return plan[0].copy()
@@ -140,6 +146,7 @@ class RtiController:
         self._push(tau)
         self.timing.prep.append(t1 - t0)
         self.timing.solve.append(t2 - t1)
+        self.timing.cpu.append(time.thread_time() - c0)
         return tau
 
     @property

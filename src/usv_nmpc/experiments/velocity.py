@@ -9,7 +9,8 @@ sinusoids in each half; we use 40 s for the two-half tasks (20 s = 6 periods per
 the noisy ones (6 periods).
 Fit: eq. (4.8) between the reference and the TRUE (noise-free) response; window t >= 2 s for surge
 (Table 4.7), the whole run for yaw rate (Table 4.8); the noiseless tasks use the same windows.
-Timing: per update, preparation and solve separately (Table 4.6, from the noiseless yaw runs).
+Timing: per update, preparation and solve separately, wall clock and thread CPU (Table 4.6, from the
+noiseless yaw runs), and beside it plain acados timed in the same process (experiments/peer_timing.py).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from ..models.metrics import fit_percent, format_fit
 from ..models.registry import color, label
 from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..utils.progress import progress_bar
+from .peer_timing import peer_setting
 from .study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
 
 
@@ -154,13 +156,16 @@ def write_run(out_dir: Path, log: ClosedLoopLog, metrics: dict, figure: bytes | 
 # ------------------------------------------------------------------------------------ study
 def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool = True, *, seed: int = 0,
                        horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20,
-                       plant_spec: str = "builtin", plant_args=None, tasks=None, noise_std: float | None = None) -> dict:
+                       plant_spec: str = "builtin", plant_args=None, tasks=None, noise_std: float | None = None,
+                       peers: dict | None = None) -> dict:
     """All of 4.5: yaw and surge at each H with `models[H][name]`, noisy tasks at H = 20 with `noisy_models`.
 
     models: {H (int or str): {name: Predictor}}; noisy_models: {name: Predictor} (H = 20). Models run
     in the study's order (`study_models`), any other name after them.
     Writes per-run log CSVs, figures and velocity.json under out_dir; returns the summary dict
     {"timing_ms", "fit", "noisy_fit", "qp_failures", "figures", "durations_s"}.
+    peers: {"enabled", "updates"} (peer_timing.peer_setting): after each yaw run, time plain acados beside
+    ours (timing_ms[H][name]["peer"]); None or disabled: not timed.
     """
     out = Path(out_dir)
     dur = {k: t.duration for k, t in TASKS.items()} | dict(duration or {})
@@ -201,8 +206,12 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
         res["build_s"].setdefault(h, {})[name] = met["build_s"]
         if task == "yaw":
             t = met["timing_ms"]
-            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in ("mean", "median", "max", "prep_mean",
-                                                                          "solve_mean", "prep_max", "solve_max")}
+            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in (
+                "mean", "median", "max", "prep_mean", "solve_mean", "prep_max", "solve_max", "cpu_mean", "cpu_median")
+                if k in t}
+            if peers and peers.get("enabled", True):
+                bar.set_postfix_str(f"yaw H={H} {name} vs plain acados")
+                res["timing_ms"][h][name]["peer"] = _peer_run(model, H, peers, seed, plant_spec, plant_args)
         if task in ("yaw", "surge"):
             res["fit"][task].setdefault(h, {})[name] = met["fit"]
         else:
@@ -217,6 +226,18 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
         res["figures"].append(rel)
     atomic_write_json(out / "velocity.json", res)
     return res
+
+
+def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args) -> dict:
+    """Ours and plain acados on the noiseless yaw task, interleaved (peer_timing.velocity_vs_plain)."""
+    from ..models.boat import model_boat
+    from .peer_timing import PEER_UPDATES, velocity_vs_plain
+
+    if plant_spec != "builtin" or plant_args or not model_boat(model).is_heron:
+        return {"skipped": "plain acados is timed on the built-in Heron only"}
+    n = int(peers.get("updates") or PEER_UPDATES)
+    reference = TASKS["yaw"].reference(n * TS)
+    return velocity_vs_plain(model, RtiController(model, VelocityOcpOptions(horizon=H)), reference, n, seed)
 
 
 def _result_models(result: dict) -> list[str]:
@@ -238,20 +259,30 @@ def format_velocity_tables(result: dict) -> str:
         f"Boat: {result.get('boat_limits', result.get('boat'))}. Not the thesis's Heron: our numbers only; the "
         f"task references are the thesis's scaled to this boat's velocity ranges by (u, v, r) x "
         f"{[round(k, 3) for k in result.get('reference_scale', [1, 1, 1])]}.", ""]
-    lines += ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours mean / max "
-              "(preparation + solve)" + (" vs thesis mean / max." if heron else "."), "",
-              "| model | H | ours mean | ours median | ours max | ours prep mean | ours solve mean |"
-              + (" thesis mean | thesis max |" if heron else ""),
-              "|---|---|---|---|---|---|---|" + ("---|---|" if heron else "")]
+    from .peer_timing import ratio_cell, ratio_note
+
+    lines += ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours (preparation + solve)"
+              + (" vs thesis mean / max" if heron else "") + ", and ours against plain acados timed in the same "
+              "run.", "",
+              "| model | H | ours mean | ours median | ours max | ours CPU mean | ours CPU median | ours prep mean | "
+              "ours solve mean | × plain acados |" + (" thesis mean | thesis max |" if heron else ""),
+              "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if heron else "")]
+    peers = []
     for h in sorted(result.get("timing_ms", {}), key=int):
         for name in names:
             t = result["timing_ms"][h].get(name)
             if t is None:
                 continue
+            peers.append(t.get("peer"))
             th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
             lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | "
-                         f"{_f(t['prep_mean'])} | "
-                         f"{_f(t['solve_mean'])} |" + (f" {_f(th[0])} | {_f(th[1])} |" if heron else ""))
+                         f"{_f(t.get('cpu_mean'))} | {_f(t.get('cpu_median'))} | {_f(t['prep_mean'])} | "
+                         f"{_f(t['solve_mean'])} | {ratio_cell(t.get('peer'))} |"
+                         + (f" {_f(th[0])} | {_f(th[1])} |" if heron else ""))
+    lines += ["", "Statistics: mean / median / max and prep / solve are wall clock (time.perf_counter) of each update "
+              "of the study's yaw run; CPU is the calling thread's CPU time of the update (time.thread_time, without "
+              "preemptions by other processes); the first update (cold start) is left out. The thesis's columns are "
+              "wall-clock mean / max on its machine. " + ratio_note(peers)]
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
               "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
               "|---|---|" + "---|" * len(names)]
@@ -286,7 +317,7 @@ def velocity_settings(ctx) -> dict:
     return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
             "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R,
             "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
-            "noise_std": float(ctx.options.get("noise_std", NOISE_STD))}
+            "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx)}
 
 
 def _run_velocity(ctx, folder: Path) -> dict:
@@ -301,7 +332,7 @@ def _run_velocity(ctx, folder: Path) -> dict:
     return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
                               duration=s["durations_s"], noisy_horizon=s["noisy_horizon"],
                               plant_spec=ctx.options.get("plant", "builtin"), plant_args=ctx.options.get("plant_args"),
-                              tasks=s["tasks"], noise_std=s["noise_std"])
+                              tasks=s["tasks"], noise_std=s["noise_std"], peers=s["peers"])
 
 
 def _report_velocity(ctx, res: dict) -> str:

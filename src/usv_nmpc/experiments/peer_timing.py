@@ -1,0 +1,186 @@
+"""Our NMPC timed beside plain acados in the same process (issue #14.4): the "x plain acados" columns
+of Tables 4.6 and 4.10.
+
+Per model and horizon, after the study's own run: our controller and the same OCP written in plain
+acados (experiments/plain_acados*.py) each fly the task in their own closed loop on the built-in
+Heron, noiseless, one update of each per round with the order swapped every round, so the load of a
+shared machine falls on both alike. Per update: wall clock (time.perf_counter) and the calling
+thread's CPU time (time.thread_time, which leaves out preemptions); the first update (cold start)
+is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
+Same problem check: from a reset, both make the loop's first update; the first thrusts must agree
+to FIRST_THRUST_TOL, else the row is marked.
+"""
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+
+from ..config import TS
+
+FIRST_THRUST_TOL = 1e-6  # [N] issue #14.1: the same OCP gives the same first thrust
+PEER_UPDATES = 150  # per controller (issue #14.4: bounded extra cost)
+QUICK_PEER_UPDATES = 30
+
+
+def peer_setting(ctx) -> dict:
+    """{"enabled", "updates"} from the run's options: the study's `peers` key (default on), off in a
+    quick run unless `quick_peers` (reproduce --peers) asks for it."""
+    o = ctx.options
+    on = bool(o.get("peers", True)) and (not ctx.quick or bool(o.get("quick_peers", False)))
+    n = int(o.get("peer_updates") or (QUICK_PEER_UPDATES if ctx.quick else PEER_UPDATES))
+    return {"enabled": on, "updates": n}
+
+
+def summarize(wall: list, cpu: list, skip: int = 1) -> dict:
+    w, c = np.asarray(wall[skip:]) * 1e3, np.asarray(cpu[skip:]) * 1e3
+    return {"median_ms": float(np.median(w)), "mean_ms": float(w.mean()), "cpu_median_ms": float(np.median(c)),
+            "cpu_mean_ms": float(c.mean()), "n": int(w.size)}
+
+
+def interleave(updates: list, n_updates: int) -> None:
+    """Call each loop's update(k) once per round, the order rotated every round, no GC pauses inside."""
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(n_updates):
+            for j in np.roll(np.arange(len(updates)), -k):
+                updates[j](k)
+    finally:
+        gc.enable()
+
+
+def _timed(controller, rec: dict, *args):
+    w0, c0 = time.perf_counter(), time.thread_time()
+    tau = controller(*args)
+    c1, w1 = time.thread_time(), time.perf_counter()
+    rec["wall"].append(w1 - w0)
+    rec["cpu"].append(c1 - c0)
+    return tau
+
+
+def _result(recs: list, first_thrust_diff: float, fails: list, n: int, build_s: float) -> dict:
+    ours, plain = summarize(**recs[0]), summarize(**recs[1])
+    return {"usv_nmpc": ours, "plain_acados": plain,
+            "ratio_cpu_median": plain["cpu_median_ms"] / ours["cpu_median_ms"],
+            "ratio_wall_median": plain["median_ms"] / ours["median_ms"],
+            "first_thrust_diff": float(first_thrust_diff), "first_thrust_ok": bool(first_thrust_diff <= FIRST_THRUST_TOL),
+            "tolerance": FIRST_THRUST_TOL, "updates": int(n),
+            "qp_failures": {"usv_nmpc": int(fails[0]), "plain_acados": int(fails[1])},
+            "plain_build_or_load_s": float(build_s)}
+
+
+def _velocity_options(o) -> dict:
+    return {"Q": list(o.Q), "R": list(o.R), "Qf": list(o.terminal_weight), "thrust_min": o.thrust_min,
+            "thrust_max": o.thrust_max, "qp_solver": o.qp_solver, "qp_solver_iter_max": o.qp_solver_iter_max}
+
+
+def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
+    """Our velocity `controller` (an RtiController of `model`) against plain acados on `reference`
+    (the noiseless yaw task), interleaved; see the module docstring. {"skipped": why} if not comparable."""
+    from ..plant.heron import HeronPlant
+    from .plain_acados import PlainAcados
+
+    o, H = controller.options, controller.horizon
+    if abs(o.stage_cost_scale - TS) > 1e-15:
+        return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
+    plain = PlainAcados(model, H, _velocity_options(o), TS)
+    peers = [controller, plain]
+    plans = []
+    obs = HeronPlant(seed=seed).reset()
+    for p in peers:  # the same first problem from a reset (zero initial guess)
+        p.reset()
+        p(obs.nu, reference.window(0.0, H, TS))
+        plans.append(np.asarray(controller.plan if p is controller else p.last_plan(), float))
+    diff = float(np.max(np.abs(plans[1][0] - plans[0][0])))
+    recs, updates = [], []
+    for p in peers:
+        p.reset()
+        plant = HeronPlant(seed=seed)
+        rec, state = {"wall": [], "cpu": []}, {"obs": plant.reset()}
+        t0 = float(state["obs"].t)
+
+        def update(k, p=p, plant=plant, rec=rec, state=state, t0=t0):
+            ob = state["obs"]
+            tau = _timed(p, rec, ob.nu, reference.window(float(ob.t) - t0, H, TS))
+            state["obs"] = plant.step(tau)
+
+        recs.append(rec)
+        updates.append(update)
+    f0 = sum(controller.failures.values())
+    interleave(updates, n_updates)
+    fails = [sum(controller.failures.values()) - f0, plain.failures]
+    return _result(recs, diff, fails, n_updates, plain.build_seconds)
+
+
+def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
+    """Our PositionController (weights set) against plain acados on `mission` (the star map) from its
+    start, noiseless, interleaved. Recursive models only; {"skipped": why} otherwise."""
+    from ..plant.heron import HeronPlant
+    from .plain_acados_position import PlainAcadosPosition
+
+    H, o = controller.horizon, controller.options
+    if model.transition(H).structure != "recursive":
+        return {"skipped": "the plain-acados position peer takes recursive models only"}
+    if abs(o.stage_cost_scale - o.ts) > 1e-15:
+        return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
+    weights = (mission.Q, mission.R, mission.Q if mission.Qf is None else mission.Qf)
+    controller.set_weights(*weights)
+    opts = {"thrust_min": o.thrust_min, "thrust_max": o.thrust_max, "qp_solver": o.qp_solver,
+            "qp_solver_iter_max": o.qp_solver_iter_max}
+    plain = PlainAcadosPosition(model, H, opts, weights, TS)
+    peers = [controller, plain]
+    obs = HeronPlant(seed=seed, initial_eta=mission.start).reset()
+    tracker = mission.tracker(TS, H)
+    tracker.update(0.0, obs.eta)
+    ref = tracker.reference(np.asarray(obs.eta, float))
+    plans = []
+    for p in peers:
+        p.reset()
+        p(obs.nu, obs.eta, ref)
+        plans.append(np.asarray(controller.plan if p is controller else p.last_plan(), float))
+    diff = float(np.max(np.abs(plans[1][0] - plans[0][0])))
+    recs, updates = [], []
+    for p in peers:
+        p.reset()
+        plant = HeronPlant(seed=seed, initial_eta=mission.start)
+        rec, state, tr = {"wall": [], "cpu": []}, {"obs": plant.reset()}, mission.tracker(TS, H)
+
+        def update(k, p=p, plant=plant, rec=rec, state=state, tr=tr):
+            ob = state["obs"]
+            eta = np.asarray(ob.eta, float)
+            tr.update(k * TS, eta)
+            tau = _timed(p, rec, ob.nu, eta, tr.reference(eta))
+            state["obs"] = plant.step(tau)
+
+        recs.append(rec)
+        updates.append(update)
+    f0 = sum(controller.failures.values())
+    interleave(updates, n_updates)
+    fails = [sum(controller.failures.values()) - f0, plain.failures]
+    return _result(recs, diff, fails, n_updates, plain.build_seconds)
+
+
+def ratio_cell(peer: dict | None) -> str:
+    """The table cell: "3.21x" (plain acados CPU median / ours), "(!)" when the first thrusts differ."""
+    if not peer or "ratio_cpu_median" not in peer:
+        return "-"
+    mark = "" if peer.get("first_thrust_ok", True) else " (!)"
+    return f"{peer['ratio_cpu_median']:.2f}x{mark}"
+
+
+def ratio_note(peers: list[dict]) -> str:
+    """The sentence under a table: what the column is, and any first-thrust mismatch."""
+    ran = [p for p in peers if p and "ratio_cpu_median" in p]
+    if not ran:
+        return ""
+    worst = max(p["first_thrust_diff"] for p in ran)
+    n = ran[0]["updates"]
+    bad = sum(not p["first_thrust_ok"] for p in ran)
+    s = (f'"x plain acados": plain acados\'s thread-CPU median per update / ours, both flown in this process '
+         f"interleaved update by update ({n} updates each, noiseless, built-in Heron; > 1: ours is faster). "
+         f"First thrust vs plain acados: max |difference| {worst:.1e} N")
+    s += (f"; {bad} row(s) marked (!) differ by more than {FIRST_THRUST_TOL:g} N: not the same OCP there."
+          if bad else f" (tolerance {FIRST_THRUST_TOL:g} N: the same OCP).")
+    return s

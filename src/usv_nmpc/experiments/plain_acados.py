@@ -1,0 +1,249 @@
+"""The velocity OCP as a user of acados_template writes it (as the thesis did): the reference peer
+that the study times beside ours (Table 4.6) and benchmarks/bench_peers.py imports (issue #14).
+
+Same OCP as usv-nmpc's (model, cost weights, thrust bounds, SQP_RTI / GAUSS_NEWTON, QP solver),
+written the plain way:
+- the model as a CasADi MX expression `disc_dyn_expr` (the predictor's Transition), derivatives
+  by acados_template's own code generation (CasADi AD, exact Hessians generated but unused);
+- NONLINEAR_LS cost y = [nu(x); tau], W = diag(Q, R), W_e = diag(Q_f), tf = H Ts (acados weighs
+  each stage by its time step Ts, the terminal cost by 1: what usv-nmpc writes as stage_cost_scale);
+  the one-stage multi-step form (MS-MLP) with the histories as parameter p, as usv-nmpc;
+- the ctypes `AcadosOcpSolver`, per-stage `set` calls for x0, the references and the warm start
+  (previous solution shifted by one), per-stage `get` calls for the plan and the states;
+- the encoder (x0 from the histories) in NumPy: `Transition.initial_state`.
+Built into its own folder <cache>/bench-peers/<key> (keyed by model, H and options).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+STATS = ("time_tot", "time_lin", "time_sim", "time_qp", "time_qp_xcond", "time_qp_solver_call", "time_reg")
+
+
+class quiet_fd:
+    """Send C-level stdout (and stderr) of a block to a file (acados prints on load and build)."""
+
+    def __init__(self, log: Path | None = None, fds=(1,)):
+        self.log, self.fds = log, fds
+
+    def __enter__(self):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self.saved = [os.dup(fd) for fd in self.fds]
+        target = os.open(str(self.log) if self.log else os.devnull, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        for fd in self.fds:
+            os.dup2(target, fd)
+        os.close(target)
+
+    def __exit__(self, *exc):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        for fd, saved in zip(self.fds, self.saved):
+            os.dup2(saved, fd)
+            os.close(saved)
+
+
+def _cache_dir() -> Path:
+    from ..control import acados_env
+
+    return acados_env.cache_root() / "bench-peers"
+
+
+def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
+    import casadi as ca
+
+    from ..control import acados_env
+
+    at = acados_env.template()
+    ocp = at.AcadosOcp()
+    m = at.AcadosModel()
+    m.name = name
+    Q, R, Qf = (np.asarray(opts[k], float) for k in ("Q", "R", "Qf"))
+    so = ocp.solver_options
+    if tr.structure == "recursive":
+        m.x, m.u = tr.x, tr.u
+        m.disc_dyn_expr = tr.x_next
+        m.cost_y_expr = ca.vertcat(tr.nu, tr.u)
+        m.cost_y_expr_e = tr.nu
+        ocp.model = m
+        ocp.dims.N = H
+        ocp.cost.cost_type = ocp.cost.cost_type_e = "NONLINEAR_LS"
+        ocp.cost.W = np.diag(np.concatenate([Q, R]))
+        ocp.cost.W_e = np.diag(Qf)
+        ocp.cost.yref, ocp.cost.yref_e = np.zeros(5), np.zeros(3)
+        ocp.constraints.lbu = np.full(2, opts["thrust_min"])
+        ocp.constraints.ubu = np.full(2, opts["thrust_max"])
+        ocp.constraints.idxbu = np.arange(2)
+        ocp.constraints.x0 = np.zeros(tr.x.shape[0])
+        so.tf = H * Ts
+    else:  # one stage, u = the whole plan, histories as the parameter (eq. 3.20)
+        hist = ca.MX.sym("hist", tr.x.shape[0])
+        plan = ca.MX.sym("plan", 2 * H)
+        f = ca.Function(f"{name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
+        dummy = ca.MX.sym("x", 1)
+        m.x, m.u, m.p = dummy, plan, hist
+        m.disc_dyn_expr = dummy
+        m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
+        ocp.model = m
+        ocp.dims.N = 1
+        q = np.tile(Q, H)
+        q[-3:] = Qf / Ts  # nu_{k+H} is the terminal output (weighed by Ts like the whole stage)
+        ocp.cost.cost_type = "NONLINEAR_LS"
+        ocp.cost.W = np.diag(np.concatenate([q, np.tile(R, H)]))
+        ocp.cost.yref = np.zeros(5 * H)
+        ocp.cost.cost_type_e = "LINEAR_LS"
+        ocp.cost.Vx_e, ocp.cost.W_e, ocp.cost.yref_e = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1)
+        ocp.constraints.lbu = np.full(2 * H, opts["thrust_min"])
+        ocp.constraints.ubu = np.full(2 * H, opts["thrust_max"])
+        ocp.constraints.idxbu = np.arange(2 * H)
+        ocp.constraints.x0 = np.zeros(1)
+        ocp.parameter_values = np.zeros(tr.x.shape[0])
+        so.tf = Ts
+    so.integrator_type = "DISCRETE"
+    so.nlp_solver_type = "SQP_RTI"
+    so.hessian_approx = "GAUSS_NEWTON"
+    so.qp_solver = opts["qp_solver"]
+    if opts.get("cond_N") is not None:
+        so.qp_solver_cond_N = int(opts["cond_N"])
+    so.qp_solver_iter_max = int(opts.get("qp_solver_iter_max", 50))
+    so.print_level = 0
+    return ocp
+
+
+def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_extra: dict | None = None):
+    """(ctypes AcadosOcpSolver, build seconds, built now?) from the cache, building it on first use.
+    make_ocp(name) -> AcadosOcp replaces the velocity OCP (key_extra then tells the builds apart)."""
+    from ..control import acados_env
+
+    acados_env.setup()
+    at = acados_env.template()
+    key = hashlib.sha256(json.dumps({"model": model.artifact_hash(), "H": H, "opts": opts, "Ts": Ts,
+                                     "structure": tr.structure, "acados": acados_env.acados_version(),
+                                     "peer": 1, **(key_extra or {})}, sort_keys=True,
+                                    default=str).encode()).hexdigest()[:16]
+    root = _cache_dir()
+    link = root / key
+    t0 = time.perf_counter()
+    built = False
+    if not (link.is_symlink() and (link / "done").is_file()):
+        builds = root / "builds"
+        builds.mkdir(parents=True, exist_ok=True)
+        real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
+        cwd = os.getcwd()
+        try:
+            name = f"plain_{key[:12]}"
+            ocp = _make_ocp(tr, H, opts, name, Ts) if make_ocp is None else make_ocp(name)
+            ocp.code_export_directory = str(real)
+            with quiet_fd(real / "build.log", (1, 2)):
+                at.AcadosOcpSolver.generate(ocp, json_file=str(real / "acados_ocp.json"))
+                at.AcadosOcpSolver.build(str(real), with_cython=False, verbose=True)
+            if not any(real.glob("libacados_ocp_solver_*.so")):
+                raise RuntimeError(f"plain acados build failed: see {real / 'build.log'}")
+            (real / "done").write_text("ok\n")
+        except BaseException:
+            os.chdir(cwd)
+            shutil.rmtree(real, ignore_errors=True)
+            raise
+        os.chdir(cwd)
+        tmp = root / f".{key}.{os.getpid()}.lnk"
+        tmp.unlink(missing_ok=True)
+        os.symlink(real.relative_to(root), tmp)
+        os.replace(tmp, link)  # publish complete builds only
+        built = True
+    cwd = os.getcwd()
+    try:
+        with quiet_fd():
+            solver = at.AcadosOcpSolver(None, json_file=str(link.resolve() / "acados_ocp.json"), build=False,
+                                        generate=False, verbose=False)
+    finally:
+        os.chdir(cwd)
+    return solver, time.perf_counter() - t0, built
+
+
+class PlainAcados:
+    """tau = peer(nu, ref_window), reset(), stats(): the closed loop's calls."""
+
+    name = "plain acados"
+
+    def __init__(self, model, H: int, opts: dict, Ts: float):
+        """opts: Q, R, Qf, thrust_min, thrust_max, qp_solver (and cond_N, qp_solver_iter_max)."""
+        self.model, self.horizon, self.opts = model, H, dict(opts)
+        self.tr = model.transition(H)
+        self.recursive = self.tr.structure == "recursive"
+        self.nx = self.tr.x.shape[0]
+        self.solver, self.build_seconds, self.built = build_solver(model, self.tr, H, self.opts, Ts)
+        self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
+        self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
+        # one bound for both thrusters or a (left, right) pair (VelocityOcpOptions.thrust_box)
+        self.lo, self.hi = (np.broadcast_to(np.asarray(opts[k], float), (2,)).copy() for k in ("thrust_min", "thrust_max"))
+        self.reset()
+
+    def reset(self) -> None:
+        self.solver.reset()
+        self.nu_hist = None
+        self.tau_hist = np.zeros((self.n_thr, 2))
+        self.plan = None
+        self.x_traj = None
+        self.failures = 0
+
+    def __call__(self, nu, ref) -> np.ndarray:
+        s, H = self.solver, self.horizon
+        nu = np.asarray(nu, float).reshape(3)
+        ref = np.asarray(ref, float)
+        self.nu_hist = np.tile(nu, (self.n_vel, 1)) if self.nu_hist is None else \
+            np.vstack([self.nu_hist[1:], nu[None, :]])
+        x0 = np.asarray(self.tr.initial_state(self.nu_hist, self.tau_hist), float).ravel()  # NumPy encoder
+        guess = None if self.plan is None else np.vstack([self.plan[1:], self.plan[-1:]])
+        if self.recursive:
+            s.set(0, "lbx", x0)
+            s.set(0, "ubx", x0)
+            for i in range(H):
+                s.set(i, "yref", np.concatenate([ref[i], np.zeros(2)]))
+            s.set(H, "yref", ref[H])
+            if guess is not None:
+                for i in range(H):
+                    s.set(i, "u", guess[i])
+                s.set(0, "x", x0)
+                if self.x_traj is not None:
+                    for i in range(1, H):
+                        s.set(i, "x", self.x_traj[i + 1])
+                    s.set(H, "x", self.x_traj[H])
+        else:
+            s.set(0, "p", x0)
+            s.set(0, "yref", np.concatenate([ref[1:].ravel(), np.zeros(2 * H)]))
+            if guess is not None:
+                s.set(0, "u", guess.ravel())
+        status = s.solve()
+        if self.recursive:
+            plan = np.array([s.get(i, "u") for i in range(H)])
+            self.x_traj = np.array([s.get(i, "x") for i in range(H + 1)])
+        else:
+            plan = s.get(0, "u").reshape(H, 2)
+        if status != 0 or not np.all(np.isfinite(plan)):  # never fly a failed QP: the shifted previous plan
+            self.failures += 1
+            plan = np.zeros((H, 2)) if guess is None else guess
+            s.reset()
+            self.x_traj = None
+        self.plan = np.clip(plan, self.lo, self.hi)
+        tau = self.plan[0].copy()
+        self._push(tau)
+        return tau
+
+    def last_plan(self) -> np.ndarray:
+        return self.plan.copy()
+
+    def _push(self, tau) -> None:
+        if self.n_thr:
+            self.tau_hist = np.vstack([self.tau_hist[1:], tau[None, :]])
+
+    def stats(self) -> dict:
+        return {k: float(np.ravel(self.solver.get_stats(k))[0]) for k in STATS}
