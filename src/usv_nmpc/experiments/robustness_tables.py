@@ -167,7 +167,8 @@ def overtaking(table: dict) -> list[str]:
                     if b[4] == 0:
                         sig = "one seed: no spread"
                     else:
-                        sig = f"{'beyond' if b[3] > SPREAD * b[4] else 'within'} {SPREAD:g} seed std {b[4]:.2g}"
+                        sig = (f"{'beyond' if b[3] > SPREAD * b[4] else 'within'} {SPREAD:g} x the pooled seed std "
+                               f"= {SPREAD * b[4]:.2g}")
                     parts.append(f"{who} at {_value(axis, b[5])} (margin {b[3]:.3g} {unit}, {sig})")
                 s = "; ".join(parts)
             out.append(f"{AXIS_TITLES[axis]}, {what}: {s}.")
@@ -190,8 +191,8 @@ def thesis_gaps(table: dict) -> list[str]:
                 verdict = "one seed: no spread to compare with"
             else:
                 inside = abs(gap) <= SPREAD * c["std"]
-                verdict = (f"{'inside' if inside else 'outside'} {SPREAD:g} seed std ({SPREAD * c['std']:.2f} points; "
-                           f"seeds range {min(c['values']):.2f}-{max(c['values']):.2f} %)")
+                verdict = (f"{'inside' if inside else 'outside'} {SPREAD:g} x the seed std "
+                           f"(= {SPREAD * c['std']:.2f} points; seeds range {min(c['values']):.2f}-{max(c['values']):.2f} %)")
             out.append(f"{label(m)} {task} at the thesis's point: {c['mean']:.2f} % vs thesis {th:.2f} % "
                        f"(gap {gap:+.2f} points), {verdict}.")
     return out
