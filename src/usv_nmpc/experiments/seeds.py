@@ -143,9 +143,9 @@ def spread_figures(merged: dict, folder: Path, n: int) -> dict:
 def seed_note(n: int, first: int) -> str:
     return (f"> **{n} seeds** (`--seeds {n}`: seeds {first} to {first + n - 1}; data, initialization and "
             "noise drawn again for each). Every table shows mean ± std over the seeds (sample standard "
-            "deviation) in the single-seed format; a value without ± is the same for every seed. The sweep "
-            "heatmaps, the latency curve and the RMSE-growth figures show the spread; the other figures "
-            f"are seed {first}'s.\n")
+            "deviation) in the single-seed format; a number without ± is the same for every seed, and text "
+            f"(e.g. a mission's status) is seed {first}'s. The sweep heatmaps, the latency curve and the "
+            f"RMSE-growth figures show the spread; the other figures are seed {first}'s.\n")
 
 
 __all__ = ["MeanStd", "merge_results", "seed_note", "spread_figures", "submit_seed_jobs"]
