@@ -96,6 +96,24 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
         unregister("plugin_net")
 
 
+def test_plain_acados_timing_is_on_by_default_off_in_quick_unless_asked_and_keys_the_stage_caches(tmp_path):
+    from usv_nmpc.experiments.pipeline import RunContext
+    from usv_nmpc.experiments.position import position_settings
+    from usv_nmpc.experiments.study import resolve
+    from usv_nmpc.experiments.velocity import velocity_settings
+
+    def peers(quick, **over):
+        ctx = RunContext(out=tmp_path, quick=quick, options=resolve(None, over).options())
+        v, p = velocity_settings(ctx)["peers"], position_settings(ctx)["peers"]
+        assert v == p
+        return v
+
+    assert peers(False) == {"enabled": True, "updates": 150}
+    assert peers(False, **{"study.peers": False})["enabled"] is False  # reproduce --no-peers
+    assert peers(True)["enabled"] is False  # the quick run's timing is not a result
+    assert peers(True, **{"study.peers": True, "study.quick_peers": True}) == {"enabled": True, "updates": 30}
+
+
 def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys):
     import io
 

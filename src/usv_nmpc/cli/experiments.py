@@ -36,6 +36,8 @@ def _study(args: argparse.Namespace):
             "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None,
             "robustness.enabled": False if args.no_robustness else None,
             "robustness.full_grid": args.full_robustness}
+    peers = getattr(args, "peers", None)  # --peers also asks for them in a quick run
+    over |= {"study.peers": peers, "study.quick_peers": True if peers else None}
     cfg = resolve(args.config, over)
     try:
         plant_spec(cfg.plant.spec)
@@ -169,6 +171,9 @@ def register(sub) -> None:
                    help="run only these stages (and what they need)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-robustness", action="store_true", help="leave out the robustness grid (#15)")
+    p.add_argument("--peers", action=argparse.BooleanOptionalAction, default=None,
+                   help="time plain acados beside our NMPC in Tables 4.6 / 4.10 (default on; off in --quick "
+                        "unless --peers)")
     p.add_argument("--full-robustness", action="store_true", default=None,
                    help="the robustness stage on the full noise x latency x current grid (36 points)")
     from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP

@@ -26,10 +26,12 @@ QUICK_PEER_UPDATES = 30
 
 def peer_setting(ctx) -> dict:
     """{"enabled", "updates"} from the run's options: the study's `peers` key (default on), off in a
-    quick run unless `quick_peers` (reproduce --peers) asks for it."""
+    quick run unless `quick_peers` (reproduce --peers) asks for it; `peer_updates` (<= 30 when quick)."""
     o = ctx.options
     on = bool(o.get("peers", True)) and (not ctx.quick or bool(o.get("quick_peers", False)))
-    n = int(o.get("peer_updates") or (QUICK_PEER_UPDATES if ctx.quick else PEER_UPDATES))
+    n = int(o.get("peer_updates") or PEER_UPDATES)
+    if ctx.quick:
+        n = min(n, QUICK_PEER_UPDATES)
     return {"enabled": on, "updates": n}
 
 
@@ -178,7 +180,7 @@ def ratio_note(peers: list[dict]) -> str:
     worst = max(p["first_thrust_diff"] for p in ran)
     n = ran[0]["updates"]
     bad = sum(not p["first_thrust_ok"] for p in ran)
-    s = (f'"x plain acados": plain acados\'s thread-CPU median per update / ours, both flown in this process '
+    s = (f'"× plain acados": plain acados\'s thread-CPU median per update / ours, both flown in this process '
          f"interleaved update by update ({n} updates each, noiseless, built-in Heron; > 1: ours is faster). "
          f"First thrust vs plain acados: max |difference| {worst:.1e} N")
     s += (f"; {bad} row(s) marked (!) differ by more than {FIRST_THRUST_TOL:g} N: not the same OCP there."

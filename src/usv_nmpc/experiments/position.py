@@ -8,7 +8,8 @@ Metrics:
 - star map (Tables 4.9, 4.10): completion time = time at which the last waypoint's acceptance
   circle is entered (None if the mission ended otherwise, with its status); time per update
   (x0 incl. the Seq2Seq encoder pass + preparation + SQP_RTI solve), mean and max, wall clock
-  (as the thesis) and CPU time (the machine may be shared; wall time then includes waiting).
+  (as the thesis) and CPU time (the machine may be shared; wall time then includes waiting); and
+  against plain acados timed in the same process, noiseless (experiments/peer_timing.py).
 - S map (Table 4.11): distance from the TRUE position at every update of the run to the closest
   point of the continuous track (exact for lines and arcs), mean and max; fit (eq. 4.8) of the
   stacked true (x, y) trajectory against those closest points:
@@ -30,6 +31,7 @@ from ..models.metrics import format_fit
 from ..models.registry import label
 from ..utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
+from .peer_timing import peer_setting
 from .study_models import identified_models, in_study_order, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
@@ -241,18 +243,29 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
             rows.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
                         f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
         lines += ["Table 4.9 (star map): mission completion time [s].", ""] + keep(rows, {3})
-        rows = ["| Model | mean | median | max | CPU mean | CPU max | thesis mean | thesis max |",
-                "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        from .peer_timing import ratio_cell, ratio_note
+
+        rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | thesis mean | thesis max |",
+                "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        peers = []
         for m in in_study_order(star["timing_ms"]):
             t = star["timing_ms"][m]
             if t:
                 th = THESIS_STAR_TIMING_MS.get(m, ("-", "-"))
+                peers.append(t.get("peer"))
                 rows.append(f"| {label(m)} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
                             f"{_f(t['max'], '.3f')} | "
                             f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
-                            f"{th[0]} | {th[1]} |")
+                            f"{ratio_cell(t.get('peer'))} | {th[0]} | {th[1]} |")
+        note = ratio_note(peers).replace("noiseless, built-in Heron", "star map, noiseless, built-in Heron")
         lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
-                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {6, 7}) + [""]
+                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {7, 8}) + [
+                  "", "Statistics: mean / median / max are wall clock (time.perf_counter) over the stage's noisy "
+                  "flights, CPU mean / max the calling thread's CPU time (time.thread_time), first update of each "
+                  "flight left out" + ("; the thesis's columns are wall-clock mean / max on its machine. " if thesis
+                                       else ". ")
+                  + (note + " \"-\": no plain-acados peer for this model (the position peer takes recursive "
+                     "models only) or not timed." if note else ""), ""]
     s = pos.get("s")
     if s:
         rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
@@ -286,6 +299,7 @@ def position_settings(ctx) -> dict:
     d["plant"] = str(ctx.options.get("plant", "builtin"))
     d["plant_args"] = dict(ctx.options.get("plant_args") or {})
     d["speeds"] = dict(ctx.options.get("mission_speeds") or {})  # the study file's [missions.*]
+    d["peers"] = peer_setting(ctx)  # plain acados timed beside ours on the star map (Table 4.10)
     return d
 
 
@@ -352,11 +366,42 @@ def _run(ctx, folder: Path) -> dict:
                                  seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
                                  timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
                                  hull=None if boat is None else boat.hull)
-    return {"position": summarize(docs), "horizon": H, "note": note,
+    pos = summarize(docs)
+    if s["peers"]["enabled"] and "star" in docs:
+        _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
+    return {"position": pos, "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
             "boat": None if boat is None else boat.name, "boat_is_heron": heron,
             "boat_limits": None if boat is None else boat.describe()}
+
+
+def get_star(s: dict, top, heron: bool) -> Mission:
+    """The star map at the stage's speed."""
+    from dataclasses import replace
+
+    mission = get_mission("star")
+    u_ref, _ = mission_speed(mission, s["speeds"].get("star"), top, heron)
+    return mission if u_ref == mission.u_ref else replace(mission, u_ref=u_ref)
+
+
+def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, progress: bool) -> None:
+    """Ours and plain acados on the star map, noiseless, interleaved: star["timing_ms"][model]["peer"]."""
+    from ..models.boat import model_boat
+    from .peer_timing import position_vs_plain
+
+    for name in in_study_order(models):
+        model = models[name]
+        if name not in star["timing_ms"]:
+            continue
+        if s["plant"] != "builtin" or s["plant_args"] or not model_boat(model).is_heron:
+            star["timing_ms"][name]["peer"] = {"skipped": "plain acados is timed on the built-in Heron only"}
+            continue
+        if progress:
+            print(f"position star H={H} {label(name)}: timing plain acados beside ours "
+                  f"({s['peers']['updates']} updates each)", file=sys.stderr, flush=True)
+        star["timing_ms"][name]["peer"] = position_vs_plain(model, controller_for(model, H), mission,
+                                                            s["peers"]["updates"], s["seed"])
 
 
 def _timing_flights(res: dict) -> int:

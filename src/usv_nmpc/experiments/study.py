@@ -46,6 +46,9 @@ class StudySection:
     progress: bool = True  # progress bars (on a terminal)
     engine: str = "local"  # where training jobs run: "local" processes or "ray" (docs/cluster.md)
     ray_address: str = "auto"  # the Ray cluster: "auto" = $RAY_ADDRESS, else a local Ray for the run
+    peers: bool = True  # time plain acados beside our NMPC in the same run (Tables 4.6 / 4.10, issue #14)
+    quick_peers: bool = False  # ... in a --quick run too (its timing is not a result)
+    peer_updates: int = 150  # updates per controller in those timings (our choice: bounded extra cost)
 
 
 @dataclass
@@ -112,6 +115,7 @@ class StudyConfig:
         return {"full_sweep": s.full_sweep, "thesis_epochs": s.thesis_epochs, "epochs_scale": s.epochs_scale,
                 "seed": s.seed, "workers": s.workers or None, "gif": s.gif,
                 "engine": s.engine, "ray_address": s.ray_address,
+                "peers": s.peers, "quick_peers": s.quick_peers, "peer_updates": s.peer_updates,
                 "plant": self.plant.spec, "plant_args": dict(self.plant.args),
                 "models": list(self.models.compare), "horizons": list(self.models.horizons),
                 "quick_horizons": list(self.models.quick_horizons), "data": dataclasses.asdict(self.data),
@@ -210,6 +214,8 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
         bad("study.seed", f"must be >= 0, got {s.seed}")
     if s.seeds < 1:
         bad("study.seeds", f"must be >= 1, got {s.seeds}")
+    if s.peer_updates < 3:
+        bad("study.peer_updates", f"must be >= 3 (the first update is left out), got {s.peer_updates}")
     if not s.epochs_scale > 0:
         bad("study.epochs_scale", f"must be > 0, got {s.epochs_scale}")
     if s.engine not in ("local", "ray"):
