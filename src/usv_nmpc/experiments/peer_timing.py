@@ -67,14 +67,17 @@ def _result(recs: list, first_thrust_diff: float, fails: list, n: int, build_s: 
     return {"usv_nmpc": ours, "plain_acados": plain,
             "ratio_cpu_median": plain["cpu_median_ms"] / ours["cpu_median_ms"],
             "ratio_wall_median": plain["median_ms"] / ours["median_ms"],
-            "first_thrust_diff": float(first_thrust_diff), "first_thrust_ok": bool(first_thrust_diff <= FIRST_THRUST_TOL),
+            "first_thrust_diff": float(first_thrust_diff),
+            "first_thrust_ok": bool(first_thrust_diff <= FIRST_THRUST_TOL),
             "tolerance": FIRST_THRUST_TOL, "updates": int(n),
             "qp_failures": {"usv_nmpc": int(fails[0]), "plain_acados": int(fails[1])},
             "plain_build_or_load_s": float(build_s)}
 
 
 def _velocity_options(o) -> dict:
-    return {"Q": list(o.Q), "R": list(o.R), "Qf": list(o.terminal_weight), "thrust_min": o.thrust_min,
+    # the keys benchmarks/bench_peers.py passes too: the same options share one cached plain-acados build
+    return {"Q": list(o.Q), "R": list(o.R), "Qf": list(o.terminal_weight), "stage_cost_scale": o.stage_cost_scale,
+            "thrust_min": o.thrust_min,
             "thrust_max": o.thrust_max, "qp_solver": o.qp_solver, "qp_solver_iter_max": o.qp_solver_iter_max}
 
 

@@ -87,7 +87,8 @@ class PlainAcadosPosition:
         self.build_seconds = time.perf_counter() - t0
         self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
         self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
-        self.lo, self.hi = (np.broadcast_to(np.asarray(opts[k], float), (2,)).copy() for k in ("thrust_min", "thrust_max"))
+        self.lo, self.hi = (np.broadcast_to(np.asarray(opts[k], float), (2,)).copy()
+                            for k in ("thrust_min", "thrust_max"))
         self.reset()
 
     def reset(self) -> None:

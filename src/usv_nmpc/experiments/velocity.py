@@ -282,7 +282,8 @@ def format_velocity_tables(result: dict) -> str:
     lines += ["", "Statistics: mean / median / max and prep / solve are wall clock (time.perf_counter) of each update "
               "of the study's yaw run; CPU is the calling thread's CPU time of the update (time.thread_time, without "
               "preemptions by other processes); the first update (cold start) is left out. "
-              + ("The thesis's columns are wall-clock mean / max on its machine. " if heron else "") + ratio_note(peers)]
+              + ("The thesis's columns are wall-clock mean / max on its machine. " if heron else "")
+              + ratio_note(peers)]
     lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
               "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
               "|---|---|" + "---|" * len(names)]
