@@ -24,6 +24,19 @@ def latency_order(mse: Mapping) -> list[str]:
 STATE_LABELS = ("surge u [m/s]", "sway v [m/s]", "yaw rate r [rad/s]")
 
 
+def _rmse_axes(fig, axes, H: int) -> None:
+    """Titles, labels and limits of the three RMSE-growth panels, and the legend below them."""
+    for i, ax in enumerate(axes):
+        ax.set_title(STATE_LABELS[i].split(" [")[0])
+        ax.set_xlabel("prediction time ahead [s]")
+        ax.set_ylabel("RMSE " + STATE_LABELS[i].split(" ", 1)[1])
+        ax.set_xlim(0, H * TS * 1.02)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
+
+
 def plot_rmse_growth(ev: HorizonEvaluation, path, title: str | None = None) -> Path:
     """Figs. 4.8/4.10/4.12: RMSE of u, v, r against the step ahead j = 1..H, one line per model."""
     plt = pyplot()
@@ -36,14 +49,7 @@ def plot_rmse_growth(ev: HorizonEvaluation, path, title: str | None = None) -> P
             ax.plot(steps * TS, r[:, i], marker="o", ms=3, lw=1.6, color=color(name, k + 3),
                     ls="--" if variant else "-", mfc="white" if variant else None,
                     label=f"{label(name)} (MSE {ev.mse[name]:.2e})" if i == 0 else None)
-        ax.set_title(STATE_LABELS[i].split(" [")[0])
-        ax.set_xlabel("prediction time ahead [s]")
-        ax.set_ylabel("RMSE " + STATE_LABELS[i].split(" ", 1)[1])
-        ax.set_xlim(0, H * TS * 1.02)
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
+    _rmse_axes(fig, axes, H)
     fig.suptitle(title or f"Horizon-wise RMSE growth on the validation set, H = {H} ({H * TS:.1f} s), "
                  f"{ev.n_windows} windows")
     return save_figure(fig, path, dpi=120)
@@ -66,14 +72,7 @@ def plot_rmse_spread(detail: dict, path, n_seeds: int) -> Path:
             ax.plot(t, mean, marker="o", ms=3, lw=1.6, color=c,
                     label=f"{label(name)} (MSE {mse:.2e})" if i == 0 else None)
             ax.fill_between(t, np.maximum(mean - std, 0), mean + std, color=c, alpha=0.2, lw=0)
-        ax.set_title(STATE_LABELS[i].split(" [")[0])
-        ax.set_xlabel("prediction time ahead [s]")
-        ax.set_ylabel("RMSE " + STATE_LABELS[i].split(" ", 1)[1])
-        ax.set_xlim(0, H * TS * 1.02)
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), fontsize=9, frameon=False)
+    _rmse_axes(fig, axes, H)
     fig.suptitle(f"Horizon-wise RMSE growth on the validation set, H = {H} ({H * TS:.1f} s): mean over "
                  f"{n_seeds} seeds, band ± 1 std")
     return save_figure(fig, path, dpi=120)
