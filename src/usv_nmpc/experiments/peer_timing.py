@@ -7,8 +7,9 @@ Heron, noiseless, one update of each per round with the order swapped every roun
 shared machine falls on both alike. Per update: wall clock (time.perf_counter) and the calling
 thread's CPU time (time.thread_time, which leaves out preemptions); the first update (cold start)
 is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
-Same problem check: from a reset, both make the loop's first update; the first thrusts must agree
-to FIRST_THRUST_TOL, else the row is marked.
+Same problem check: from a reset, both make the loop's first update, and again with the reference
+scaled by 0.05 (an interior solution: the task's first plan sits mostly on the thrust bounds); the
+first thrusts must agree to FIRST_THRUST_TOL, else the row is marked.
 """
 from __future__ import annotations
 
@@ -62,6 +63,19 @@ def _timed(controller, rec: dict, *args):
     return tau
 
 
+def _first_thrust_diff(controller, plain, problems: list) -> float:
+    """Max |first thrust of plain acados - ours| over the problems (call arguments), each from a reset."""
+    diff = 0.0
+    for args in problems:
+        plans = []
+        for p in (controller, plain):
+            p.reset()
+            p(*args)
+            plans.append(np.asarray(controller.plan if p is controller else p.last_plan(), float))
+        diff = max(diff, float(np.max(np.abs(plans[1][0] - plans[0][0]))))
+    return diff
+
+
 def _result(recs: list, first_thrust_diff: float, fails: list, n: int, build_s: float) -> dict:
     ours, plain = summarize(**recs[0]), summarize(**recs[1])
     return {"usv_nmpc": ours, "plain_acados": plain,
@@ -92,13 +106,9 @@ def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATE
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
     plain = PlainAcados(model, H, _velocity_options(o), TS)
     peers = [controller, plain]
-    plans = []
     obs = HeronPlant(seed=seed).reset()
-    for p in peers:  # the same first problem from a reset (zero initial guess)
-        p.reset()
-        p(obs.nu, reference.window(0.0, H, TS))
-        plans.append(np.asarray(controller.plan if p is controller else p.last_plan(), float))
-    diff = float(np.max(np.abs(plans[1][0] - plans[0][0])))
+    window = reference.window(0.0, H, TS)
+    diff = _first_thrust_diff(controller, plain, [(obs.nu, window), (obs.nu, 0.05 * window)])
     recs, updates = [], []
     for p in peers:
         p.reset()
@@ -140,12 +150,7 @@ def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES,
     tracker = mission.tracker(TS, H)
     tracker.update(0.0, obs.eta)
     ref = tracker.reference(np.asarray(obs.eta, float))
-    plans = []
-    for p in peers:
-        p.reset()
-        p(obs.nu, obs.eta, ref)
-        plans.append(np.asarray(controller.plan if p is controller else p.last_plan(), float))
-    diff = float(np.max(np.abs(plans[1][0] - plans[0][0])))
+    diff = _first_thrust_diff(controller, plain, [(obs.nu, obs.eta, ref), (obs.nu, obs.eta, 0.05 * ref)])
     recs, updates = [], []
     for p in peers:
         p.reset()
