@@ -76,7 +76,7 @@ def main() -> None:
     res = robustness_job(payload)
     core, wall = cpu_seconds() - c0, time.perf_counter() - w0
     sec = res["seconds"]
-    train_s = sum(sec["training"].values())
+    train_s, data_s = sum(sec["training_cpu"].values()), sec["data_cpu"]  # CPU: the machine may be shared
     build_s, fly_s = sum(sec["solver_builds"].values()), sum(sec["closed_loop"].values())
     print(f"measured: {core:.1f} core-s, {wall:.1f} s wall; {sec}", flush=True)
     peer = peer_seconds(a.seed)
@@ -89,15 +89,15 @@ def main() -> None:
     data_ratio = (cfg.train_duration + cfg.val_duration) / (a.train_s + a.val_s)
     calib = train_s / max(est(job["epochs"]) / ((cfg.train_duration) / a.train_s), 1e-9)
     full_train = est(full_epochs) * calib
-    other = core - train_s - sec["data"]  # builds, flights, evaluation, in core-seconds
-    full_point = sec["data"] * data_ratio + full_train + max(other, build_s + fly_s)
+    other = core - train_s - data_s  # solver builds (gcc), flights, evaluation [core-s]
+    full_point = data_s * data_ratio + full_train + other
 
     print(f"machine: {platform.processor() or platform.machine()}, {usable_cores()} usable cores, "
           f"Python {platform.python_version()}")
     print(f"small point (sigma 0.1, 50 ms, no current; {a.train_s:g} s / {a.val_s:g} s data, epochs {job['epochs']}, "
           f"H = {job['horizon']}, tasks {job['tasks']}): {core:.1f} core-s ({wall:.1f} s wall)")
-    print(f"  data {sec['data']:.1f} s, training {train_s:.1f} s, solver builds {build_s:.1f} s "
-          f"({sec['solvers_compiled']} compiled), flights {fly_s:.1f} s")
+    print(f"  core-s: data {data_s:.1f}, training {train_s:.1f}, solver builds + flights + evaluation {other:.1f} "
+          f"(wall: builds {build_s:.1f} s for {sec['solvers_compiled']} solvers, flights {fly_s:.1f} s)")
     print(f"  peer: one noisy-surge flight (identified model, warm solver) {peer:.2f} core-s; "
           f"the small point = {core / max(peer, 1e-9):.0f} x that")
     print(f"full point ({cfg.train_duration:g} s / {cfg.val_duration:g} s data, epochs {full_epochs}): "

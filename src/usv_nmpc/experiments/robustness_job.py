@@ -55,16 +55,18 @@ def _models(p: Mapping, train, val) -> tuple[dict, dict]:
     models, training = {}, {}
     names = list(p["identified"]) + list(p["networks"])
     for i, name in enumerate(names):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if name in p["identified"]:
             models[name] = predictor_class(name)().fit(train, val, progress=False)
-            training[name] = {"variant": "identified on the clean data", "fit_seconds": time.perf_counter() - t0}
+            training[name] = {"variant": "identified on the clean data"}
         else:
             cfg = dict(p["architectures"][name], epochs=int(p["epochs"][name]), seed=seed, torch_threads=1)
             if p["noise_training"] == AUGMENT and float(point["noise_std"]) > 0:
                 cfg["noise_std"] = float(point["noise_std"])
             models[name] = train_model(name, train, val, int(p["horizon"]), **cfg)
-            training[name] = {"variant": variant, "epochs": cfg["epochs"], "fit_seconds": time.perf_counter() - t0}
+            training[name] = {"variant": variant, "epochs": cfg["epochs"]}
+        # wall and CPU seconds (a shared machine: the wall includes waiting; the benchmark reads the CPU)
+        training[name].update(fit_seconds=time.perf_counter() - t0, fit_cpu_seconds=time.process_time() - c0)
         report_progress(0.5 * (i + 1) / len(names))
     return models, training
 
@@ -81,11 +83,11 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
 
     p = payload
     point, seed, H, direction = p["point"], int(p["seed"]), int(p["horizon"]), float(p["current_direction_deg"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]))  # noqa: E731
     train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
     val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
-    t_data = time.perf_counter() - t0
+    t_data, c_data = time.perf_counter() - t0, time.process_time() - c0
     models, training = _models(p, train, val)
     open_loop = {k: float(v) for k, v in evaluate_horizon(models, val, H).mse.items()}
     fit: dict = {t: {} for t in p["tasks"] if t != S_MAP}
@@ -118,7 +120,9 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
             report_progress(0.5 + 0.5 * done / runs)
     return {"point": dict(point), "seed": seed, "horizon": H, "fit": fit, "s_map": s_map,
             "open_loop_mse": open_loop, "training": training,
-            "seconds": {"data": t_data, "training": {k: v["fit_seconds"] for k, v in training.items()},
+            "seconds": {"data": t_data, "data_cpu": c_data,
+                        "training": {k: v["fit_seconds"] for k, v in training.items()},
+                        "training_cpu": {k: v["fit_cpu_seconds"] for k, v in training.items()},
                         "solver_builds": build_s, "solvers_compiled": builds, "closed_loop": loop_s,
                         "total": time.perf_counter() - t0},
             "rows": {"train": len(train), "val": len(val)}}
