@@ -129,6 +129,13 @@ def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATE
     return _result(recs, diff, fails, n_updates, plain.build_seconds)
 
 
+def position_peer_skip(model, H: int) -> str | None:
+    """Why plain acados cannot fly this model's position OCP (None: it can)."""
+    if model.transition(H).structure != "recursive":
+        return "the plain-acados position peer takes recursive models only"
+    return None
+
+
 def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
     """Our PositionController (weights set) against plain acados on `mission` (the star map) from its
     start, noiseless, interleaved. Recursive models only; {"skipped": why} otherwise."""
@@ -136,8 +143,9 @@ def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES,
     from .plain_acados_position import PlainAcadosPosition
 
     H, o = controller.horizon, controller.options
-    if model.transition(H).structure != "recursive":
-        return {"skipped": "the plain-acados position peer takes recursive models only"}
+    why = position_peer_skip(model, H)
+    if why:
+        return {"skipped": why}
     if abs(o.stage_cost_scale - o.ts) > 1e-15:
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
     weights = (mission.Q, mission.R, mission.Q if mission.Qf is None else mission.Qf)

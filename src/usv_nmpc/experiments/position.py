@@ -388,7 +388,7 @@ def get_star(s: dict, top, heron: bool) -> Mission:
 def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, progress: bool) -> None:
     """Ours and plain acados on the star map, noiseless, interleaved: star["timing_ms"][model]["peer"]."""
     from ..models.boat import model_boat
-    from .peer_timing import position_vs_plain
+    from .peer_timing import position_peer_skip, position_vs_plain
 
     for name in in_study_order(models):
         model = models[name]
@@ -396,6 +396,10 @@ def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, pro
             continue
         if s["plant"] != "builtin" or s["plant_args"] or not model_boat(model).is_heron:
             star["timing_ms"][name]["peer"] = {"skipped": "plain acados is timed on the built-in Heron only"}
+            continue
+        why = position_peer_skip(model, H)
+        if why:  # before building our controller for it
+            star["timing_ms"][name]["peer"] = {"skipped": why}
             continue
         if progress:
             print(f"position star H={H} {label(name)}: timing plain acados beside ours "
