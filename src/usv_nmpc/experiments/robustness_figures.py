@@ -8,7 +8,7 @@ import numpy as np
 
 from ..models.registry import color, label
 from .plotting import pyplot, save_figure
-from .robustness import AXES, AXIS_TITLES
+from .robustness_grid import AXES, AXIS_TITLES
 from .robustness_tables import METRICS, axis_points, cell, winner
 
 

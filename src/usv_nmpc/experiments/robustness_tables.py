@@ -9,7 +9,7 @@ import numpy as np
 
 from ..config import THESIS_NOISY_FIT
 from ..models.registry import label, model_info
-from .robustness import AXES, AXIS_TITLES, AXIS_UNITS, job_key
+from .robustness_grid import AXES, AXIS_TITLES, AXIS_UNITS, job_key
 from .study_models import in_study_order
 
 # metric -> (what, unit, True if higher is better)

@@ -27,7 +27,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from ..config import HORIZONS, NOISE_STD
 from ..utils.errors import UsageError
-from .robustness import RobustnessConfig
+from .robustness_grid import RobustnessConfig
 
 STUDY_FILE_NAME = "study.resolved.json"
 
