@@ -134,7 +134,9 @@ def test_tiny_grid_table_has_both_points_and_every_registered_model(tiny_grid):
 def test_adding_a_point_runs_only_that_point(tiny_grid):
     out, settings, res = tiny_grid
     more = copy.deepcopy(settings)
-    more["points"].append(GridPoint(0.1, 0.0, 0.0).as_dict())
+    # a current point: the current acts in closed loop only, so its data and weights are the default
+    # point's and its solvers come from the cache (keeps the test to training and flights)
+    more["points"].append(GridPoint(0.1, 50.0, 0.4).as_dict())
     res2 = run_robustness(out, more, workers=1, progress=False)
     assert res2["jobs_run"] == 1 and res2["jobs_cached"] == 2
     for key, r in res["jobs"].items():  # the cached points come back with the same numbers
