@@ -93,6 +93,20 @@ def test_evaluate_models_ranks_perfect_model_first_on_common_windows(true_model)
     assert np.isclose(np.mean(np.sum(ev.rmse_per_step["worse"] ** 2, axis=1)), ev.mse["worse"])
 
 
+def test_noisy_input_mse_corrupts_the_histories_only_and_is_seeded(true_model):
+    val = _fossen_record(true_model, 300, seed=4)
+    long_hist = _LongHistoryFossen(dict(THESIS_FOSSEN_PARAMS), vel_history=5, thrust_history=4)
+    models = {"perfect": true_model, "long": long_hist}
+    clean = evaluation.noisy_input_mse(models, val, 12, 0.0)
+    assert clean == evaluation.evaluate_horizon(models, val, 12).mse  # sigma 0: the clean MSE(H)
+    noisy = evaluation.noisy_input_mse(models, val, 12, 0.1, seed=3)
+    # targets stay clean: the perfect model's error is the noise it starts from, propagated
+    assert 1e-4 < noisy["perfect"] < 0.1 and noisy["perfect"] == noisy["long"]  # the same noisy windows
+    assert noisy == evaluation.noisy_input_mse(models, val, 12, 0.1, seed=3)
+    assert noisy != evaluation.noisy_input_mse(models, val, 12, 0.1, seed=4)
+    assert evaluation.noisy_input_mse(models, val, 12, 0.2, seed=3)["perfect"] > noisy["perfect"]
+
+
 def test_evaluate_rejects_a_model_at_a_horizon_it_was_not_trained_for(true_model):
     val = _fossen_record(true_model, 100, seed=1)
     with pytest.raises(ValueError, match="trained for H = 12"):

@@ -66,6 +66,7 @@ def _fake_result(learned_fit_at_100ms: float) -> dict:
             jobs[f"{GridPoint(**p).key} seed={seed}"] = {
                 "fit": {"noisy-surge": fit}, "s_map": {},
                 "open_loop_mse": {m: 1e-3 * (1 + p["latency_ms"] / 100) for m in models},
+                "open_loop_mse_noisy": {m: 2e-3 * (1 + p["latency_ms"] / 100) for m in models},
                 "training": {m: {"variant": "v"} for m in models}}
     settings = {"points": points, "seeds": [0, 1], "default_point": points[1], "job": {"horizon": 20}}
     return {"settings": settings, "jobs": jobs}, net, phys[0]
@@ -80,6 +81,11 @@ def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_th
     assert "beyond" in lat[0]  # a 9.5-point margin against a seed std of about 1
     md = format_table(table)
     assert md.count("(thesis)") == len(available_models())  # the thesis's point marked on each model's row
+    assert "noisy inputs |" in md.splitlines()[0] and "| 2.00e-03 ± 0.0e+00 |" in md
+    # every network's fit is flat from 0 to 50 ms, then jumps at 100 ms while its open-loop MSE grows:
+    # that closed-loop improvement is a trend the open loop does not show
+    trends = [s for s in lines if "while its open-loop MSE(H)" in s]
+    assert any(s.startswith(f"{label(net)}: the closed-loop noisy-surge fit improves") for s in trends)
 
     res, net, phys = _fake_result(learned_fit_at_100ms=70.0)
     lat = [s for s in reading(aggregate(res)) if s.startswith("actuation latency")]

@@ -98,6 +98,21 @@ def evaluate_horizon(models: Mapping[str, Predictor], val, horizon: int) -> Hori
     return HorizonEvaluation(horizon, w, preds, mse, rmse, w.nu_hist.shape[1], w.tau_hist.shape[1])
 
 
+def noisy_input_mse(models: Mapping[str, Predictor], val, horizon: int, noise_std: float,
+                    seed: int = 0) -> dict[str, float]:
+    """MSE(H) with Gaussian noise of `noise_std` on every measured velocity of the histories, clean targets.
+
+    What a controller's predictor meets in a noisy closed loop (thesis 4.5.3): one seeded draw,
+    the same noisy windows for every model.
+    """
+    w = common_windows(models, val, int(horizon))
+    if noise_std > 0:
+        rng = np.random.default_rng(seed)
+        w = Windows(w.nu_hist + rng.normal(0.0, float(noise_std), w.nu_hist.shape), w.tau_hist, w.tau_future,
+                    w.target, w.anchor)
+    return {name: float(horizon_mse(predict_windows(m, w, name), w.target)) for name, m in models.items()}
+
+
 def model_horizon(model: Predictor) -> int | None:
     """The horizon a model was trained for (None: a one-step model, good at any horizon).
 

@@ -77,7 +77,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     from ..control.missions import get_mission
     from ..data.collect import collect_dataset
     from .engine import report_progress
-    from .evaluation import evaluate_horizon
+    from .evaluation import evaluate_horizon, noisy_input_mse
     from .position import controller_for, path_metrics
     from .velocity import run_velocity_task
 
@@ -90,6 +90,8 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     t_data, c_data = time.perf_counter() - t0, time.process_time() - c0
     models, training = _models(p, train, val)
     open_loop = {k: float(v) for k, v in evaluate_horizon(models, val, H).mse.items()}
+    # the same windows with the point's measurement noise on the inputs: the open loop the controller meets
+    open_loop_noisy = noisy_input_mse(models, val, H, float(point["noise_std"]), seed=10_000 + seed)
     fit: dict = {t: {} for t in p["tasks"] if t != S_MAP}
     s_map: dict = {}
     build_s, loop_s, builds = {}, {}, 0
@@ -119,7 +121,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
             done += 1
             report_progress(0.5 + 0.5 * done / runs)
     return {"point": dict(point), "seed": seed, "horizon": H, "fit": fit, "s_map": s_map,
-            "open_loop_mse": open_loop, "training": training,
+            "open_loop_mse": open_loop, "open_loop_mse_noisy": open_loop_noisy, "training": training,
             "seconds": {"data": t_data, "data_cpu": c_data,
                         "training": {k: v["fit_seconds"] for k, v in training.items()},
                         "training_cpu": {k: v["fit_cpu_seconds"] for k, v in training.items()},

@@ -15,7 +15,8 @@ from .study_models import in_study_order
 # metric -> (what, unit, True if higher is better)
 METRICS = {"noisy-surge": ("noisy-surge fit", "%", True), "noisy-yaw": ("noisy-yaw fit", "%", True),
            "s_mean_dist": ("S-map mean distance", "m", False)}
-OPEN_LOOP = "open_loop_mse"
+OPEN_LOOP = "open_loop_mse"  # on the point's clean validation data
+OPEN_LOOP_NOISY = "open_loop_mse_noisy"  # the same windows, the point's noise on the input velocities
 SPREAD = 2.0  # a difference counts when larger than this many pooled seed standard deviations
 ONE_SEED_REL = 0.05  # with one seed (no spread), a relative change above this counts (our choice)
 
@@ -45,7 +46,9 @@ def aggregate(res: dict) -> dict:
             if all(m in r["s_map"] for r in runs):
                 row["s_mean_dist"] = _stats([r["s_map"][m]["mean_dist"] for r in runs])
                 row["s_completed"] = sum(r["s_map"][m]["status"] == "completed" for r in runs)
-            row[OPEN_LOOP] = _stats([r["open_loop_mse"][m] for r in runs])
+            row[OPEN_LOOP] = _stats([r[OPEN_LOOP][m] for r in runs])
+            if all(OPEN_LOOP_NOISY in r for r in runs):  # not in results cached before it was recorded
+                row[OPEN_LOOP_NOISY] = _stats([r[OPEN_LOOP_NOISY][m] for r in runs])
             rows.append(row)
     return {"points": s["points"], "default_point": s["default_point"], "models": in_study_order(models),
             "seeds": list(s["seeds"]), "horizon": s["job"]["horizon"], "rows": rows,
@@ -68,8 +71,8 @@ def axis_points(table: dict, axis: str) -> list[dict]:
 
 def winner(table: dict, point: dict, metric: str) -> str | None:
     """The model with the best mean of `metric` at `point` (the lowest MSE for the open-loop MSE)."""
-    if metric == OPEN_LOOP:
-        cs = [(m, cell(table, point, m, OPEN_LOOP)) for m in table["models"]]
+    if metric in (OPEN_LOOP, OPEN_LOOP_NOISY):
+        cs = [(m, cell(table, point, m, metric)) for m in table["models"]]
         cs = [(m, c["mean"]) for m, c in cs if c and c["mean"] is not None]
         return min(cs, key=lambda mc: mc[1])[0] if cs else None
     best = _best_of(table, point, metric, table["models"])
@@ -93,25 +96,32 @@ def _value(axis: str, v: float) -> str:
     return f"{v:g} {AXIS_UNITS[axis]}".strip() if axis != "noise_std" else f"sigma = {v:g}"
 
 
+def _fmt_mse(c: dict | None) -> str:
+    if not c or c["mean"] is None:
+        return "–"
+    return f"{c['mean']:.2e} ± {c['std']:.1e}" if c["n"] > 1 else f"{c['mean']:.2e}"
+
+
 def format_table(table: dict) -> str:
     d = table["default_point"]
     cols = [m for m in ("noisy-surge", "noisy-yaw", "s_mean_dist") if m in table["metrics"]]
+    noisy = any(OPEN_LOOP_NOISY in r for r in table["rows"])
+    H = table["horizon"]
     head = ("| sigma | latency [ms] | current [m/s] | model | training | "
             + " | ".join(f"{METRICS[c][0]} [{METRICS[c][1]}]" for c in cols)
-            + (" | S map completed |" if "s_mean_dist" in cols else " |") + f" open-loop MSE(H={table['horizon']}) |")
+            + (" | S map completed |" if "s_mean_dist" in cols else " |") + f" open-loop MSE(H={H}) |"
+            + (f" open-loop MSE(H={H}), noisy inputs |" if noisy else ""))
     lines = [head, "|---:|---:|---:|---|---|" + "---:|" * len(cols) + ("---:|" if "s_mean_dist" in cols else "")
-             + "---:|"]
+             + "---:|" + ("---:|" if noisy else "")]
     n = len(table["seeds"])
     for p in sorted(table["points"], key=lambda p: tuple(p[a] for a in AXES)):
         mark = " (thesis)" if p == d else ""
         for r in [r for r in table["rows"] if r["point"] == p]:
             cells = [_fmt(r.get(c), ".2f" if METRICS[c][1] == "%" else ".3f") for c in cols]
             done = [f"{r.get('s_completed', 0)}/{n}"] if "s_mean_dist" in cols else []
-            ol = r[OPEN_LOOP]
-            ol_s = "–" if ol["mean"] is None else (f"{ol['mean']:.2e} ± {ol['std']:.1e}" if ol["n"] > 1
-                                                   else f"{ol['mean']:.2e}")
+            ol = [_fmt_mse(r[OPEN_LOOP])] + ([_fmt_mse(r.get(OPEN_LOOP_NOISY))] if noisy else [])
             lines.append(f"| {p['noise_std']:g}{mark} | {p['latency_ms']:g} | {p['current']:g} | {label(r['model'])} "
-                         f"| {r['variant']} | " + " | ".join(cells + done + [ol_s]) + " |")
+                         f"| {r['variant']} | " + " | ".join(cells + done + ol) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -211,17 +221,31 @@ def _trend(a: dict, b: dict, worse_if_up: bool) -> int:
     return (1 if delta > 0 else -1) * (1 if worse_if_up else -1)
 
 
-def latency_trends(table: dict) -> list[str]:
-    """Closed-loop trends over latency that the open-loop MSE(H) of the same models does not show."""
-    pts = axis_points(table, "latency_ms")
+def _axis_word(axis: str) -> str:
+    return AXIS_TITLES[axis].split(" [")[0]
+
+
+def open_loop_trends(table: dict, axis: str) -> list[str]:
+    """Closed-loop trends along `axis` that the open-loop MSE(H) of the same models does not show.
+
+    Latency: the clean-validation MSE (the latency figure's measure). Noise: the MSE with the point's
+    noise on the inputs, when recorded (the clean one hardly moves with sigma).
+    """
+    pts = axis_points(table, axis)
     if len(pts) < 2:
         return []
+    ol_metric = OPEN_LOOP
+    if axis == "noise_std":
+        if not all(cell(table, p, m, OPEN_LOOP_NOISY) for p in pts for m in table["models"]):
+            return []
+        ol_metric = OPEN_LOOP_NOISY
+    what = "open-loop MSE(H)" + (" on noisy inputs" if ol_metric == OPEN_LOOP_NOISY else "")
     lo, hi = pts[0], pts[-1]
-    span = f"from {lo['latency_ms']:g} to {hi['latency_ms']:g} ms"
+    span = f"from {_value(axis, lo[axis])} to {_value(axis, hi[axis])}"
     words = {1: "worsens", -1: "improves", 0: "does not change beyond the seed spread"}
     out = []
     for m in table["models"]:
-        ol = _trend(cell(table, lo, m, OPEN_LOOP), cell(table, hi, m, OPEN_LOOP), True)
+        ol = _trend(cell(table, lo, m, ol_metric), cell(table, hi, m, ol_metric), True)
         for metric in table["metrics"]:
             a, b = cell(table, lo, m, metric), cell(table, hi, m, metric)
             if not a or not b:
@@ -229,25 +253,30 @@ def latency_trends(table: dict) -> list[str]:
             cl = _trend(a, b, not METRICS[metric][2])
             if cl != 0 and cl != ol:
                 out.append(f"{label(m)}: the closed-loop {METRICS[metric][0]} {words[cl]} {span} "
-                           f"({a['mean']:.3g} -> {b['mean']:.3g} {METRICS[metric][1]}) while its open-loop "
-                           f"MSE(H) {words[ol]}.")
+                           f"({a['mean']:.3g} -> {b['mean']:.3g} {METRICS[metric][1]}) while its {what} {words[ol]}.")
     for metric in table["metrics"]:
         wc = [winner(table, p, metric) for p in pts]
-        wo = [winner(table, p, OPEN_LOOP) for p in pts]
+        wo = [winner(table, p, ol_metric) for p in pts]
         if len(set(wc)) > 1 and len(set(wo)) == 1:
-            out.append(f"The best model by {METRICS[metric][0]} changes with latency ("
-                       + ", ".join(f"{p['latency_ms']:g} ms: {label(w)}" for p, w in zip(pts, wc) if w)
-                       + f") while the open-loop MSE(H) ranks {label(wo[0])} first at every latency.")
+            out.append(f"The best model by {METRICS[metric][0]} changes along {_axis_word(axis)} ("
+                       + ", ".join(f"{_value(axis, p[axis])}: {label(w)}" for p, w in zip(pts, wc) if w)
+                       + f") while the {what} ranks {label(wo[0])} first at every value.")
     if not out:
-        out.append(f"No closed-loop trend over latency ({span}) that the open-loop MSE(H) does not show too.")
+        out.append(f"No closed-loop trend along {_axis_word(axis)} ({span}) that the {what} "
+                   "does not show too.")
     return out
+
+
+def latency_trends(table: dict) -> list[str]:
+    """Closed-loop trends over latency that the open-loop MSE(H) (the latency figure's) does not show."""
+    return open_loop_trends(table, "latency_ms")
 
 
 def reading(table: dict) -> list[str]:
     over = overtaking(table)
     if not over and not any(len(axis_points(table, a)) > 1 for a in AXES):
         over = ["No axis has two points in this run: nothing to say on where learned models overtake."]
-    return over + thesis_gaps(table) + latency_trends(table)
+    return over + thesis_gaps(table) + latency_trends(table) + open_loop_trends(table, "noise_std")
 
 
 def format_report(res: dict, rel: str, quick: bool = False) -> str:
@@ -268,7 +297,9 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
               + ("that the data collection had too." if js["current_in_data"] else
                  "that no model saw in its data (closed loop only).")
               + f" The thesis's point is sigma = {d['noise_std']:g}, {d['latency_ms']:g} ms, "
-              f"{d['current']:g} m/s (marked). Open-loop MSE(H): the same models on the point's validation data.",
+              f"{d['current']:g} m/s (marked). Open-loop MSE(H): the same models on the point's clean validation data"
+              + ("; noisy inputs: the same windows with the point's sigma on the input velocities, clean targets."
+                 if any(OPEN_LOOP_NOISY in r for r in t["rows"]) else "."),
               "", format_table(t), "**Reading** (computed from the table):", ""]
     lines += [f"- {s}" for s in reading(t)]
     lines.append("")
@@ -277,4 +308,4 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
 
 
 __all__ = ["METRICS", "aggregate", "axis_points", "cell", "format_report", "format_table", "latency_trends",
-           "overtaking", "reading", "thesis_gaps", "winner"]
+           "open_loop_trends", "overtaking", "reading", "thesis_gaps", "winner"]
