@@ -448,3 +448,56 @@ def test_serve_sim_on_a_host_it_cannot_bind_is_one_clear_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("usv-nmpc: error: serve-sim: cannot listen on host '192.0.2.1'")
+
+
+# ---- a failed study stage (reproduce, study robustness): one line, exit 1, what is kept --------
+
+def _stub_reproduce(monkeypatch, fail: bool):
+    import usv_nmpc.experiments.reproduce as rep
+    from usv_nmpc.experiments.pipeline import StageError
+
+    calls = []
+
+    def reproduce(out, **kw):
+        calls.append(kw)
+        if fail:
+            raise StageError("stage 'velocity' failed: boom\nsecond line")
+        return {"summary": ["one", "two"], "wall_time_s": 1.5}
+
+    monkeypatch.setattr(rep, "reproduce", reproduce)
+    return calls
+
+
+STUDIES = {"reproduce": (["reproduce"], "finished stages are kept under {out}/stages: fix the cause and rerun the "
+                                        "same command to resume (--debug shows the traceback)"),
+           "robustness": (["study", "robustness"], "finished grid points are kept under {out}/cache: rerun the same "
+                                                   "command to resume")}
+
+
+@pytest.mark.parametrize("which", sorted(STUDIES))
+def test_a_failed_study_stage_is_one_line_saying_what_is_kept(tmp_path, monkeypatch, capsys, which):
+    command, kept = STUDIES[which]
+    _stub_reproduce(monkeypatch, fail=True)
+    out = tmp_path / "s"
+    assert main([*command, "--out", str(out), "--no-progress"]) == 1
+    captured = capsys.readouterr()
+    assert captured.err == f"usv-nmpc: failed: stage 'velocity' failed: boom; {kept.format(out=out)}\n"
+    assert captured.out == "" and (out / "study.resolved.json").is_file()
+    out = tmp_path / "d"
+    assert main(["--debug", *command, "--out", str(out), "--no-progress"]) == 1  # --debug: the traceback too
+    err = capsys.readouterr().err
+    assert err.startswith(f"usv-nmpc: failed: stage 'velocity' failed: boom; {kept.format(out=out)}\n")
+    assert "Traceback" in err
+
+
+@pytest.mark.parametrize("which", sorted(STUDIES))
+def test_a_finished_study_prints_its_summary_and_runs_the_stages_asked_for(tmp_path, monkeypatch, capsys, which):
+    command, _ = STUDIES[which]
+    calls = _stub_reproduce(monkeypatch, fail=False)
+    out = tmp_path / "s"
+    assert main([*command, "--out", str(out), "--no-progress", "--quick", "--seeds", "2"]) == 0
+    assert capsys.readouterr().out == (f"  one\n  two\nresults: {out / 'results.json'}\n"
+                                       f"report:  {out / 'report.html'} (and report.md)\nwall time: 1.5 s\n")
+    want = {"only": ["robustness"]} if which == "robustness" else {"only": None, "seeds": 2}
+    assert [{k: v for k, v in kw.items() if k != "options"} for kw in calls] == [{"quick": True, **want}]
+    assert calls[0]["options"]["progress"] is False
