@@ -149,11 +149,11 @@ def plant_spec(text: str) -> str:
     return text
 
 
-def add_plant(p: argparse.ArgumentParser, what: str = "the boat to drive") -> None:
+def add_plant(p: argparse.ArgumentParser, what: str = "the boat to drive", default: str | None = "builtin") -> None:
     """--plant SPEC and --plant-arg KEY=VALUE (repeatable), resolved by plant.factory.make_plant."""
     from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP
 
-    p.add_argument("--plant", default="builtin", metavar="PLANT", type=plant_spec, help=f"{what}: {PLANT_HELP}")
+    p.add_argument("--plant", default=default, metavar="PLANT", type=plant_spec, help=f"{what}: {PLANT_HELP}")
     p.add_argument("--plant-arg", action="append", default=[], metavar="KEY=VALUE", help=PLANT_ARG_HELP)
 
 

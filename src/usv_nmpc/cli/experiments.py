@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
-from .args import add_force, existing_dir, nonneg_int, output_dir, plant_spec, positive_float, positive_int
+from .args import add_force, add_plant, existing_dir, nonneg_int, output_dir, plant_spec, positive_float, positive_int
 
 
 def _check_study_dir(out: Path, force: bool) -> None:
@@ -50,11 +50,30 @@ def _study(args: argparse.Namespace):
     return cfg
 
 
-def _robustness(args: argparse.Namespace) -> int:
-    """`usv-nmpc study robustness`: the robustness stage alone (its own cache under --out)."""
+def _run_study(args: argparse.Namespace, out: Path, cfg, kept: str, **select) -> int:
+    """Write the resolved study into `out` and run its stages (`select`: reproduce's only= / seeds=); a failed
+    stage is one line naming what is kept (`kept`) and exit 1, its traceback under --debug."""
     from ..experiments.pipeline import StageError
     from ..experiments.reproduce import reproduce
-    from ..experiments.study import resolve, write_resolved
+    from ..experiments.study import write_resolved
+
+    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
+    out.mkdir(parents=True, exist_ok=True)
+    write_resolved(out, cfg, str(args.config) if args.config else None)
+    try:
+        doc = reproduce(out, quick=cfg.study.quick, options=opts, **select)
+    except StageError as exc:
+        print(f"usv-nmpc: failed: {str(exc).splitlines()[0]}; {kept}", file=sys.stderr)
+        if getattr(args, "debug", False):
+            raise
+        return 1
+    _print_summary(doc, out)
+    return 0
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    """`usv-nmpc study robustness`: the robustness stage alone (its own cache under --out)."""
+    from ..experiments.study import resolve
 
     out = Path(args.out)
     _check_study_dir(out, args.force)
@@ -63,19 +82,8 @@ def _robustness(args: argparse.Namespace) -> int:
             "robustness.full_grid": args.full_grid, "robustness.seeds": args.seeds,
             "study.engine": args.engine, "study.ray_address": args.ray_address}
     cfg = resolve(args.config, over)
-    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
-    out.mkdir(parents=True, exist_ok=True)
-    write_resolved(out, cfg, str(args.config) if args.config else None)
-    try:
-        doc = reproduce(out, quick=cfg.study.quick, options=opts, only=["robustness"])
-    except StageError as exc:
-        print(f"usv-nmpc: failed: {str(exc).splitlines()[0]}; finished grid points are kept under {out}/cache: "
-              f"rerun the same command to resume", file=sys.stderr)
-        if getattr(args, "debug", False):
-            raise
-        return 1
-    _print_summary(doc, out)
-    return 0
+    return _run_study(args, out, cfg, f"finished grid points are kept under {out}/cache: rerun the same command "
+                                      f"to resume", only=["robustness"])
 
 
 def _register_study(sub) -> None:
@@ -104,27 +112,12 @@ def _register_study(sub) -> None:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from ..experiments.pipeline import StageError
-    from ..experiments.reproduce import reproduce
-    from ..experiments.study import write_resolved
-
     out = Path(args.out)
     _check_study_dir(out, args.force)
     cfg = _study(args)
-    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
-    out.mkdir(parents=True, exist_ok=True)
-    write_resolved(out, cfg, str(args.config) if args.config else None)
-    try:
-        doc = reproduce(out, quick=cfg.study.quick, options=opts, only=cfg.study.only or None,
-                        seeds=cfg.study.seeds)
-    except StageError as exc:
-        print(f"usv-nmpc: failed: {str(exc).splitlines()[0]}; finished stages are kept under {out}/stages: "
-              f"fix the cause and rerun the same command to resume (--debug shows the traceback)", file=sys.stderr)
-        if getattr(args, "debug", False):
-            raise
-        return 1
-    _print_summary(doc, out)
-    return 0
+    return _run_study(args, out, cfg, f"finished stages are kept under {out}/stages: fix the cause and rerun the "
+                                      f"same command to resume (--debug shows the traceback)",
+                      only=cfg.study.only or None, seeds=cfg.study.seeds)
 
 
 def _print_summary(doc: dict, out: Path) -> None:
@@ -176,11 +169,7 @@ def register(sub) -> None:
                         "unless --peers)")
     p.add_argument("--full-robustness", action="store_true", default=None,
                    help="the robustness stage on the full noise x latency x current grid (36 points)")
-    from ..plant.factory import PLANT_ARG_HELP, PLANT_HELP
-
-    p.add_argument("--plant", default=None, metavar="PLANT", type=plant_spec,
-                   help=f"the boat of the study (default builtin): {PLANT_HELP}")
-    p.add_argument("--plant-arg", action="append", default=[], metavar="KEY=VALUE", help=PLANT_ARG_HELP)
+    add_plant(p, "the boat of the study (default builtin)", default=None)  # None: the study file's stands
     p.set_defaults(func=_reproduce)
 
     _register_study(sub)
