@@ -44,7 +44,8 @@ def _warn_realtime(what: str, timing: dict) -> None:
               f"the loop is no longer real-time (a shorter --horizon is faster)", file=sys.stderr)
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
+def _add_run_options(p: argparse.ArgumentParser, boat: str) -> None:
+    """What every closed-loop run takes: degradation thresholds, --out, --force, --no-progress, the boat."""
     p.add_argument("--max-stale", type=fraction, default=0.05, metavar="F",
                    help="fraction of steps with stale observations above which the run is degraded (exit 3; "
                         "default 0.05)")
@@ -54,6 +55,16 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=output_dir, help="output folder (replaced by a rerun)")
     add_force(p)
     p.add_argument("--no-progress", action="store_true")
+    add_plant(p, boat)
+
+
+def _check_run(args: argparse.Namespace) -> Path:
+    """Before anything is loaded or built: --out may be written, and a malformed --plant-arg fails here."""
+    from ..plant.factory import parse_plant_args
+
+    out = require_output(args.out, args.force)
+    parse_plant_args(args.plant_arg)
+    return out
 
 
 def _add_velocity(sub) -> None:
@@ -81,18 +92,16 @@ def _add_velocity(sub) -> None:
                    help="thrust weights (default 0.5 0.5, Section 4.5)")
     p.add_argument("--Qf", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
                    help="terminal weights (default Q)")
-    _add_run_options(p)
-    add_plant(p, "the boat to control")
+    _add_run_options(p, "the boat to control")
     p.set_defaults(func=_run_velocity)
 
 
 def _run_velocity(args: argparse.Namespace) -> int:
     from ..control.options import VelocityOcpOptions
     from ..experiments.velocity import get_task, plot_velocity, run_velocity_task, write_run
-    from ..plant.factory import make_plant, parse_plant_args
+    from ..plant.factory import make_plant
 
-    out = require_output(args.out, args.force)
-    parse_plant_args(args.plant_arg)  # a malformed --plant-arg fails here, before anything is loaded or built
+    out = _check_run(args)
     task = get_task(args.task)
     if args.duration is not None and args.duration < TS:
         raise UsageError(f"argument --duration: expected at least one step of Ts = {TS:g} s, got {args.duration:g}")
@@ -158,20 +167,16 @@ def _add_position(sub) -> None:
                    help=f"velocity measurement noise sigma (default {NOISE_STD:g})")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--gif", action="store_true", help="also write an animation (GIF)")
-    _add_run_options(p)
-    add_plant(p, "the boat to fly (a plugin boat flies the mission from wherever its reset() puts it)")
+    _add_run_options(p, "the boat to fly (a plugin boat flies the mission from wherever its reset() puts it)")
     p.set_defaults(func=_run_position)
 
 
 def _run_position(args: argparse.Namespace) -> int:
     from ..control.missions import get_mission
     from ..experiments.position import run_scenario
-
     from ..models.boat import model_boat
-    from ..plant.factory import parse_plant_args
 
-    out = require_output(args.out, args.force)
-    parse_plant_args(args.plant_arg)  # a malformed --plant-arg fails here, before anything is loaded or built
+    out = _check_run(args)
     mission = get_mission(args.map)  # a bad mission file fails here, before any model or solver
     names = list(dict.fromkeys(args.models or [default_model()]))
     models = {}
