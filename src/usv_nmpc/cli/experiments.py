@@ -23,19 +23,23 @@ def _check_study_dir(out: Path, force: bool) -> None:
                           f"are overwritten)")
 
 
+def _shared_overrides(args: argparse.Namespace) -> dict:
+    """The flags `reproduce` and `study robustness` both take, as study-file overrides (None: not given)."""
+    return {"study.quick": args.quick, "study.seed": args.seed, "study.epochs_scale": args.epochs_scale,
+            "study.workers": args.workers, "study.engine": args.engine, "study.ray_address": args.ray_address,
+            "study.progress": False if args.no_progress else None}
+
+
 def _study(args: argparse.Namespace):
     """The study file (or the thesis's defaults) with the flags that were given laid over it."""
     from ..experiments.study import StudyFileError, resolve
     from ..plant.factory import parse_plant_args
 
-    over = {"study.quick": args.quick, "study.full_sweep": args.full_sweep, "study.seeds": args.seeds,
-            "study.seed": args.seed, "study.thesis_epochs": args.thesis_epochs, "study.epochs_scale": args.epochs_scale,
-            "study.workers": args.workers, "study.gif": args.gif, "study.only": args.only,
-            "study.engine": args.engine, "study.ray_address": args.ray_address,
-            "study.progress": False if args.no_progress else None, "plant.spec": args.plant,
-            "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None,
-            "robustness.enabled": False if args.no_robustness else None,
-            "robustness.full_grid": args.full_robustness}
+    over = _shared_overrides(args) | {
+        "study.full_sweep": args.full_sweep, "study.seeds": args.seeds, "study.thesis_epochs": args.thesis_epochs,
+        "study.gif": args.gif, "study.only": args.only, "plant.spec": args.plant,
+        "plant.args": parse_plant_args(args.plant_arg) if args.plant_arg else None,
+        "robustness.enabled": False if args.no_robustness else None, "robustness.full_grid": args.full_robustness}
     peers = getattr(args, "peers", None)  # --peers also asks for them in a quick run
     over |= {"study.peers": peers, "study.quick_peers": True if peers else None}
     cfg = resolve(args.config, over)
@@ -77,11 +81,8 @@ def _robustness(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     _check_study_dir(out, args.force)
-    over = {"study.quick": args.quick, "study.seed": args.seed, "study.epochs_scale": args.epochs_scale,
-            "study.workers": args.workers, "study.progress": False if args.no_progress else None,
-            "robustness.full_grid": args.full_grid, "robustness.seeds": args.seeds,
-            "study.engine": args.engine, "study.ray_address": args.ray_address}
-    cfg = resolve(args.config, over)
+    cfg = resolve(args.config, _shared_overrides(args) | {"robustness.full_grid": args.full_grid,
+                                                          "robustness.seeds": args.seeds})
     return _run_study(args, out, cfg, f"finished grid points are kept under {out}/cache: rerun the same command "
                                       f"to resume", only=["robustness"])
 
