@@ -92,6 +92,22 @@ def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_th
     assert lat and f"the identified {label(phys)} stays ahead at every value" in lat[0]
 
 
+def test_a_lead_inside_the_seed_spread_is_a_tie_and_the_who_wins_map_draws_it(tmp_path):
+    from usv_nmpc.experiments.robustness_figures import draw_figures
+    from usv_nmpc.experiments.robustness_tables import lead
+
+    res, net, phys = _fake_result(learned_fit_at_100ms=80.0)  # net 80 / 81 against 80.0 / 80.1
+    table = aggregate(res)
+    p0, p100 = table["points"][0], table["points"][2]
+    best, second, clear = lead(table, p0, "noisy-surge")
+    assert best == phys and clear  # 80 against 60-61: far beyond the spread
+    best, second, clear = lead(table, p100, "noisy-surge")
+    assert {best, second} == {net, phys} and not clear  # 80.5 +- 0.7 against 80.05 +- 0.07
+    files = draw_figures(table, tmp_path)
+    assert files == ["robustness_axes.png", "robustness_who_wins.png"]
+    assert all((tmp_path / f).stat().st_size > 10_000 for f in files)
+
+
 def test_reading_compares_the_thesis_noisy_fit_with_the_seed_spread():
     from usv_nmpc.config import THESIS_NOISY_FIT
 

@@ -9,7 +9,7 @@ import numpy as np
 from ..models.registry import color, label
 from .plotting import pyplot, save_figure
 from .robustness_grid import AXES, AXIS_TITLES
-from .robustness_tables import METRICS, axis_points, cell, winner
+from .robustness_tables import METRICS, SPREAD, axis_points, cell, lead
 
 
 def plot_axes(table: dict, path: Path) -> Path:
@@ -63,12 +63,17 @@ def plot_who_wins(table: dict, path: Path) -> Path:
         for i, L in enumerate(lat):
             for j, s in enumerate(sig):
                 p = {"noise_std": s, "latency_ms": L, "current": d["current"]}
-                w = winner(table, p, metric) if p in table["points"] else None
-                if w is None:
+                ld = lead(table, p, metric) if p in table["points"] else None
+                if ld is None:
                     a.text(j, i, "not run", ha="center", va="center", fontsize=7, color="0.55")
                     continue
-                img[i, j] = to_rgb(color(w, table["models"].index(w)))
-                a.text(j, i, label(w), ha="center", va="center", fontsize=7, color="white", weight="bold")
+                w, second, clear = ld
+                rgb = np.array(to_rgb(color(w, table["models"].index(w))))
+                # a lead inside the seed spread is a tie: paler, both names
+                img[i, j] = rgb if clear else 0.45 * rgb + 0.55
+                text = label(w) if clear else f"{label(w)}\n~ {label(second)}"
+                a.text(j, i, text, ha="center", va="center", fontsize=7, color="white" if clear else "0.15",
+                       weight="bold" if clear else "normal")
         a.imshow(img, origin="lower", aspect="auto")
         if d["noise_std"] in sig and d["latency_ms"] in lat:
             j, i = sig.index(d["noise_std"]), lat.index(d["latency_ms"])
@@ -78,7 +83,8 @@ def plot_who_wins(table: dict, path: Path) -> Path:
         a.set_xlabel("measurement noise sigma")
         a.set_ylabel("latency [ms]")
         a.set_title(f"best {METRICS[metric][0]}", fontsize=9)
-    fig.suptitle(f"Who wins (current {d['current']:g} m/s; black box: the thesis's point)", fontsize=10)
+    fig.suptitle(f"Who wins (current {d['current']:g} m/s; black box: the thesis's point; pale, two names: "
+                 f"lead within {SPREAD:g} x the seed std)", fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)
 

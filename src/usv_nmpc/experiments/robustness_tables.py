@@ -79,6 +79,29 @@ def winner(table: dict, point: dict, metric: str) -> str | None:
     return best[0] if best else None
 
 
+def lead(table: dict, point: dict, metric: str) -> tuple[str, str | None, bool] | None:
+    """(best, runner-up, clear): `clear` when the best mean beats the runner-up's by more than
+    SPREAD x their pooled seed std (with one seed: by ONE_SEED_REL relative)."""
+    if metric in (OPEN_LOOP, OPEN_LOOP_NOISY):
+        higher = False
+    else:
+        higher = METRICS[metric][2]
+    cs = [(m, cell(table, point, m, metric)) for m in table["models"]]
+    cs = sorted([(m, c) for m, c in cs if c and c["mean"] is not None],
+                key=lambda mc: -mc[1]["mean"] if higher else mc[1]["mean"])
+    if not cs:
+        return None
+    if len(cs) == 1:
+        return cs[0][0], None, True
+    (a, ca), (b, cb) = cs[0], cs[1]
+    margin = abs(ca["mean"] - cb["mean"])
+    if ca["n"] > 1 and cb["n"] > 1:
+        clear = margin > SPREAD * math.hypot(ca["std"], cb["std"])
+    else:
+        clear = margin > ONE_SEED_REL * max(abs(ca["mean"]), 1e-12)
+    return a, b, bool(clear)
+
+
 def _is_network(name: str) -> bool:
     try:
         return model_info(name).is_network
@@ -307,5 +330,5 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["METRICS", "aggregate", "axis_points", "cell", "format_report", "format_table", "latency_trends",
+__all__ = ["METRICS", "aggregate", "axis_points", "cell", "lead", "format_report", "format_table", "latency_trends",
            "open_loop_trends", "overtaking", "reading", "thesis_gaps", "winner"]
