@@ -36,7 +36,6 @@ options have no cond_N: acados's default, N, i.e. no condensing).
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import platform
@@ -68,6 +67,8 @@ def machine() -> dict:
 
 def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -> list[dict]:
     """Fly each peer in its own closed loop, one update each per round; per-peer timing records."""
+    from peers.loop import timed_update
+    from usv_nmpc.experiments.peer_timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
 
     plants = [HeronPlant(seed=seed) for _ in peers]
@@ -77,26 +78,14 @@ def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -
     rec = [{"wall": [], "cpu": [], "stats": [], "tau": []} for _ in peers]
     for p in peers:
         p.reset()
-    gc.collect()
-    gc.disable()  # no collector pauses inside the timed updates
-    try:
-        for k in range(n_updates):
-            for j in np.roll(np.arange(len(peers)), -k):  # rotate who goes first
-                p, r = peers[j], rec[j]
-                window = reference.window(float(obs[j].t) - t0[j], H, ts)
-                nu = obs[j].nu
-                w0, c0 = time.perf_counter(), time.thread_time()
-                tau = p(nu, window)
-                c1, w1 = time.thread_time(), time.perf_counter()
-                remote = getattr(p, "last_times", None)  # a subprocess peer times itself
-                wall, cpu = (remote if remote is not None else (w1 - w0, c1 - c0))
-                r["wall"].append(wall)
-                r["cpu"].append(cpu)
-                r["stats"].append(p.stats())
-                r["tau"].append(np.asarray(tau, float).copy())
-                obs[j] = plants[j].step(tau)
-    finally:
-        gc.enable()
+
+    def update(j):
+        def step(k):
+            window = reference.window(float(obs[j].t) - t0[j], H, ts)
+            obs[j] = plants[j].step(timed_update(peers[j], rec[j], obs[j].nu, window))
+        return step
+
+    interleave([update(j) for j in range(len(peers))], n_updates)  # order rotated, no GC pauses inside
     return rec
 
 

@@ -391,3 +391,18 @@ def test_cli_flies_a_user_mission_file(controller, tmp_path, capsys):
     assert doc["metrics"]["fossen"]["completion_s"] > 0
     for fig in doc["figures"]:
         assert (out / fig).stat().st_size > 10_000
+
+
+def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):
+    """Table 4.10's "x plain acados": the plain-acados position OCP flown beside ours on the star map,
+    interleaved; the same first thrust (same OCP), the cold first update left out, recursive models only."""
+    from doubles import random_msmlp
+    from usv_nmpc.experiments.peer_timing import position_vs_plain
+
+    peer = position_vs_plain(fossen, controller, star_mission(), n_updates=8)
+    assert peer["first_thrust_diff"] <= 1e-6 and peer["first_thrust_ok"]
+    assert peer["usv_nmpc"]["n"] == peer["plain_acados"]["n"] == 7
+    assert peer["qp_failures"] == {"usv_nmpc": 0, "plain_acados": 0}
+    ratio = peer["plain_acados"]["cpu_median_ms"] / peer["usv_nmpc"]["cpu_median_ms"]
+    assert peer["ratio_cpu_median"] == pytest.approx(ratio)
+    assert "recursive models only" in position_vs_plain(random_msmlp(20), controller, star_mission())["skipped"]

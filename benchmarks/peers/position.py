@@ -1,22 +1,11 @@
-"""Position NMPC peers (issue #14.2): usv-nmpc's PositionController against the same OCP in plain acados
-(usv_nmpc/experiments/plain_acados_position.py, the one copy the study times too).
-
-The plain-acados position OCP is written as a user of acados_template writes it (as the thesis did):
-state [x, y, cos psi, sin psi; model state], the model's MX step and the midpoint pose update
-(3.23-3.24) as `disc_dyn_expr`, NONLINEAR_LS on h = (x, y, cos psi, sin psi, nu, F1, F2) (3.22)
-with W = diag(Q, R) per stage and W_e = diag(Qf), tf = H Ts (acados weighs each stage by Ts),
-SQP_RTI / GAUSS_NEWTON / FULL_CONDENSING_HPIPM, the ctypes AcadosOcpSolver, per-stage `set` calls,
-the encoder in NumPy. Warm start: the previous solution shifted by one; without one (the first
-update), the model rolled out over zero thrust, which is what usv-nmpc's position OCP starts from.
-Recursive models only (Fossen, Seq2Seq, GRU); the task: the star map (4.6.1) from its start, noiseless.
-"""
+"""Position NMPC peers (issue #14.2): usv-nmpc's PositionController against the same OCP in plain acados,
+usv_nmpc/experiments/plain_acados_position.py (the one copy the study times too; its docstring says
+how it is written and what it flies)."""
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
-from usv_nmpc.experiments.plain_acados import STATS
+from usv_nmpc.experiments.plain_acados import solver_stats
 from usv_nmpc.experiments.plain_acados_position import PlainAcadosPosition
 
 
@@ -46,8 +35,7 @@ class UsvNmpcPosition:
         return self.controller.plan
 
     def stats(self) -> dict:
-        s = self.controller.ocp.solver
-        return {k: float(np.ravel(s.get_stats(k))[0]) for k in STATS}
+        return solver_stats(self.controller.ocp.solver)
 
     @property
     def failures(self) -> int:
@@ -91,8 +79,8 @@ def same_ocp_check(peers, mission, H: int, Ts: float, seed: int) -> list[dict]:
 
 def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int) -> list[dict]:
     """Each peer flies the star map in its own closed loop, one update each per round (order rotated)."""
-    import gc
-
+    from peers.loop import timed_update
+    from usv_nmpc.experiments.peer_timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
 
     plants = [HeronPlant(seed=seed, initial_eta=mission.start) for _ in peers]
@@ -101,23 +89,14 @@ def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int
     rec = [{"wall": [], "cpu": [], "stats": [], "tau": []} for _ in peers]
     for p in peers:
         p.reset()
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(n_updates):
-            for j in np.roll(np.arange(len(peers)), -k):
-                p, r, o, tr = peers[j], rec[j], obs[j], trackers[j]
-                eta = np.asarray(o.eta, float)
-                tr.update(k * Ts, eta)
-                ref = tr.reference(eta)
-                w0, c0 = time.perf_counter(), time.thread_time()
-                tau = p(o.nu, eta, ref)
-                c1, w1 = time.thread_time(), time.perf_counter()
-                r["wall"].append(w1 - w0)
-                r["cpu"].append(c1 - c0)
-                r["stats"].append(p.stats())
-                r["tau"].append(np.asarray(tau, float).copy())
-                obs[j] = plants[j].step(tau)
-    finally:
-        gc.enable()
+
+    def update(j):
+        def step(k):
+            eta = np.asarray(obs[j].eta, float)
+            trackers[j].update(k * Ts, eta)
+            ref = trackers[j].reference(eta)
+            obs[j] = plants[j].step(timed_update(peers[j], rec[j], obs[j].nu, eta, ref))
+        return step
+
+    interleave([update(j) for j in range(len(peers))], n_updates)
     return rec

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-STATS = ("time_tot", "time_lin", "time_sim", "time_qp", "time_qp_xcond", "time_qp_solver_call", "time_reg")
+from usv_nmpc.experiments.plain_acados import solver_stats
 
 
 def make_controller(model, H: int, qp_solver: str = "FULL_CONDENSING_HPIPM", cond_N: int | None = None,
@@ -56,8 +56,7 @@ class UsvNmpc:
         return self.controller.plan
 
     def stats(self) -> dict:
-        s = _solver(self.controller)
-        return {k: float(np.ravel(s.get_stats(k))[0]) for k in STATS}
+        return solver_stats(_solver(self.controller))
 
     @property
     def failures(self) -> int:

@@ -88,6 +88,28 @@ def _result(recs: list, first_thrust_diff: float, fails: list, n: int, build_s: 
             "plain_build_or_load_s": float(build_s)}
 
 
+def _race(controller, plain, make_plant, loop_args, n_updates: int, diff: float) -> dict:
+    """Ours and plain acados each fly their own closed loop on a fresh make_plant(), interleaved;
+    loop_args(first observation) -> args(k, observation): the call arguments at update k of that loop."""
+    recs, updates = [], []
+    for p in (controller, plain):
+        p.reset()
+        plant = make_plant()
+        rec, state = {"wall": [], "cpu": []}, {"obs": plant.reset()}
+        args = loop_args(state["obs"])
+
+        def update(k, p=p, plant=plant, rec=rec, state=state, args=args):
+            tau = _timed(p, rec, *args(k, state["obs"]))
+            state["obs"] = plant.step(tau)
+
+        recs.append(rec)
+        updates.append(update)
+    f0 = sum(controller.failures.values())
+    interleave(updates, n_updates)
+    fails = [sum(controller.failures.values()) - f0, plain.failures]
+    return _result(recs, diff, fails, n_updates, plain.build_seconds)
+
+
 def _velocity_options(o) -> dict:
     # the keys benchmarks/bench_peers.py passes too: the same options share one cached plain-acados build
     return {"Q": list(o.Q), "R": list(o.R), "Qf": list(o.terminal_weight), "stage_cost_scale": o.stage_cost_scale,
@@ -105,28 +127,15 @@ def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATE
     if abs(o.stage_cost_scale - TS) > 1e-15:
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
     plain = PlainAcados(model, H, _velocity_options(o), TS)
-    peers = [controller, plain]
     obs = HeronPlant(seed=seed).reset()
     window = reference.window(0.0, H, TS)
     diff = _first_thrust_diff(controller, plain, [(obs.nu, window), (obs.nu, 0.05 * window)])
-    recs, updates = [], []
-    for p in peers:
-        p.reset()
-        plant = HeronPlant(seed=seed)
-        rec, state = {"wall": [], "cpu": []}, {"obs": plant.reset()}
-        t0 = float(state["obs"].t)
 
-        def update(k, p=p, plant=plant, rec=rec, state=state, t0=t0):
-            ob = state["obs"]
-            tau = _timed(p, rec, ob.nu, reference.window(float(ob.t) - t0, H, TS))
-            state["obs"] = plant.step(tau)
+    def loop_args(obs0):
+        t0 = float(obs0.t)
+        return lambda k, ob: (ob.nu, reference.window(float(ob.t) - t0, H, TS))
 
-        recs.append(rec)
-        updates.append(update)
-    f0 = sum(controller.failures.values())
-    interleave(updates, n_updates)
-    fails = [sum(controller.failures.values()) - f0, plain.failures]
-    return _result(recs, diff, fails, n_updates, plain.build_seconds)
+    return _race(controller, plain, lambda: HeronPlant(seed=seed), loop_args, n_updates, diff)
 
 
 def position_peer_skip(model, H: int) -> str | None:
@@ -153,31 +162,23 @@ def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES,
     opts = {"thrust_min": o.thrust_min, "thrust_max": o.thrust_max, "qp_solver": o.qp_solver,
             "qp_solver_iter_max": o.qp_solver_iter_max}
     plain = PlainAcadosPosition(model, H, opts, weights, TS)
-    peers = [controller, plain]
     obs = HeronPlant(seed=seed, initial_eta=mission.start).reset()
     tracker = mission.tracker(TS, H)
     tracker.update(0.0, obs.eta)
     ref = tracker.reference(np.asarray(obs.eta, float))
     diff = _first_thrust_diff(controller, plain, [(obs.nu, obs.eta, ref), (obs.nu, obs.eta, 0.05 * ref)])
-    recs, updates = [], []
-    for p in peers:
-        p.reset()
-        plant = HeronPlant(seed=seed, initial_eta=mission.start)
-        rec, state, tr = {"wall": [], "cpu": []}, {"obs": plant.reset()}, mission.tracker(TS, H)
 
-        def update(k, p=p, plant=plant, rec=rec, state=state, tr=tr):
-            ob = state["obs"]
+    def loop_args(obs0):
+        tr = mission.tracker(TS, H)
+
+        def args(k, ob):
             eta = np.asarray(ob.eta, float)
             tr.update(k * TS, eta)
-            tau = _timed(p, rec, ob.nu, eta, tr.reference(eta))
-            state["obs"] = plant.step(tau)
+            return ob.nu, eta, tr.reference(eta)
+        return args
 
-        recs.append(rec)
-        updates.append(update)
-    f0 = sum(controller.failures.values())
-    interleave(updates, n_updates)
-    fails = [sum(controller.failures.values()) - f0, plain.failures]
-    return _result(recs, diff, fails, n_updates, plain.build_seconds)
+    return _race(controller, plain, lambda: HeronPlant(seed=seed, initial_eta=mission.start), loop_args,
+                 n_updates, diff)
 
 
 def ratio_cell(peer: dict | None) -> str:

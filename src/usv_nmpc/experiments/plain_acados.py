@@ -58,56 +58,15 @@ def _cache_dir() -> Path:
     return acados_env.cache_root() / "bench-peers"
 
 
-def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
-    import casadi as ca
+def _thrust_bounds(ocp, n: int, opts: dict) -> None:
+    ocp.constraints.lbu = np.full(n, opts["thrust_min"])
+    ocp.constraints.ubu = np.full(n, opts["thrust_max"])
+    ocp.constraints.idxbu = np.arange(n)
 
-    from ..control import acados_env
 
-    at = acados_env.template()
-    ocp = at.AcadosOcp()
-    m = at.AcadosModel()
-    m.name = name
-    Q, R, Qf = (np.asarray(opts[k], float) for k in ("Q", "R", "Qf"))
+def _rti_options(ocp, opts: dict) -> None:
+    """SQP_RTI / GAUSS_NEWTON on the discrete model, opts' QP solver (and cond_N, qp_solver_iter_max)."""
     so = ocp.solver_options
-    if tr.structure == "recursive":
-        m.x, m.u = tr.x, tr.u
-        m.disc_dyn_expr = tr.x_next
-        m.cost_y_expr = ca.vertcat(tr.nu, tr.u)
-        m.cost_y_expr_e = tr.nu
-        ocp.model = m
-        ocp.dims.N = H
-        ocp.cost.cost_type = ocp.cost.cost_type_e = "NONLINEAR_LS"
-        ocp.cost.W = np.diag(np.concatenate([Q, R]))
-        ocp.cost.W_e = np.diag(Qf)
-        ocp.cost.yref, ocp.cost.yref_e = np.zeros(5), np.zeros(3)
-        ocp.constraints.lbu = np.full(2, opts["thrust_min"])
-        ocp.constraints.ubu = np.full(2, opts["thrust_max"])
-        ocp.constraints.idxbu = np.arange(2)
-        ocp.constraints.x0 = np.zeros(tr.x.shape[0])
-        so.tf = H * Ts
-    else:  # one stage, u = the whole plan, histories as the parameter (eq. 3.20)
-        hist = ca.MX.sym("hist", tr.x.shape[0])
-        plan = ca.MX.sym("plan", 2 * H)
-        f = ca.Function(f"{name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
-        dummy = ca.MX.sym("x", 1)
-        m.x, m.u, m.p = dummy, plan, hist
-        m.disc_dyn_expr = dummy
-        m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
-        ocp.model = m
-        ocp.dims.N = 1
-        q = np.tile(Q, H)
-        q[-3:] = Qf / Ts  # nu_{k+H} is the terminal output (weighed by Ts like the whole stage)
-        ocp.cost.cost_type = "NONLINEAR_LS"
-        ocp.cost.W = np.diag(np.concatenate([q, np.tile(R, H)]))
-        ocp.cost.yref = np.zeros(5 * H)
-        ocp.cost.cost_type_e = "LINEAR_LS"
-        ocp.cost.Vx_e, ocp.cost.W_e, ocp.cost.yref_e = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1)
-        ocp.constraints.lbu = np.full(2 * H, opts["thrust_min"])
-        ocp.constraints.ubu = np.full(2 * H, opts["thrust_max"])
-        ocp.constraints.idxbu = np.arange(2 * H)
-        ocp.constraints.x0 = np.zeros(1)
-        ocp.parameter_values = np.zeros(tr.x.shape[0])
-        so.tf = Ts
     so.integrator_type = "DISCRETE"
     so.nlp_solver_type = "SQP_RTI"
     so.hessian_approx = "GAUSS_NEWTON"
@@ -116,6 +75,66 @@ def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
         so.qp_solver_cond_N = int(opts["cond_N"])
     so.qp_solver_iter_max = int(opts.get("qp_solver_iter_max", 50))
     so.print_level = 0
+
+
+def nls_ocp(m, H: int, weights, nx: int, opts: dict, Ts: float):
+    """The H-stage plain OCP of model m (x, u = 2 thrusts, disc_dyn_expr, cost_y_expr(_e) set):
+    NONLINEAR_LS with W = diag(Q, R), W_e = diag(Qf) for weights (Q, R, Qf), the thrust box, tf = H Ts."""
+    from ..control import acados_env
+
+    Q, R, Qf = weights
+    ocp = acados_env.template().AcadosOcp()
+    ocp.model = m
+    ocp.dims.N = H
+    ocp.cost.cost_type = ocp.cost.cost_type_e = "NONLINEAR_LS"
+    ocp.cost.W = np.diag(np.concatenate([Q, R]))
+    ocp.cost.W_e = np.diag(Qf)
+    ocp.cost.yref, ocp.cost.yref_e = np.zeros(len(Q) + len(R)), np.zeros(len(Qf))
+    _thrust_bounds(ocp, 2, opts)
+    ocp.constraints.x0 = np.zeros(nx)
+    ocp.solver_options.tf = H * Ts
+    _rti_options(ocp, opts)
+    return ocp
+
+
+def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
+    import casadi as ca
+
+    from ..control import acados_env
+
+    at = acados_env.template()
+    m = at.AcadosModel()
+    m.name = name
+    Q, R, Qf = (np.asarray(opts[k], float) for k in ("Q", "R", "Qf"))
+    if tr.structure == "recursive":
+        m.x, m.u = tr.x, tr.u
+        m.disc_dyn_expr = tr.x_next
+        m.cost_y_expr = ca.vertcat(tr.nu, tr.u)
+        m.cost_y_expr_e = tr.nu
+        return nls_ocp(m, H, (Q, R, Qf), tr.x.shape[0], opts, Ts)
+    # one stage, u = the whole plan, histories as the parameter (eq. 3.20)
+    hist = ca.MX.sym("hist", tr.x.shape[0])
+    plan = ca.MX.sym("plan", 2 * H)
+    f = ca.Function(f"{name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
+    dummy = ca.MX.sym("x", 1)
+    m.x, m.u, m.p = dummy, plan, hist
+    m.disc_dyn_expr = dummy
+    m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
+    ocp = at.AcadosOcp()
+    ocp.model = m
+    ocp.dims.N = 1
+    q = np.tile(Q, H)
+    q[-3:] = Qf / Ts  # nu_{k+H} is the terminal output (weighed by Ts like the whole stage)
+    ocp.cost.cost_type = "NONLINEAR_LS"
+    ocp.cost.W = np.diag(np.concatenate([q, np.tile(R, H)]))
+    ocp.cost.yref = np.zeros(5 * H)
+    ocp.cost.cost_type_e = "LINEAR_LS"
+    ocp.cost.Vx_e, ocp.cost.W_e, ocp.cost.yref_e = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1)
+    _thrust_bounds(ocp, 2 * H, opts)
+    ocp.constraints.x0 = np.zeros(1)
+    ocp.parameter_values = np.zeros(tr.x.shape[0])
+    ocp.solver_options.tf = Ts
+    _rti_options(ocp, opts)
     return ocp
 
 
@@ -169,18 +188,16 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     return solver, time.perf_counter() - t0, built
 
 
-class PlainAcados:
-    """tau = peer(nu, ref_window), reset(), stats(): the closed loop's calls."""
+def solver_stats(solver) -> dict:
+    """The acados timers (STATS) of the solver's last update [s]."""
+    return {k: float(np.ravel(solver.get_stats(k))[0]) for k in STATS}
 
-    name = "plain acados"
 
-    def __init__(self, model, H: int, opts: dict, Ts: float):
-        """opts: Q, R, Qf, thrust_min, thrust_max, qp_solver (and cond_N, qp_solver_iter_max)."""
-        self.model, self.horizon, self.opts = model, H, dict(opts)
-        self.tr = model.transition(H)
-        self.recursive = self.tr.structure == "recursive"
-        self.nx = self.tr.x.shape[0]
-        self.solver, self.build_seconds, self.built = build_solver(model, self.tr, H, self.opts, Ts)
+class PlainPeer:
+    """What the plain peers share: the histories the NumPy encoder reads, the shifted warm start, the
+    stage-wise references, the thrust box the plan is clipped to, the acados timers."""
+
+    def _histories(self, model, opts: dict) -> None:
         self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
         self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
         # one bound for both thrusters or a (left, right) pair (VelocityOcpOptions.thrust_box)
@@ -192,59 +209,96 @@ class PlainAcados:
         self.solver.reset()
         self.nu_hist = None
         self.tau_hist = np.zeros((self.n_thr, 2))
-        self.plan = None
-        self.x_traj = None
+        self.plan = self.x_traj = None
         self.failures = 0
+
+    def _encode(self, nu) -> np.ndarray:
+        """The model's initial state (NumPy encoder) once nu joins the velocity history."""
+        self.nu_hist = np.tile(nu, (self.n_vel, 1)) if self.nu_hist is None else \
+            np.vstack([self.nu_hist[1:], nu[None, :]])
+        return np.asarray(self.tr.initial_state(self.nu_hist, self.tau_hist), float).ravel()
+
+    def _shifted_plan(self):
+        return None if self.plan is None else np.vstack([self.plan[1:], self.plan[-1:]])
+
+    def _set_problem(self, x0, ref) -> None:
+        """x0 and the per-stage references (H+1 output rows; zero thrust references) of an H-stage OCP."""
+        s, H = self.solver, self.horizon
+        s.set(0, "lbx", x0)
+        s.set(0, "ubx", x0)
+        for i in range(H):
+            s.set(i, "yref", np.concatenate([ref[i], np.zeros(2)]))
+        s.set(H, "yref", ref[H])
+
+    def _set_shifted_states(self, x0) -> None:
+        """The warm start's states: x0, then the previous solution's states shifted by one."""
+        s, H = self.solver, self.horizon
+        s.set(0, "x", x0)
+        for i in range(1, H):
+            s.set(i, "x", self.x_traj[i + 1])
+        s.set(H, "x", self.x_traj[H])
+
+    def _read_stages(self) -> np.ndarray:
+        """The plan (H, 2) of an H-stage OCP; its states kept for the next warm start."""
+        s, H = self.solver, self.horizon
+        plan = np.array([s.get(i, "u") for i in range(H)])
+        self.x_traj = np.array([s.get(i, "x") for i in range(H + 1)])
+        return plan
+
+    def _apply(self, plan) -> np.ndarray:
+        """The plan clipped to the thrust box; its first thrust (returned) joins the thrust history."""
+        self.plan = np.clip(plan, self.lo, self.hi)
+        tau = self.plan[0].copy()
+        if self.n_thr:
+            self.tau_hist = np.vstack([self.tau_hist[1:], tau[None, :]])
+        return tau
+
+    def last_plan(self) -> np.ndarray:
+        return self.plan.copy()
+
+    def stats(self) -> dict:
+        return solver_stats(self.solver)
+
+
+class PlainAcados(PlainPeer):
+    """tau = peer(nu, ref_window), reset(), stats(): the closed loop's calls."""
+
+    name = "plain acados"
+
+    def __init__(self, model, H: int, opts: dict, Ts: float):
+        """opts: Q, R, Qf, thrust_min, thrust_max, qp_solver (and cond_N, qp_solver_iter_max)."""
+        self.model, self.horizon, self.opts = model, H, dict(opts)
+        self.tr = model.transition(H)
+        self.recursive = self.tr.structure == "recursive"
+        self.nx = self.tr.x.shape[0]
+        self.solver, self.build_seconds, self.built = build_solver(model, self.tr, H, self.opts, Ts)
+        self._histories(model, opts)
 
     def __call__(self, nu, ref) -> np.ndarray:
         s, H = self.solver, self.horizon
         nu = np.asarray(nu, float).reshape(3)
         ref = np.asarray(ref, float)
-        self.nu_hist = np.tile(nu, (self.n_vel, 1)) if self.nu_hist is None else \
-            np.vstack([self.nu_hist[1:], nu[None, :]])
-        x0 = np.asarray(self.tr.initial_state(self.nu_hist, self.tau_hist), float).ravel()  # NumPy encoder
-        guess = None if self.plan is None else np.vstack([self.plan[1:], self.plan[-1:]])
+        x0 = self._encode(nu)
+        guess = self._shifted_plan()
         if self.recursive:
-            s.set(0, "lbx", x0)
-            s.set(0, "ubx", x0)
-            for i in range(H):
-                s.set(i, "yref", np.concatenate([ref[i], np.zeros(2)]))
-            s.set(H, "yref", ref[H])
+            self._set_problem(x0, ref)
             if guess is not None:
                 for i in range(H):
                     s.set(i, "u", guess[i])
-                s.set(0, "x", x0)
                 if self.x_traj is not None:
-                    for i in range(1, H):
-                        s.set(i, "x", self.x_traj[i + 1])
-                    s.set(H, "x", self.x_traj[H])
+                    self._set_shifted_states(x0)
+                else:
+                    s.set(0, "x", x0)
         else:
             s.set(0, "p", x0)
             s.set(0, "yref", np.concatenate([ref[1:].ravel(), np.zeros(2 * H)]))
             if guess is not None:
                 s.set(0, "u", guess.ravel())
         status = s.solve()
-        if self.recursive:
-            plan = np.array([s.get(i, "u") for i in range(H)])
-            self.x_traj = np.array([s.get(i, "x") for i in range(H + 1)])
-        else:
-            plan = s.get(0, "u").reshape(H, 2)
+        plan = self._read_stages() if self.recursive else s.get(0, "u").reshape(H, 2)
         if status != 0 or not np.all(np.isfinite(plan)):  # never fly a failed QP: the shifted previous plan
             self.failures += 1
             plan = np.zeros((H, 2)) if guess is None else guess
             s.reset()
             self.x_traj = None
-        self.plan = np.clip(plan, self.lo, self.hi)
-        tau = self.plan[0].copy()
-        self._push(tau)
-        return tau
-
-    def last_plan(self) -> np.ndarray:
-        return self.plan.copy()
-
-    def _push(self, tau) -> None:
-        if self.n_thr:
-            self.tau_hist = np.vstack([self.tau_hist[1:], tau[None, :]])
-
-    def stats(self) -> dict:
-        return {k: float(np.ravel(self.solver.get_stats(k))[0]) for k in STATS}
+        return self._apply(plan)

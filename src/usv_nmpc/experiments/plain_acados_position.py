@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .plain_acados import STATS, build_solver
+from .plain_acados import PlainPeer, build_solver, nls_ocp
 
 NP = 4  # (x, y, cos psi, sin psi)
 
@@ -34,31 +34,13 @@ def _pose_ocp(tr, H: int, opts: dict, Q, R, Qf, name: str, Ts: float):
     X, U = ca.MX.sym("x_pos", NP + nx), ca.MX.sym("tau", 2)
     pose, xin = X[:NP], X[NP:]
     x1 = f(xin, U)
-    ocp = at.AcadosOcp()
     m = at.AcadosModel()
     m.name = name
     m.x, m.u = X, U
     m.disc_dyn_expr = ca.vertcat(midpoint_pose_cs(pose, g(xin), g(x1), Ts), x1)
     m.cost_y_expr = ca.vertcat(pose, g(xin), U)
     m.cost_y_expr_e = ca.vertcat(pose, g(xin))
-    ocp.model = m
-    ocp.dims.N = H
-    ocp.cost.cost_type = ocp.cost.cost_type_e = "NONLINEAR_LS"
-    ocp.cost.W = np.diag(np.concatenate([Q, R]))
-    ocp.cost.W_e = np.diag(Qf)
-    ocp.cost.yref, ocp.cost.yref_e = np.zeros(9), np.zeros(7)
-    ocp.constraints.lbu = np.full(2, opts["thrust_min"])
-    ocp.constraints.ubu = np.full(2, opts["thrust_max"])
-    ocp.constraints.idxbu = np.arange(2)
-    ocp.constraints.x0 = np.zeros(NP + nx)
-    so = ocp.solver_options
-    so.tf = H * Ts
-    so.integrator_type = "DISCRETE"
-    so.nlp_solver_type = "SQP_RTI"
-    so.hessian_approx = "GAUSS_NEWTON"
-    so.qp_solver = opts["qp_solver"]
-    so.qp_solver_iter_max = int(opts.get("qp_solver_iter_max", 50))
-    so.print_level = 0
+    ocp = nls_ocp(m, H, (Q, R, Qf), NP + nx, opts, Ts)
     step = ca.Function("step", [X, U], [m.disc_dyn_expr])
     return ocp, step
 
@@ -72,7 +54,7 @@ def _build(model, tr, H, opts, Q, R, Qf, Ts):
     return solver, step
 
 
-class PlainAcadosPosition:
+class PlainAcadosPosition(PlainPeer):
     """tau = peer(nu, eta, ref_window (H+1, 7)), reset(), stats(), last_plan()."""
 
     def __init__(self, model, H: int, opts: dict, weights, Ts: float):
@@ -85,17 +67,7 @@ class PlainAcadosPosition:
         t0 = time.perf_counter()
         self.solver, self.step = _build(model, self.tr, H, dict(opts), Q, R, Qf, Ts)
         self.build_seconds = time.perf_counter() - t0
-        self.n_vel = max(1, int(getattr(model, "vel_history", 1)))
-        self.n_thr = max(0, int(getattr(model, "thrust_history", 0)))
-        self.lo, self.hi = (np.broadcast_to(np.asarray(opts[k], float), (2,)).copy()
-                            for k in ("thrust_min", "thrust_max"))
-        self.reset()
-
-    def reset(self) -> None:
-        self.solver.reset()
-        self.nu_hist, self.tau_hist = None, np.zeros((self.n_thr, 2))
-        self.plan = self.x_traj = None
-        self.failures = 0
+        self._histories(model, opts)
 
     def _rollout(self, x0, plan):
         xs = [np.asarray(x0, float)]
@@ -106,16 +78,12 @@ class PlainAcadosPosition:
     def __call__(self, nu, eta, ref) -> np.ndarray:
         s, H = self.solver, self.horizon
         nu, eta, ref = np.asarray(nu, float).reshape(3), np.asarray(eta, float).reshape(3), np.asarray(ref, float)
-        self.nu_hist = np.tile(nu, (self.n_vel, 1)) if self.nu_hist is None else \
-            np.vstack([self.nu_hist[1:], nu[None, :]])
-        inner = np.asarray(self.tr.initial_state(self.nu_hist, self.tau_hist), float).ravel()  # NumPy encoder
+        inner = self._encode(nu)
         x0 = np.concatenate([[eta[0], eta[1], np.cos(eta[2]), np.sin(eta[2])], inner])
-        s.set(0, "lbx", x0)
-        s.set(0, "ubx", x0)
-        for i in range(H):
-            s.set(i, "yref", np.concatenate([ref[i], np.zeros(2)]))
-        s.set(H, "yref", ref[H])
-        guess = np.zeros((H, 2)) if self.plan is None else np.vstack([self.plan[1:], self.plan[-1:]])
+        self._set_problem(x0, ref)
+        guess = self._shifted_plan()
+        if guess is None:
+            guess = np.zeros((H, 2))
         for i in range(H):
             s.set(i, "u", guess[i])
         if self.x_traj is None:  # no previous solution: the model rolled out over the guess
@@ -123,26 +91,12 @@ class PlainAcadosPosition:
             for i in range(H + 1):
                 s.set(i, "x", xg[i])
         else:
-            s.set(0, "x", x0)
-            for i in range(1, H):
-                s.set(i, "x", self.x_traj[i + 1])
-            s.set(H, "x", self.x_traj[H])
+            self._set_shifted_states(x0)
         status = s.solve()
-        plan = np.array([s.get(i, "u") for i in range(H)])
-        self.x_traj = np.array([s.get(i, "x") for i in range(H + 1)])
+        plan = self._read_stages()
         if status != 0 or not np.all(np.isfinite(plan)):
             self.failures += 1
             plan = guess
             s.reset()
             self.x_traj = None
-        self.plan = np.clip(plan, self.lo, self.hi)
-        tau = self.plan[0].copy()
-        if self.n_thr:
-            self.tau_hist = np.vstack([self.tau_hist[1:], tau[None, :]])
-        return tau
-
-    def last_plan(self) -> np.ndarray:
-        return self.plan.copy()
-
-    def stats(self) -> dict:
-        return {k: float(np.ravel(self.solver.get_stats(k))[0]) for k in STATS}
+        return self._apply(plan)
