@@ -17,13 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..codegen.generate import SolverCode
-from ..codegen.stage_io import StageIO
-from ..codegen.x0 import CInitialState
 from ..models.base import Transition
 from . import acados_env, condensing
 from .options import PositionOcpOptions
 from .pose import NY, NY_X, PoseModel, pose_model
-from .solver import SolveAndRead, apply_acados_options, build_solver, model_x0_source, rti_step_for, solver_key, stage_dims
+from .solver import CompiledOcp, apply_acados_options, build_solver, model_x0_source, rti_step_for, solver_key, stage_dims
 from .weights import check_weights
 
 
@@ -36,33 +34,13 @@ def stage_weights(structure: str, H: int, Q, R, Qf, scale: float) -> list[np.nda
 
 
 @dataclass
-class PositionOcp(SolveAndRead):
+class PositionOcp(CompiledOcp):
     """A compiled position OCP; same call pattern as control.velocity_ocp.VelocityOcp (reset/prepare/solve)."""
 
-    structure: str
-    horizon: int
-    nx: int  # acados state dimension
     n_p: int  # condensed: length of [eta; histories] (0 for recursive)
-    handle: acados_env.SolverHandle
-    options: PositionOcpOptions
     pose: PoseModel
-    compiled_x0: CInitialState | None = None  # the model's x0 in C (codegen.x0), if the Transition offers one
-    io: StageIO | None = None  # recursive: the one-call C path for x0, references, warm start
-    _weights: tuple | None = field(default=None, repr=False)
-    _x_guess: np.ndarray | None = field(default=None, repr=False)
-    _x0: np.ndarray | None = field(default=None, repr=False)
-    _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
-    _pending: tuple | None = field(default=None, repr=False)  # C path: the prepared update, run by `solve`
-
-    @property
-    def solver(self):
-        return self.handle.solver
-
-    def reset(self) -> None:
-        self.solver.reset()  # zeroes the iterate; the weights stay set
-        self._x_guess = None
-        self._iterate = False
-        self._pending = None
+    _weights: tuple | None = field(default=None, init=False, repr=False)
+    _x0: np.ndarray | None = field(default=None, init=False, repr=False)  # the last prepared x0 (for `predicted`)
 
     @property
     def weights(self) -> tuple | None:
@@ -99,7 +77,7 @@ class PositionOcp(SolveAndRead):
         s, H = self.solver, self.horizon
         self._x0 = x0
         if self.io is not None:
-            if self._iterate:  # set in the same C call as the RTI step (SolveAndRead.solve)
+            if self._iterate:  # set in the same C call as the RTI step (CompiledOcp.solve)
                 self._pending = (x0, ref, u_guess, dict(shift=True, x0_guess=True))
             else:
                 self._pending = (x0, ref, u_guess, dict(x_traj=self._rollout_guess(x0, u_guess)))
@@ -204,8 +182,8 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
         return ocp
 
     built = build_solver(key, make_ocp, options, code, pm.n_inner, transition.initial_state)
-    ocp = PositionOcp(pm.structure, H, int(pm.x.shape[0]), 0 if pm.p is None else int(pm.p.shape[0]),
-                      built.handle, options, pm, compiled_x0=built.x0, io=built.io)
+    ocp = PositionOcp(pm.structure, H, int(pm.x.shape[0]), built.handle, options,
+                      n_p=0 if pm.p is None else int(pm.p.shape[0]), pose=pm, compiled_x0=built.x0, io=built.io)
     if options.Q is not None and options.R is not None:
         ocp.set_weights(options.Q, options.R, options.Qf)
     return ocp

@@ -1,9 +1,9 @@
 """What the velocity and position OCP builders share: the acados set-up of an AcadosOcp, the
 cache key and build of a solver with its codegen additions, the compiled x0 wiring, and the
-solve / read-back calls of a compiled OCP."""
+solve / read-back calls of a compiled OCP (`CompiledOcp`, the base of both OCP classes)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -122,15 +122,39 @@ def solve_and_read(solver, structure: str, H: int, nx: int) -> tuple[int, np.nda
     return status, plan, xg
 
 
-class SolveAndRead:
-    """solve / states / forget_states of a compiled OCP, through the one-call C path (`io`) when
-    it has one, else the wrapper's get calls (expects solver, structure, horizon, nx, io,
-    _iterate and _x_guess; with io, `prepare` leaves its data in _pending for `solve`)."""
+@dataclass
+class CompiledOcp:
+    """What a compiled OCP (velocity or position) holds and does the same way: its solver, the
+    iterate left by the last solve and reset / solve / states / forget_states, through the
+    one-call C path (`io`) when it has one, else the wrapper's get calls. With io, the OCP's
+    `prepare` leaves its data in _pending for `solve`."""
+
+    structure: str
+    horizon: int
+    nx: int  # acados state dimension
+    handle: acados_env.SolverHandle
+    options: AcadosOptions
+    # keyword-only: each OCP adds its own positional fields after these
+    compiled_x0: CInitialState | None = field(default=None, repr=False, kw_only=True)  # the model's x0 in C, if any
+    io: StageIO | None = field(default=None, repr=False, kw_only=True)  # recursive: the one-call C path
+    _x_guess: np.ndarray | None = field(default=None, init=False, repr=False)  # Python path: last state trajectory
+    _iterate: bool = field(default=False, init=False, repr=False)  # the solver holds a solution to shift (C path)
+    _pending: tuple | None = field(default=None, init=False, repr=False)  # C path: the prepared update
+
+    @property
+    def solver(self):
+        return self.handle.solver
+
+    def reset(self) -> None:
+        self.solver.reset()  # zeroes the iterate (a position OCP's weights stay set)
+        self._x_guess = None
+        self._iterate = False
+        self._pending = None
 
     def solve(self) -> tuple[int, np.ndarray]:
         """One RTI step (or full SQP); returns (status, plan (H, 2))."""
         if self.io is not None:
-            pending, self._pending = getattr(self, "_pending", None), None
+            pending, self._pending = self._pending, None
             if pending is not None:  # the prepared update and the RTI step in one C call
                 status, plan = self.io.solve(*pending[:3], **pending[3])
             else:

@@ -27,49 +27,25 @@ custom_update call. Without hooks, CasADi's AD and code generation are used.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..codegen import sources
 from ..codegen.generate import SolverCode
-from ..codegen.stage_io import StageIO
-from ..codegen.x0 import CInitialState
 from ..models.base import Transition
 from . import acados_env, condensing
 from .options import VelocityOcpOptions
-from .solver import (SolveAndRead, apply_acados_options, build_solver, linear_output, model_x0_source, rti_step_for,
+from .solver import (CompiledOcp, apply_acados_options, build_solver, linear_output, model_x0_source, rti_step_for,
                      solver_key, stage_dims)
 
 
 @dataclass
-class VelocityOcp(SolveAndRead):
+class VelocityOcp(CompiledOcp):
     """A compiled velocity OCP and the few calls the closed loop makes on it."""
 
-    structure: str
-    horizon: int
-    nx: int  # acados state dimension
     n_hist: int  # condensed: length of the history parameter (0 for recursive)
-    handle: acados_env.SolverHandle
-    options: VelocityOcpOptions
     sqp: bool = False  # a full SQP solve (for the converged reference), not RTI
-    _u_guess: np.ndarray | None = field(default=None, repr=False)
-    _x_guess: np.ndarray | None = field(default=None, repr=False)
-    compiled_x0: CInitialState | None = field(default=None, repr=False)  # x0(nu_hist, tau_hist) in C, if any
-    io: StageIO | None = field(default=None, repr=False)  # recursive: the one-call C path
-    _iterate: bool = field(default=False, repr=False)  # the solver holds a solution to shift (C path)
-    _pending: tuple | None = field(default=None, repr=False)  # C path: the prepared update, run by `solve`
-
-    @property
-    def solver(self):
-        return self.handle.solver
-
-    def reset(self) -> None:
-        self.solver.reset()
-        self._u_guess = None
-        self._x_guess = None
-        self._iterate = False
-        self._pending = None
 
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
         """x0 (nx,) or history (n_hist,); ref (H+1, 3) = nu_ref[k .. k+H]; u_guess (H, 2) warm start."""
@@ -77,7 +53,7 @@ class VelocityOcp(SolveAndRead):
         H = self.horizon
         if self.io is not None:
             warm = u_guess is not None
-            # set in the same C call as the RTI step (SolveAndRead.solve)
+            # set in the same C call as the RTI step (CompiledOcp.solve)
             self._pending = (x0, ref, u_guess, dict(shift=warm and self._iterate, x0_guess=warm))
         elif self.structure == "recursive":
             s.set(0, "lbx", x0)
@@ -167,7 +143,8 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         return ocp
 
     built = build_solver(key, make_ocp, options, code, nx, tr.initial_state)
-    return VelocityOcp("recursive", H, nx, 0, built.handle, options, sqp, compiled_x0=built.x0, io=built.io)
+    return VelocityOcp("recursive", H, nx, built.handle, options, n_hist=0, sqp=sqp, compiled_x0=built.x0,
+                       io=built.io)
 
 
 def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: str, sqp: bool) -> VelocityOcp:
@@ -213,4 +190,4 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
         return ocp
 
     built = build_solver(key, make_ocp, options, code, 0, tr.initial_state)
-    return VelocityOcp("condensed", H, 1, n_hist, built.handle, options, sqp)
+    return VelocityOcp("condensed", H, 1, built.handle, options, n_hist=n_hist, sqp=sqp)
