@@ -189,3 +189,30 @@ def test_a_killed_solver_build_is_removed_and_never_loaded(tmp_path):
     (running / BUILDING).write_text(str(os.getpid()))
     assert clean_stale_builds(builds) == [killed]
     assert running.exists() and complete.exists()
+
+
+# ------------------------------------------------------------------ progress in a log (not a terminal)
+def test_progress_in_a_log_is_plain_lines_with_rate_and_time_left(monkeypatch, capsys):
+    import io
+
+    from usv_nmpc.utils.progress import LogLines, progress_bar
+
+    out = io.StringIO()
+    bar = LogLines(total=4, desc="training", unit="epoch", every=1e-9, stream=out)
+    for _ in range(2):
+        bar.update(1)
+    bar.set_postfix(val="1.2e-03")
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue() and len(lines) == 4  # 2 updates, 1 postfix, 1 closing line
+    assert lines[1].startswith("training: 2/4 epoch (50%)")
+    assert "epoch/s" in lines[1] or "epoch/min" in lines[1]
+    assert "left" in lines[1] and "elapsed" in lines[1]
+    assert "val=1.2e-03" in lines[2] and lines[3].endswith(tuple("0123456789")) and "done in" in lines[3]
+
+    # under pytest stderr is no terminal: a log bar, silent for work shorter than the interval
+    monkeypatch.setenv("USV_NMPC_LOG_EVERY", "60")
+    bar = progress_bar(range(3), desc="quick", unit="step")
+    assert isinstance(bar, LogLines) and list(bar) == [0, 1, 2]
+    assert capsys.readouterr().err == ""
+    assert not isinstance(progress_bar(total=3, enabled=False), LogLines)  # asked for none: none
