@@ -67,7 +67,7 @@ def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
 
 def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
     from usv_nmpc.experiments.position import format_tables
-    from usv_nmpc.experiments.velocity import format_velocity_tables
+    from usv_nmpc.experiments.velocity_tables import format_velocity_tables
     from usv_nmpc.models.msmlp import MSMLP
     from usv_nmpc.models.registry import ModelInfo, register, unregister
 

@@ -1,4 +1,6 @@
-"""Velocity-control experiments of thesis 4.5 on the built-in Heron: tasks, metrics, figures, tables.
+"""Velocity-control experiments of thesis 4.5 on the built-in Heron: tasks, runs, the study, the pipeline stage.
+
+Figures are in velocity_figures.py, Tables 4.6-4.8 in velocity_tables.py.
 
 Tasks (references in control/references.py):
 - "yaw" (4.5.1) and "surge" (4.5.2): two halves with different biases, noiseless, H in {5, 12, 20};
@@ -20,17 +22,19 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import HORIZONS, NOISE_STD, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS, TS
+from ..config import HORIZONS, NOISE_STD, TS
 from ..control import references as refs
 from ..control.controller import RtiController
 from ..control.loop import ClosedLoopLog, run_closed_loop
 from ..control.options import VelocityOcpOptions
-from ..models.metrics import fit_percent, format_fit
-from ..models.registry import color, label
+from ..models.metrics import fit_percent
+from ..models.registry import label
 from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ..utils.progress import progress_bar
 from .peer_timing import peer_setting
 from .study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
+from .velocity_figures import plot_velocity
+from .velocity_tables import format_velocity_tables
 
 
 @dataclass(frozen=True)
@@ -105,44 +109,6 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
                "reference_scale": [float(x) for x in scale],
                "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max]}
     return log, metrics
-
-
-# ------------------------------------------------------------------------------------ figures
-
-
-def plot_velocity(logs: dict[str, ClosedLoopLog], title: str, noisy: bool = False) -> bytes:
-    """Figs. 4.14-4.23 style: (u, v, r) vs the reference and the thrusts (F1, F2), models overlaid -> PNG."""
-    import io
-
-    from .plotting import pyplot
-
-    plt = pyplot()
-    fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
-    labels = ("u [m/s]", "v [m/s]", "r [rad/s]", "F1 (left) [N]", "F2 (right) [N]")
-    first = next(iter(logs.values()))
-    for j in range(3):
-        axes[j].plot(first.t, first.ref[:, j], "k--", lw=1.5, label="reference")
-    for k, (name, log) in enumerate(logs.items()):
-        col = color(name, k)
-        for j in range(3):
-            if noisy:
-                axes[j].plot(log.t, log.nu[:, j], color=col, lw=0.5, alpha=0.3)
-            axes[j].plot(log.t, log.true_nu[:, j], color=col, lw=1.2,
-                         label=label(name) + (" (true)" if noisy else ""))
-        for j in range(2):
-            axes[3 + j].step(log.t, log.tau[:, j], where="post", color=col, lw=1.0, label=label(name))
-    for ax, lab in zip(axes, labels):
-        ax.set_ylabel(lab)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", ncol=4, fontsize=8)
-    axes[3].legend(loc="upper right", ncol=3, fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(title + ("  (faint: measured with noise)" if noisy else ""))
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def write_run(out_dir: Path, log: ClosedLoopLog, metrics: dict, figure: bytes | None = None) -> None:
@@ -238,74 +204,6 @@ def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args
     n = int(peers.get("updates") or PEER_UPDATES)
     reference = TASKS["yaw"].reference(n * TS)
     return velocity_vs_plain(model, RtiController(model, VelocityOcpOptions(horizon=H)), reference, n, seed)
-
-
-def _result_models(result: dict) -> list[str]:
-    seen = {n for h in result.get("timing_ms", {}).values() for n in h}
-    seen |= {n for t in result.get("fit", {}).values() for h in t.values() for n in h}
-    seen |= {n for t in result.get("noisy_fit", {}).values() for n in t}
-    return in_study_order(seen)
-
-
-def _f(x, fmt="{:.3f}"):
-    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else fmt.format(x)
-
-
-def format_velocity_tables(result: dict) -> str:
-    """Markdown Tables 4.6-4.8, ours beside the thesis's (thesis columns only on the thesis's Heron)."""
-    names = _result_models(result)
-    heron = result.get("boat_is_heron", True)
-    lines = [] if heron else [
-        f"Boat: {result.get('boat_limits', result.get('boat'))}. Not the thesis's Heron: our numbers only; the "
-        f"task references are the thesis's scaled to this boat's velocity ranges by (u, v, r) x "
-        f"{[round(k, 3) for k in result.get('reference_scale', [1, 1, 1])]}.", ""]
-    from .peer_timing import ratio_cell, ratio_note
-
-    lines += ["**Table 4.6** NMPC time per update [ms], noiseless yaw-rate tracking: ours (preparation + solve)"
-              + (" vs thesis mean / max" if heron else "") + ", and ours against plain acados timed in the same "
-              "run.", "",
-              "| model | H | ours mean | ours median | ours max | ours CPU mean | ours CPU median | ours prep mean | "
-              "ours solve mean | × plain acados |" + (" thesis mean | thesis max |" if heron else ""),
-              "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if heron else "")]
-    peers = []
-    for h in sorted(result.get("timing_ms", {}), key=int):
-        for name in names:
-            t = result["timing_ms"][h].get(name)
-            if t is None:
-                continue
-            peers.append(t.get("peer"))
-            th = THESIS_VEL_TIMING_MS.get(h, {}).get(name, (None, None))
-            lines.append(f"| {label(name)} | {h} | {_f(t['mean'])} | {_f(t.get('median'))} | {_f(t['max'])} | "
-                         f"{_f(t.get('cpu_mean'))} | {_f(t.get('cpu_median'))} | {_f(t['prep_mean'])} | "
-                         f"{_f(t['solve_mean'])} | {ratio_cell(t.get('peer'))} |"
-                         + (f" {_f(th[0])} | {_f(th[1])} |" if heron else ""))
-    lines += ["", "Statistics: mean / median / max and prep / solve are wall clock (time.perf_counter) of each update "
-              "of the study's yaw run; CPU is the calling thread's CPU time of the update (time.thread_time, without "
-              "preemptions by other processes); the first update (cold start) is left out. "
-              + ("The thesis's columns are wall-clock mean / max on its machine. " if heron else "")
-              + ratio_note(peers)]
-    lines += ["", "Noiseless tracking fit [%] (eq. 4.8, true response; the thesis reports these only as "
-              "figures 4.14-4.19):", "", "| task | H | " + " | ".join(label(n) for n in names) + " |",
-              "|---|---|" + "---|" * len(names)]
-    for task in ("yaw", "surge"):
-        for h in sorted(result.get("fit", {}).get(task, {}), key=int):
-            row = result["fit"][task][h]
-            lines.append(f"| {task} | {h} | " + " | ".join(format_fit(row[n], ".2f", "") if n in row else "–"
-                                                           for n in names) + " |")
-    for task, tab in (("surge", "4.7"), ("yaw", "4.8")):
-        win = "t >= 2 s" if task == "surge" else "whole run"
-        lines += ["", f"**Table {tab}** {task} tracking fit [%] under noisy measurements (sigma = {NOISE_STD}, H = 20, "
-                  f"{win}):", "", "| model | ours |" + (" thesis |" if heron else ""),
-                  "|---|---|" + ("---|" if heron else "")]
-        for name in names:
-            ours = result.get("noisy_fit", {}).get(task, {})
-            ours = format_fit(ours[name], ".2f", "") if name in ours else "–"
-            lines.append(f"| {label(name)} | {ours} |"
-                         + (f" {_f(THESIS_NOISY_FIT[task].get(name), '{:.2f}')} |" if heron else ""))
-    fails = result.get("qp_failures", {})
-    total = sum(v for t in fails.values() for h in t.values() for v in h.values())
-    lines += ["", f"QP failures / non-finite solutions replaced by the shifted previous plan: {total} in all runs."]
-    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------------------------------ pipeline stage
