@@ -121,7 +121,7 @@ def _data_report(ctx: RunContext, res: dict) -> str:
     heron = study_boat(res).is_heron
     rows = ["| dataset | rows | duration [s] | seed | noise sigma | u range [m/s] | v range [m/s] | r range [rad/s] |",
             "|---|---|---|---|---|---|---|---|"]
-    for key, s in res["summary"].items():
+    for key, s in sorted(res["summary"].items()):  # one order, fresh or read back from the (sorted) JSON
         rng = " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in zip(s["nu_min"], s["nu_max"]))
         rows.append(f"| {key} | {s['rows']} | {s['duration_s']:.1f} | {s['seed']} | {s['noise_std']} | {rng} |")
     lim = " | ".join(f"{lo:.2f} .. {hi:.2f}" for lo, hi in zip(NU_MIN, NU_MAX))
