@@ -71,6 +71,21 @@ def fingerprint(results: dict) -> dict:
     return {k: (r["artifact_hash"], r["history"]) for k, r in results.items()}
 
 
+def measure(engine, name: str, n: int, t0: float, jobs: list[Job], repeat: int) -> tuple[tuple, dict]:
+    """Warm a fresh engine up (start-up: since t0), then time the jobs on it; (row, fingerprint)."""
+    warm_up(engine, jobs, n)
+    start = time.perf_counter() - t0
+    wall, res = timed_run(engine, jobs, repeat)
+    return (name, n, wall, start), fingerprint(res)
+
+
+def per_empty_job(engine, tag: str, n: int = 200) -> float:
+    """Seconds per empty job with n in flight."""
+    t0 = time.perf_counter()
+    engine.run(empty_jobs(n, tag), progress=False)
+    return (time.perf_counter() - t0) / n
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--epochs-scale", type=float, default=1.0, help="scale the quick sweep's epochs (faster runs)")
@@ -95,16 +110,10 @@ def main() -> None:
     local_empty = None
     for n in (1, 2):
         with LocalEngine(workers=n) as engine:
-            t0 = time.perf_counter()
-            warm_up(engine, jobs, n)
-            start = time.perf_counter() - t0
-            wall, res = timed_run(engine, jobs, args.repeat)
-            rows.append(("local", n, wall, start))
-            prints[("local", n)] = fingerprint(res)
+            row, prints[("local", n)] = measure(engine, "local", n, time.perf_counter(), jobs, args.repeat)
+            rows.append(row)
             if n == 2:
-                t0 = time.perf_counter()
-                engine.run(empty_jobs(200, "local"), progress=False)
-                local_empty = (time.perf_counter() - t0) / 200
+                local_empty = per_empty_job(engine, "local")
 
     overhead = None
     if ray is not None and not args.skip_ray:
@@ -114,19 +123,14 @@ def main() -> None:
                      log_to_driver=False)
             try:
                 with RayEngine() as engine:
-                    warm_up(engine, jobs, n)
-                    start = time.perf_counter() - t0
-                    wall, res = timed_run(engine, jobs, args.repeat)
-                    rows.append(("ray", n, wall, start))
-                    prints[("ray", n)] = fingerprint(res)
+                    row, prints[("ray", n)] = measure(engine, "ray", n, t0, jobs, args.repeat)
+                    rows.append(row)
                     if n == 2:
                         t0 = time.perf_counter()
                         for i in range(50):
                             engine.run([Job(f"rt {i}", "builtins:dict", {})], progress=False)
                         round_trip = (time.perf_counter() - t0) / 50
-                        t0 = time.perf_counter()
-                        engine.run(empty_jobs(200, "ray"), progress=False)
-                        overhead = (round_trip, (time.perf_counter() - t0) / 200)
+                        overhead = (round_trip, per_empty_job(engine, "ray"))
             finally:
                 ray.shutdown()
 

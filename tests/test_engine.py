@@ -73,15 +73,6 @@ def reference(jobs):
     return LocalEngine(workers=1).run(jobs, progress=False)
 
 
-@pytest.fixture(scope="module")
-def ray_cluster():
-    ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 # ------------------------------------------------------------------------------------------ engines
 
 

@@ -17,15 +17,6 @@ QUICK_SWEEP = ["reproduce", "--quick", "--only", "sweep", "--no-progress", "--wo
 
 
 @pytest.fixture(scope="module")
-def ray_cluster():
-    ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
-@pytest.fixture(scope="module")
 def runs(tmp_path_factory, ray_cluster):
     """The --quick sweep through the CLI on each engine; every engine.run call's job keys recorded."""
     calls: list[tuple[str, list[str]]] = []
