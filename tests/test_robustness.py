@@ -7,7 +7,8 @@ import pytest
 from usv_nmpc.experiments.pipeline import RunContext
 from usv_nmpc.experiments.robustness import (GridPoint, RobustnessConfig, default_point, grid_points,
                                              robustness_settings, run_robustness)
-from usv_nmpc.experiments.robustness_tables import aggregate, format_table, reading
+from usv_nmpc.experiments.robustness_stats import aggregate
+from usv_nmpc.experiments.robustness_tables import format_table, reading
 from usv_nmpc.models.registry import available_models, label
 
 
@@ -77,24 +78,28 @@ def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_th
     table = aggregate(res)
     lines = reading(table)
     lat = [s for s in lines if s.startswith("actuation latency") and "noisy-surge" in s]
-    assert lat and f"{label(net)} overtakes {label(phys)} at 100 ms" in lat[0]
-    assert "beyond" in lat[0]  # a 9.5-point margin against a seed std of about 1
+    assert lat and f"against {label(phys)}: " in lat[0]
+    # paired seed differences 10 and 10.9 points: clearly ahead at 100 ms, clearly behind below
+    assert f"{label(net)} overtakes from 100 ms (between 50 ms and 100 ms on this grid)" in lat[0]
     md = format_table(table)
     assert md.count("(thesis)") == len(available_models())  # the thesis's point marked on each model's row
-    assert "noisy inputs |" in md.splitlines()[0] and "| 2.00e-03 ± 0.0e+00 |" in md
+    assert "noisy inputs |" in md.splitlines()[0] and "| 2.00e-03 ± 0.00e+00 |" in md
     # every network's fit is flat from 0 to 50 ms, then jumps at 100 ms while its open-loop MSE grows:
     # that closed-loop improvement is a trend the open loop does not show
     trends = [s for s in lines if "while its open-loop MSE(H)" in s]
     assert any(s.startswith(f"{label(net)}: the closed-loop noisy-surge fit improves") for s in trends)
+    # and the identified model's flat fit while its open-loop MSE grows is said too
+    assert any(s.startswith(f"{label(phys)}: the closed-loop noisy-surge fit does not change clearly")
+               and s.endswith("worsens.") for s in trends)
 
     res, net, phys = _fake_result(learned_fit_at_100ms=70.0)
     lat = [s for s in reading(aggregate(res)) if s.startswith("actuation latency")]
-    assert lat and f"the identified {label(phys)} stays ahead at every value" in lat[0]
+    assert lat and f"{label(net)} behind at every value" in lat[0]
 
 
 def test_a_lead_inside_the_seed_spread_is_a_tie_and_the_who_wins_map_draws_it(tmp_path):
     from usv_nmpc.experiments.robustness_figures import draw_figures
-    from usv_nmpc.experiments.robustness_tables import lead
+    from usv_nmpc.experiments.robustness_stats import lead
 
     res, net, phys = _fake_result(learned_fit_at_100ms=80.0)  # net 80 / 81 against 80.0 / 80.1
     table = aggregate(res)
@@ -117,6 +122,68 @@ def test_reading_compares_the_thesis_noisy_fit_with_the_seed_spread():
     assert len(lines) == len(named)  # one line per model the thesis tabulates
     # Seeds 60 and 61 (std 0.71): every network is far outside 2 std of the thesis's 83-91 %.
     assert all("outside" in s for s in lines if not s.startswith(label(phys)))
+
+
+def test_paired_seed_differences_decide_a_lead_not_the_spread_across_seeds():
+    from usv_nmpc.experiments.robustness_stats import paired, state, stats
+
+    # a large spread across seeds (the data draw) that both models share: every seed says a > b
+    a = stats({0: 60.0, 1: 75.0, 2: 90.0})
+    b = stats({0: 59.0, 1: 74.1, 2: 88.9})
+    cmp = paired(a, b, higher=True)
+    assert cmp["n"] == 3 and abs(cmp["diff"] - 1.0) < 1e-12 and state(cmp) == "ahead"
+    assert state(paired(b, a, higher=True)) == "behind" and state(paired(a, b, higher=False)) == "behind"
+    # the same means with seed differences of both signs: no clear lead
+    assert state(paired(a, stats({0: 63.0, 1: 70.0, 2: 89.0}), higher=True)) == "tie"
+    # one seed: no spread, a relative difference above 5 % counts
+    assert state(paired(stats({0: 80.0}), stats({0: 79.0}), True)) == "tie"
+    assert state(paired(stats({0: 80.0}), stats({0: 70.0}), True)) == "ahead"
+    # seeds not in common are left out; none in common: no comparison
+    assert paired(stats({0: 1.0, 5: 2.0}), stats({5: 1.0, 6: 0.0}), True)["n"] == 1
+    assert paired(stats({0: 1.0}), stats({1: 1.0}), True) is None
+    assert stats({0: float("nan"), 1: 2.0})["n"] == 1  # a non-finite run is not averaged in
+
+
+def _one_point_result(fits: dict, s_done: dict | None = None, seeds=(0, 1, 2)) -> dict:
+    """One grid point (the thesis's) with the given noisy-surge fits {model: [per seed]}."""
+    p = GridPoint(0.1, 50.0, 0.0).as_dict()
+    jobs = {}
+    for i, seed in enumerate(seeds):
+        s_map = {m: {"mean_dist": 0.3 + 0.1 * i, "status": "completed" if (s_done or {}).get(m, [True] * 9)[i]
+                     else "timeout"} for m in fits}
+        jobs[f"{GridPoint(**p).key} seed={seed}"] = {
+            "fit": {"noisy-surge": {m: v[i] for m, v in fits.items()}}, "s_map": s_map,
+            "open_loop_mse": {m: 1e-3 for m in fits}, "training": {m: {"variant": "v"} for m in fits}}
+    return {"settings": {"points": [p], "seeds": list(seeds), "default_point": p,
+                         "job": {"horizon": 20, "epochs": {"msmlp": 300}}}, "jobs": jobs}
+
+
+def test_thesis_gap_uses_a_prediction_interval_and_calls_a_wide_seed_spread_a_finding():
+    table = aggregate(_one_point_result({"fossen": [77.9, 78.0, 78.1], "msmlp": [51.1, 76.6, 80.0]}))
+    lines = {s.split(" noisy-surge")[0]: s for s in reading(table) if "vs thesis" in s}
+    fossen, msmlp = lines[label("fossen")], lines[label("msmlp")]
+    assert "outside the 95% prediction interval" in fossen  # 78.0 +- 0.5 against the thesis's 77.32
+    assert "the thesis outside it" in fossen
+    # 69.2 +- 15.8: the thesis's 83.3 % is a plausible run; the spread itself is said
+    assert "inside the 95% prediction interval" in msmlp and "is itself the finding" in msmlp
+    assert "trained 300 epochs here; thesis" in msmlp  # the budget is named beside the gap
+
+
+def test_s_map_distance_counts_completed_runs_only_and_says_so():
+    res = _one_point_result({"fossen": [77.0, 77.0, 77.0], "seq2seq": [78.0, 78.0, 78.0]},
+                            s_done={"seq2seq": [True, False, True]})
+    table = aggregate(res)
+    row = next(r for r in table["rows"] if r["model"] == "seq2seq")
+    assert row["s_completed"] == 2 and row["s_mean_dist"]["n"] == 2
+    assert abs(row["s_mean_dist"]["mean"] - 0.4) < 1e-12  # seeds 0 and 2: 0.3 and 0.5
+    assert "(n = 2/3)" in format_table(table) and "| 2/3 |" in format_table(table)
+    assert any(s.startswith(f"{label('seq2seq')} completed the S map in 2/3 seeds") for s in reading(table))
+
+
+def test_one_seed_tables_have_no_spread_and_say_so():
+    table = aggregate(_one_point_result({"fossen": [77.6], "msmlp": [60.0]}, seeds=(0,)))
+    assert "± " not in format_table(table).split("\n", 2)[2]  # no +- on one seed
+    assert all("one seed: no spread" in s for s in reading(table) if "vs thesis" in s)
 
 
 # ------------------------------------------------------------------ the stage on a tiny grid (slow)

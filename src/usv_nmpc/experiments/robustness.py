@@ -107,7 +107,7 @@ def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | Non
 # ---------------------------------------------------------------- the stage
 def _run(ctx, folder: Path) -> dict:
     from .robustness_figures import draw_figures
-    from .robustness_tables import aggregate
+    from .robustness_stats import aggregate
 
     s = robustness_settings(ctx)
     # The run's one engine (reproduce's [study] engine / ray_address), else local processes.

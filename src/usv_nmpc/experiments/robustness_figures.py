@@ -9,13 +9,14 @@ import numpy as np
 from ..models.registry import color, label
 from .plotting import pyplot, save_figure
 from .robustness_grid import AXES, AXIS_TITLES
-from .robustness_tables import METRICS, SPREAD, axis_points, cell, lead
+from .robustness_stats import CONFIDENCE, METRICS, axis_points, cell, lead
 
 
 def plot_axes(table: dict, path: Path) -> Path:
     """Rows: metrics; columns: axes. Each model's mean over seeds with a +-1 std band."""
     plt = pyplot()
     metrics, d = table["metrics"], table["default_point"]
+    is_thesis = d == table.get("thesis_point")
     fig, axes = plt.subplots(len(metrics), len(AXES), figsize=(4.2 * len(AXES), 3.0 * len(metrics)), squeeze=False)
     for i, metric in enumerate(metrics):
         what, unit, _ = METRICS[metric]
@@ -34,7 +35,7 @@ def plot_axes(table: dict, path: Path) -> Path:
             if i == 0:
                 ax.set_title(AXIS_TITLES[axis], fontsize=10)
             if i == len(metrics) - 1:
-                ax.set_xlabel(AXIS_TITLES[axis] + "  (dotted: thesis point)", fontsize=8)
+                ax.set_xlabel(AXIS_TITLES[axis] + f"  (dotted: default point{' = thesis' if is_thesis else ''})", fontsize=8)
             if j == 0:
                 ax.set_ylabel(f"{what} [{unit}]", fontsize=9)
             if len(x) < 2:
@@ -42,7 +43,8 @@ def plot_axes(table: dict, path: Path) -> Path:
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="best")
     n = len(table["seeds"])
-    fig.suptitle(f"Closed loop against each axis, others at the thesis's point (mean ± std over {n} seed"
+    fig.suptitle(f"Closed loop against each axis, others at the {'thesis' if is_thesis else 'default'} point "
+                 f"(mean ± std over {n} seed"
                  f"{'s' if n > 1 else ''}, H = {table['horizon']})", fontsize=11)
     fig.tight_layout()
     return save_figure(fig, path)
@@ -75,16 +77,18 @@ def plot_who_wins(table: dict, path: Path) -> Path:
                 a.text(j, i, text, ha="center", va="center", fontsize=7, color="white" if clear else "0.15",
                        weight="bold" if clear else "normal")
         a.imshow(img, origin="lower", aspect="auto")
-        if d["noise_std"] in sig and d["latency_ms"] in lat:
-            j, i = sig.index(d["noise_std"]), lat.index(d["latency_ms"])
+        t = table.get("thesis_point")
+        if t and t["current"] == d["current"] and t["noise_std"] in sig and t["latency_ms"] in lat:
+            j, i = sig.index(t["noise_std"]), lat.index(t["latency_ms"])
             a.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
         a.set_xticks(range(len(sig)), [f"{s:g}" for s in sig])
         a.set_yticks(range(len(lat)), [f"{L:g}" for L in lat])
         a.set_xlabel("measurement noise sigma")
         a.set_ylabel("latency [ms]")
         a.set_title(f"best {METRICS[metric][0]}", fontsize=9)
-    fig.suptitle(f"Who wins (current {d['current']:g} m/s; black box: the thesis's point; pale, two names: "
-                 f"lead within {SPREAD:g} x the seed std)", fontsize=9)
+    coarse = "" if table.get("full_grid") else "\ncoarse grid: the default point's cross only (--full-grid fills the map)"
+    fig.suptitle(f"Who wins (current {d['current']:g} m/s; black box: the thesis's point; pale, two names: no clear "
+                 f"lead, paired seeds at {CONFIDENCE:.0%})" + coarse, fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path)
 
