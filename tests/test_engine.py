@@ -289,3 +289,22 @@ def test_duplicate_job_keys_are_refused():
     job = Job("same", "math:sqrt", {})
     with pytest.raises(ValueError, match="two jobs share the key 'same'"):
         LocalEngine(1).run([job, job], progress=False)
+
+
+def test_job_progress_in_a_log_is_a_line_with_jobs_done_and_time_left(monkeypatch, capsys):
+    from usv_nmpc.experiments.engine_base import JobBar
+
+    monkeypatch.setenv("USV_NMPC_LOG_EVERY", "1e-9")  # every update prints (a minute by default)
+    jobs = [Job(f"k{i}", "math:sqrt", {}, cost=c) for i, c in enumerate((1.0, 3.0))]
+    bar = JobBar(jobs, "robustness grid", enabled=True)  # stderr is no terminal under pytest
+    assert bar.shown
+    bar.advance("k1", 0.5)
+    bar.finish(jobs[0])
+    bar.close()
+    err = capsys.readouterr().err.splitlines()
+    assert "\r" not in "".join(err) and any(s.startswith("robustness grid: 38%") for s in err)  # 1.5 of 4
+    assert any("jobs 1/2" in s and "left" in s for s in err) and "done in" in err[-1]
+    bar = JobBar(jobs, "quiet", enabled=False)
+    bar.finish(jobs[0])
+    bar.close()
+    assert capsys.readouterr().err == ""

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-from ..utils.progress import progress_bar, show_progress
+from ..utils.progress import progress_bar
 
 
 class EngineError(RuntimeError):
@@ -126,7 +126,7 @@ class JobBar:
         self.frac = dict.fromkeys(self.cost, 0.0)
         self.total = sum(self.cost.values()) or 1.0
         self.n, self.done, self.t0 = len(jobs), 0, time.monotonic()
-        self.shown = show_progress(enabled) and self.n > 0
+        self.shown = bool(enabled) and self.n > 0  # a bar on a terminal, a line a minute in a log
         self.bar = progress_bar(total=100.0, desc=desc, unit="%", enabled=self.shown, smoothing=0.1,
                                 bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]{postfix}")
         self._show()
