@@ -186,6 +186,37 @@ def test_one_seed_tables_have_no_spread_and_say_so():
     assert all("one seed: no spread" in s for s in reading(table) if "vs thesis" in s)
 
 
+def test_the_job_cache_follows_what_changes_a_job_and_not_the_grid_or_the_seeds(tmp_path):
+    from usv_nmpc.experiments.robustness import cache_folder
+
+    def folder(**options):
+        ctx = RunContext(out=tmp_path, quick=True, options={"progress": False, **options})
+        return cache_folder(tmp_path, robustness_settings(ctx))
+
+    base = folder()
+    assert folder(robustness={"seeds": 5, "full_grid": True, "currents": [0.0, 0.3]}) == base
+    assert folder(robustness={"noise_training": "none"}) != base
+    assert folder(epochs_scale=0.5) != base
+    assert folder(plant_args={"m": 30.0}) != base  # another hull: other jobs
+    # the grid sets latency and noise itself: such plant settings are dropped (and said), not keyed
+    ctx = RunContext(out=tmp_path, quick=True, options={"plant_args": {"latency": 0.2}})
+    s = robustness_settings(ctx)
+    assert s["plant"]["dropped"] == ["latency"] and cache_folder(tmp_path, s) == base
+    assert s["job"]["s_u_ref"] == 2.5 and s["job"]["job_schema"] >= 2  # thesis 4.6.2 on the Heron
+    ctx = RunContext(out=tmp_path, quick=True, options={"mission_speeds": {"s": {"u_ref": 2.0}}})
+    assert robustness_settings(ctx)["job"]["s_u_ref"] == 2.0  # [missions.s] u_ref, as the position stage
+
+
+def test_a_plant_the_grid_cannot_set_is_not_flown_and_the_report_says_why(tmp_path):
+    from usv_nmpc.experiments.robustness import stages
+
+    stage = stages()[0]
+    ctx = RunContext(out=tmp_path, quick=True, options={"plant": "ws://127.0.0.1:9", "progress": False})
+    res = stage.run(ctx, tmp_path)
+    assert res["skipped"].startswith("not run: the grid sets the noise, latency and current of the built-in")
+    assert "ws://127.0.0.1:9" in stage.report(ctx, res) and stage.summary(res) == res["skipped"]
+
+
 # ------------------------------------------------------------------ the stage on a tiny grid (slow)
 TINY = {"tasks": ["noisy-surge"], "quick_train_duration": 80.0, "quick_val_duration": 30.0}
 

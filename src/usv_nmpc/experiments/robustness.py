@@ -21,6 +21,7 @@ from .robustness_grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOC
 from .study_models import budget_epochs, identified_models, networks, selected_architectures
 
 JOB_FUNCTION = "usv_nmpc.experiments.robustness_job:robustness_job"
+JOB_SCHEMA = 2  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
 
 
 def robustness_config(ctx) -> RobustnessConfig:
@@ -35,7 +36,37 @@ def robustness_settings(ctx) -> dict:
     base = int(ctx.options.get("seed", 0))
     seeds = [base] if ctx.quick else [base + k for k in range(cfg.seeds)]
     return {"job": job, "points": [p.as_dict() for p in grid_points(cfg, ctx.quick)], "seeds": seeds,
-            "default_point": default_point(cfg).as_dict(), "full_grid": bool(cfg.full_grid and not ctx.quick)}
+            "default_point": default_point(cfg).as_dict(), "full_grid": bool(cfg.full_grid and not ctx.quick),
+            "plant": grid_plant(ctx)}
+
+
+def grid_plant(ctx) -> dict:
+    """The study's plant as the grid uses it: only the built-in one has noise, latency and current to
+    set; its other settings (--plant-arg m=30 ...) are kept, the ones the grid sets are dropped."""
+    from .robustness_job import GRID_SET
+
+    spec = str(ctx.options.get("plant", "builtin"))
+    args = dict(ctx.options.get("plant_args") or {})
+    if spec != "builtin":
+        return {"spec": spec, "args": {}, "dropped": [], "usable": False}
+    return {"spec": spec, "args": {k: v for k, v in args.items() if k not in GRID_SET},
+            "dropped": sorted(k for k in args if k in GRID_SET), "usable": True}
+
+
+def s_map_speed(ctx, plant_args: dict) -> tuple[float, str]:
+    """The S map's u_ref as the position stage chooses it ([missions.s], else the thesis's on the Heron)."""
+    from ..control.missions import get_mission
+    from .position import mission_speed
+
+    spec = (ctx.options.get("mission_speeds") or {}).get(S_MAP) or {}
+    heron = not plant_args
+    top = None
+    if not spec.get("u_ref") and (spec.get("u_ref_fraction") or not heron):
+        from ..data.top_speed import measure_top_speed
+        from ..plant.factory import make_plant
+
+        top = measure_top_speed(make_plant("builtin", plant_args))["top_speed"]
+    return mission_speed(get_mission(S_MAP), spec, top, heron)
 
 
 def job_settings(ctx, cfg: RobustnessConfig) -> dict:
@@ -50,7 +81,10 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
     from .velocity import TASKS
 
     dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
-    return {"version": __version__, "identified": identified_models(), "networks": networks(),
+    plant = grid_plant(ctx)
+    u_ref, how = s_map_speed(ctx, plant["args"]) if plant["usable"] else (None, "")
+    return {"version": __version__, "job_schema": JOB_SCHEMA, "plant_args": plant["args"], "s_u_ref": u_ref,
+            "s_u_ref_chosen": how, "identified": identified_models(), "networks": networks(),
             "architectures": selected_architectures(), "epochs": epochs, "horizon": H,
             "tasks": list(cfg.tasks), "durations_s": dur,
             "train_duration": cfg.quick_train_duration if ctx.quick else cfg.train_duration,
@@ -110,6 +144,9 @@ def _run(ctx, folder: Path) -> dict:
     from .robustness_stats import aggregate
 
     s = robustness_settings(ctx)
+    if not s["plant"]["usable"]:
+        return {"settings": s, "skipped": f"not run: the grid sets the noise, latency and current of the built-in "
+                                          f"plant; the study's plant '{s['plant']['spec']}' has none to set"}
     # The run's one engine (reproduce's [study] engine / ray_address), else local processes.
     res = run_robustness(ctx.out, s, engine=getattr(ctx, "engine", None), workers=ctx.options.get("workers"),
                          progress=ctx.progress)
@@ -121,18 +158,25 @@ def _run(ctx, folder: Path) -> dict:
 def _report(ctx, res: dict) -> str:
     from .robustness_tables import format_report
 
+    if res.get("skipped"):
+        return f"## Closed-loop robustness (issue #15)\n\n{res['skipped']} (docs/robustness-notes.md).\n"
     return format_report(res, f"stages/{ctx.stage_dir('robustness').name}", quick=ctx.quick)
 
 
 def _summary(res: dict) -> str:
     from .robustness_tables import reading
 
+    if res.get("skipped"):
+        return res["skipped"]
     lines = reading(res["table"])
     return f"{len(res['settings']['points'])} points x {len(res['settings']['seeds'])} seeds " \
            f"({res['jobs_run']} run, {res['jobs_cached']} cached); " + (lines[0] if lines else "")
 
 
 def _publish(doc: dict, res: dict) -> None:
+    if res.get("skipped"):
+        doc["robustness"] = {"skipped": res["skipped"]}
+        return
     doc["robustness"] = {"table": res["table"], "points": res["settings"]["points"],
                          "seeds": res["settings"]["seeds"]}
 

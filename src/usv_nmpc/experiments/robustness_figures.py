@@ -35,7 +35,8 @@ def plot_axes(table: dict, path: Path) -> Path:
             if i == 0:
                 ax.set_title(AXIS_TITLES[axis], fontsize=10)
             if i == len(metrics) - 1:
-                ax.set_xlabel(AXIS_TITLES[axis] + f"  (dotted: default point{' = thesis' if is_thesis else ''})", fontsize=8)
+                where = "default point" + (" = thesis" if is_thesis else "")
+                ax.set_xlabel(AXIS_TITLES[axis] + f"  (dotted: {where})", fontsize=8)
             if j == 0:
                 ax.set_ylabel(f"{what} [{unit}]", fontsize=9)
             if len(x) < 2:
@@ -86,7 +87,8 @@ def plot_who_wins(table: dict, path: Path) -> Path:
         a.set_xlabel("measurement noise sigma")
         a.set_ylabel("latency [ms]")
         a.set_title(f"best {METRICS[metric][0]}", fontsize=9)
-    coarse = "" if table.get("full_grid") else "\ncoarse grid: the default point's cross only (--full-grid fills the map)"
+    coarse = "" if table.get("full_grid") else \
+        "\ncoarse grid: the default point's cross only (--full-grid fills the map)"
     fig.suptitle(f"Who wins (current {d['current']:g} m/s; black box: the thesis's point; pale, two names: no clear "
                  f"lead, paired seeds at {CONFIDENCE:.0%})" + coarse, fontsize=9)
     fig.tight_layout()

@@ -34,14 +34,19 @@ def training_variant(noise_std: float, rule: str) -> str:
     return f"input augmentation sigma = {noise_std:g}, clean targets, clean-validation checkpoint"
 
 
+GRID_SET = ("seed", "noise_std", "latency", "disturbance", "initial_eta")  # plant settings the grid owns
+
+
 def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = True, current: bool = True,
-           initial_eta=(0.0, 0.0, 0.0)):
+           initial_eta=(0.0, 0.0, 0.0), plant_args: Mapping | None = None):
+    """The built-in plant (with the study's other plant settings) at the point's noise, latency and current."""
     from ..plant.disturbance import Disturbance
-    from ..plant.heron import HeronPlant
+    from ..plant.factory import make_plant
 
     c = float(point["current"]) if current else 0.0
     dist = Disturbance(current_velocity=current_vector(c, direction_deg)) if c else None
-    return HeronPlant(seed=seed, noise_std=float(point["noise_std"]) if noisy else 0.0,
+    sigma = float(point["noise_std"]) if noisy else 0.0
+    return make_plant("builtin", dict(plant_args or {}), seed=seed, noise_std=sigma,
                       latency=float(point["latency_ms"]) / 1000.0, disturbance=dist, initial_eta=initial_eta)
 
 
@@ -81,10 +86,14 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     from .position import controller_for, path_metrics
     from .velocity import run_velocity_task
 
+    from dataclasses import replace
+
     p = payload
     point, seed, H, direction = p["point"], int(p["seed"]), int(p["horizon"]), float(p["current_direction_deg"])
+    args = p.get("plant_args") or {}
     t0, c0 = time.perf_counter(), time.process_time()
-    data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]))  # noqa: E731
+    data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]),  # noqa: E731
+                                  plant_args=args)
     train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
     val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
     t_data, c_data = time.perf_counter() - t0, time.process_time() - c0
@@ -103,14 +112,16 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
             t1 = time.perf_counter()
             if task == S_MAP:
                 mission = get_mission(S_MAP)
+                if p.get("s_u_ref") and float(p["s_u_ref"]) != mission.u_ref:
+                    mission = replace(mission, u_ref=float(p["s_u_ref"]))
                 ctrl = controller_for(model, H)
                 b, compiled = ctrl.ocp.handle.seconds, ctrl.ocp.handle.built
-                plant = _plant(point, seed, direction, initial_eta=mission.start)
+                plant = _plant(point, seed, direction, initial_eta=mission.start, plant_args=args)
                 run = run_mission(plant, ctrl, mission, record_predictions=False)
                 s_map[name] = {**path_metrics(mission, run.true_eta[:, :2]), "status": run.status,
                                "completion_s": run.completion_s, "qp_failures": int(sum(run.failures.values()))}
             else:
-                plant = _plant(point, seed, direction)
+                plant = _plant(point, seed, direction, plant_args=args)
                 _, met = run_velocity_task(model, task, H, seed=seed, duration=float(p["durations_s"][task]),
                                            noise_std=float(point["noise_std"]), plant=plant)
                 b, compiled = met["build_s"], met["solver_built"]
@@ -130,5 +141,5 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
             "rows": {"train": len(train), "val": len(val)}}
 
 
-__all__ = ["AUGMENT", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "robustness_job",
+__all__ = ["AUGMENT", "GRID_SET", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "robustness_job",
            "training_variant"]
