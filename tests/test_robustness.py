@@ -274,3 +274,11 @@ def test_the_same_seed_gives_the_same_numbers(tiny_grid):
     cached = res["jobs"][job.key]
     assert again["fit"] == cached["fit"]
     assert again["open_loop_mse"] == cached["open_loop_mse"]
+
+
+def test_reproduce_runs_the_grid_by_default_and_the_study_file_can_leave_it_out():
+    from usv_nmpc.experiments.reproduce import stages
+
+    stage = next(s for s in stages() if s.name == "robustness")
+    assert stage.enabled(RunContext(out=None, quick=False, options={}))
+    assert not stage.enabled(RunContext(out=None, quick=False, options={"robustness": {"enabled": False}}))
