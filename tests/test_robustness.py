@@ -86,11 +86,11 @@ def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_th
     assert "noisy inputs |" in md.splitlines()[0] and "| 2.00e-03 ± 0.00e+00 |" in md
     # every network's fit is flat from 0 to 50 ms, then jumps at 100 ms while its open-loop MSE grows:
     # that closed-loop improvement is a trend the open loop does not show
-    trends = [s for s in lines if "while its open-loop MSE(H)" in s]
-    assert any(s.startswith(f"{label(net)}: the closed-loop noisy-surge fit improves") for s in trends)
+    trends = [s for s in lines if s.startswith("From 0 ms to 100 ms, the closed-loop noisy-surge fit")]
+    assert any(" improves (" in s and f"{label(net)} 60.5 -> 90.5 %" in s and s.endswith("worsens.")
+               for s in trends)
     # and the identified model's flat fit while its open-loop MSE grows is said too
-    assert any(s.startswith(f"{label(phys)}: the closed-loop noisy-surge fit does not change clearly")
-               and s.endswith("worsens.") for s in trends)
+    assert any(" does not change clearly (" in s and f"{label(phys)} 80 -> 80 %" in s for s in trends)
 
     res, net, phys = _fake_result(learned_fit_at_100ms=70.0)
     lat = [s for s in reading(aggregate(res)) if s.startswith("actuation latency")]
@@ -163,10 +163,10 @@ def test_thesis_gap_uses_a_prediction_interval_and_calls_a_wide_seed_spread_a_fi
     lines = {s.split(" noisy-surge")[0]: s for s in reading(table) if "vs thesis" in s}
     fossen, msmlp = lines[label("fossen")], lines[label("msmlp")]
     assert "outside the 95% prediction interval" in fossen  # 78.0 +- 0.5 against the thesis's 77.32
-    assert "the thesis outside it" in fossen
+    assert "the thesis's value below every seed" in fossen
     # 69.2 +- 15.8: the thesis's 83.3 % is a plausible run; the spread itself is said
     assert "inside the 95% prediction interval" in msmlp and "is itself the finding" in msmlp
-    assert "trained 300 epochs here; thesis" in msmlp  # the budget is named beside the gap
+    assert "trained 300 epochs here; the velocity stage's noise-trained networks 1000" in msmlp  # the budget named
 
 
 def test_s_map_distance_counts_completed_runs_only_and_says_so():

@@ -123,19 +123,27 @@ def thesis_gaps(table: dict) -> list[str]:
             else:
                 half = t_quantile(c["n"]) * c["std"] * (1 + 1 / c["n"]) ** 0.5
                 lo, hi = min(c["values"]), max(c["values"])
+                where = ("within the seeds' range" if lo <= th <= hi else
+                         f"{'below' if th < lo else 'above'} every seed")
                 verdict = (f"{'inside' if abs(gap) <= half else 'outside'} the {CONFIDENCE:.0%} prediction interval "
-                           f"of one more seed ({c['mean'] - half:.1f}-{c['mean'] + half:.1f} %); seeds range "
-                           f"{lo:.1f}-{hi:.1f} %{'' if lo <= th <= hi else ', the thesis outside it'}")
+                           f"of one more seed ({c['mean'] - half:.1f} to {min(100.0, c['mean'] + half):.1f} %; seeds "
+                           f"{lo:.1f}-{hi:.1f} %, the thesis's value {where})")
                 if c["std"] > WIDE_SPREAD:
                     verdict += (f"; the seed std of {c['std']:.1f} points is itself the finding: one run "
                                 "of this model says little")
             epochs = table.get("epochs", {}).get(m)
-            info = model_info(m) if _is_network(m) else None
-            trained = (f" (trained {epochs} epochs here; thesis {info.thesis_epochs})"
-                       if info and epochs and info.thesis_epochs and epochs != info.thesis_epochs else "")
+            full = _noisy_epochs().get(m)
+            trained = (f" (trained {epochs} epochs here; the velocity stage's noise-trained networks {full})"
+                       if epochs and full and epochs != full else "")
             out.append(f"{label(m)} {task} at the thesis's point: {c['mean']:.2f} % vs thesis {th:.2f} % "
                        f"(gap {gap:+.2f} points){trained}, {verdict}.")
     return out
+
+
+def _noisy_epochs() -> dict:
+    from .study_models import budget_epochs
+
+    return budget_epochs("neural_noisy")  # thesis 4.5.3's noise-trained networks
 
 
 def _trend(a: dict | None, b: dict | None, higher: bool) -> int:
@@ -164,7 +172,7 @@ def open_loop_trends(table: dict, axis: str) -> list[str]:
     lo, hi = pts[0], pts[-1]
     span = f"from {_value(axis, lo[axis])} to {_value(axis, hi[axis])}"
     words = {1: "worsens", -1: "improves", 0: "does not change clearly"}
-    out = []
+    groups: dict[tuple, list[str]] = {}  # (metric, closed-loop trend, open-loop trend) -> models
     for m in table["models"]:
         ol = _trend(cell(table, lo, m, ol_metric), cell(table, hi, m, ol_metric), False)
         for metric in table["metrics"]:
@@ -173,8 +181,12 @@ def open_loop_trends(table: dict, axis: str) -> list[str]:
                 continue
             cl = _trend(a, b, higher_is_better(metric))
             if cl != ol:
-                out.append(f"{label(m)}: the closed-loop {METRICS[metric][0]} {words[cl]} {span} "
-                           f"({a['mean']:.3g} -> {b['mean']:.3g} {METRICS[metric][1]}) while its {what} {words[ol]}.")
+                groups.setdefault((metric, cl, ol), []).append(
+                    f"{label(m)} {a['mean']:.3g} -> {b['mean']:.3g} {METRICS[metric][1]}")
+    out = []
+    for (metric, cl, ol), who in groups.items():
+        out.append(f"{span.capitalize()}, the closed-loop {METRICS[metric][0]} {words[cl]} ({'; '.join(who)}) "
+                   f"while the {what} of {'that model' if len(who) == 1 else 'each'} {words[ol]}.")
     for metric in table["metrics"]:
         wc = [winner(table, p, metric) for p in pts]
         wo = [winner(table, p, ol_metric) for p in pts]
