@@ -14,6 +14,10 @@ Peer: one noisy-surge flight of the identified model, warm solver, timed in the 
 
     .venv/bin/python benchmarks/bench_robustness.py [--seed 7] [--train-s 150] [--val-s 50]
 A seed not used before compiles every solver (cold, as in a real grid); the same seed again loads them.
+
+    .venv/bin/python benchmarks/bench_robustness.py --from-run DIR
+measures nothing: it reads the seconds every job of a finished `study robustness --out DIR` (or
+reproduce) recorded, and prints the same grid table from their median.
 """
 from __future__ import annotations
 
@@ -64,12 +68,49 @@ def peer_seconds(seed: int) -> float:
     return cpu_seconds() - c0
 
 
+def grid_table(per_job_s: float, cores: int) -> None:
+    """The coarse and full grids' job-hours and wall time at one job per worker."""
+    cfg = RobustnessConfig()
+    coarse, full = len(grid_points(cfg)) * cfg.seeds, len(grid_points(RobustnessConfig(full_grid=True))) * cfg.seeds
+    print(f"\n| grid | jobs | core-hours | this machine ({cores} workers) | " +
+          " | ".join(f"{n} Ray workers" for n in (8, 32, 108)) + " |")
+    print("|---|---:|---:|---:|" + "---:|" * 3)
+    for name, n_jobs in (("coarse (default)", coarse), ("full", full)):
+        walls = [math.ceil(n_jobs / n) * per_job_s / 3600 for n in (cores, 8, 32, 108)]
+        print(f"| {name} | {n_jobs} | {n_jobs * per_job_s / 3600:.1f} | " + " | ".join(f"{w:.2f} h" for w in walls)
+              + " |")
+
+
+def from_run(folder: str) -> None:
+    """The recorded seconds of a finished run's jobs (no measurement)."""
+    import glob
+    import json
+    import statistics as st
+    from pathlib import Path
+
+    files = sorted(glob.glob(f"{folder}/cache/robustness-*/*.json"))
+    if not files:
+        raise SystemExit(f"error: {folder}/cache/robustness-*/ holds no finished robustness job")
+    by_job = {Path(f).name: f for f in files}  # a job cached under two settings folders counts once
+    sec = [json.load(open(f))["result"]["seconds"] for f in by_job.values()]
+    part = lambda k: st.median(sum(s[k].values()) for s in sec)  # noqa: E731
+    total = [s["total"] for s in sec]
+    print(f"{len(sec)} jobs in {folder}: per job median {st.median(total):.0f} s wall ({min(total):.0f}-{max(total):.0f}); "
+          f"solver builds {part('solver_builds'):.0f} s, training {part('training'):.0f} s "
+          f"({part('training_cpu'):.0f} s CPU), flights {part('closed_loop'):.0f} s, "
+          f"data {st.median(s['data'] for s in sec):.1f} s")
+    grid_table(st.median(total), usable_cores())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--train-s", type=float, default=150.0)
     ap.add_argument("--val-s", type=float, default=50.0)
+    ap.add_argument("--from-run", metavar="DIR", help="summarize a finished run's recorded job seconds instead")
     a = ap.parse_args()
+    if a.from_run:
+        return from_run(a.from_run)
     single_thread_torch()
     payload, job = point_payload(a.seed, a.train_s, a.val_s)
     c0, w0 = cpu_seconds(), time.perf_counter()
@@ -102,15 +143,7 @@ def main() -> None:
           f"the small point = {core / max(peer, 1e-9):.0f} x that")
     print(f"full point ({cfg.train_duration:g} s / {cfg.val_duration:g} s data, epochs {full_epochs}): "
           f"about {full_point:.0f} core-s (training {full_train:.0f} s = registry estimate x {calib:.2f} measured)")
-    coarse, full = len(grid_points(cfg)) * cfg.seeds, len(grid_points(RobustnessConfig(full_grid=True))) * cfg.seeds
-    cores = usable_cores()
-    print(f"\n| grid | jobs | core-hours | this machine ({cores} workers) | " +
-          " | ".join(f"{n} Ray workers" for n in (8, 32, 108)) + " |")
-    print("|---|---:|---:|---:|" + "---:|" * 3)
-    for name, n_jobs in (("coarse (default)", coarse), ("full", full)):
-        walls = [math.ceil(n_jobs / n) * full_point / 3600 for n in (cores, 8, 32, 108)]
-        print(f"| {name} | {n_jobs} | {n_jobs * full_point / 3600:.1f} | " + " | ".join(f"{w:.2f} h" for w in walls)
-              + " |")
+    grid_table(full_point, usable_cores())
 
 
 if __name__ == "__main__":
