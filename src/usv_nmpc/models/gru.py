@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import register
-from .neural import dm, mx_sigmoid
+from .casadi_ops import dm, mx_sigmoid
 from .registry import ModelInfo
 from .seq2seq import EncoderDecoder, Seq2SeqConfig, fold_input_normalization
 

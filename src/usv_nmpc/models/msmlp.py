@@ -19,7 +19,8 @@ import numpy as np
 from ..config import H_THRUST, H_VEL
 from .registry import ModelInfo
 from .base import Transition, register
-from .neural import NeuralPredictor, check_training_fields, dm
+from .casadi_ops import dm
+from .neural import NeuralPredictor, check_training_fields
 
 
 @dataclass

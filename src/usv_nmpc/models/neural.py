@@ -1,11 +1,7 @@
-"""What the learned predictors share: windows -> tensors, the training loop, artifacts, CasADi pieces.
+"""The base of the learned predictors: fit (validation split, noise), predict, artifacts.
 
-Training (thesis 3.2.3, 4.4.2): all sliding windows are built once (data.windows), normalized to
-[-1, 1] with the Table 4.4 limits (eqs. 4.3-4.6), and kept as float32 tensors; an epoch is a
-seeded permutation cut into mini-batches, Adam with a step learning-rate schedule, and one cheap
-full-batch pass over the validation windows. The checkpoint with the lowest validation loss is
-kept (4.4.2). The loss is eq. (3.4) on normalized targets: the mean over windows and horizon
-steps of the squared Euclidean norm of the 3-vector error.
+Training (thesis 3.2.3, 4.4.2): the windows and tensors come from models/neural_data.py, the
+loop with its best-validation checkpoint from models/training.py.
 
 Validation: the `val` Dataset's windows; without one, the last 20 % of each training record's
 rows (windows are built separately on both parts, so no validation target is seen in training).
@@ -25,28 +21,25 @@ training_history.csv (per-epoch losses, informative only). Everything is checked
 """
 from __future__ import annotations
 
-import dataclasses
-
 import csv
+import dataclasses
 import hashlib
 import io
-import os
-import time
 from abc import abstractmethod
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, fields
 from pathlib import Path
-from typing import Callable, ClassVar, Iterator, Sequence
+from typing import Callable, ClassVar
 
 import numpy as np
 
 from .. import __version__
-from ..data.dataset import Dataset, excitation_report, records_label
+from ..data.dataset import excitation_report, records_label
 from ..data.normalization import Normalization
-from ..data.windows import Windows, make_windows
 from ..utils.io import atomic_directory, atomic_write_json, atomic_write_text, dumps_json, read_json
 from .base import ARTIFACT_META, Predictor
 from .boat import BoatRecord, boat_from_data, check_data_boat
+from .neural_data import as_datasets, build_windows, datasets_hash, window_tensors
+from .training import resolve_threads, torch_settings, train_network
 
 WEIGHTS_FILE = "weights.pt"
 HISTORY_FILE = "training_history.csv"
@@ -58,194 +51,6 @@ MIN_LR_STEP = 10  # [epochs] shortest learning-rate halving period of a compress
 class ArtifactError(ValueError):
     """A model folder that cannot be used; the message names the file and what is wrong."""
 
-
-def resolve_threads(n: int | None) -> int:
-    """torch_threads=None -> 1: these nets are too small to gain from more threads, and extra threads
-    cost a lot on a loaded machine (docs/models-notes.md)."""
-    if n is None:
-        return 1
-    if int(n) < 1:
-        raise ValueError(f"torch_threads must be >= 1 or None, got {n}")
-    return int(n)
-
-
-@contextmanager
-def torch_settings(threads: int | None) -> Iterator[None]:
-    """The thread count for one training run; the previous count comes back after.
-
-    torch.use_deterministic_algorithms is not switched on: it slows training (docs/models-notes.md),
-    and the CPU kernels used here (Linear, LSTM, GRU, Adam) already give the same numbers for the
-    same seed and thread count (tests/test_neural.py checks it).
-    """
-    import torch
-
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(resolve_threads(threads))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(prev_threads)
-
-
-# --------------------------------------------------------------------------------------- training
-
-@dataclass
-class TrainResult:
-    epochs_run: int
-    best_epoch: int  # 1-based epoch whose weights were kept
-    best_val_loss: float
-    initial_val_loss: float  # before the first update: a training run must beat it
-    train_time_s: float
-    history: list[tuple[int, float, float, float]] = field(default_factory=list)  # epoch, train, val, lr
-
-    def summary(self) -> dict:
-        return {
-            "epochs_run": self.epochs_run,
-            "best_epoch": self.best_epoch,
-            "best_val_loss": self.best_val_loss,
-            "initial_val_loss": self.initial_val_loss,
-            "final_train_loss": self.history[-1][1] if self.history else None,
-            "train_time_s": round(self.train_time_s, 3),
-        }
-
-
-def horizon_mse(pred, target):
-    """Eq. (3.4): mean over windows and steps of ||Y - Y_hat||^2 (sum over u, v, r)."""
-    return ((pred - target) ** 2).sum(-1).mean()
-
-
-def train_network(net, train_inputs: Sequence, train_target, val_inputs: Sequence, val_target, *,
-                  epochs: int, batch_size: int, lr: float, lr_step_epochs: int, lr_gamma: float,
-                  grad_clip: float | None, seed: int, progress: bool = True,
-                  callback: Callable[[int, float, float], object] | None = None,
-                  desc: str = "training") -> TrainResult:
-    """Mini-batch Adam on tensors already in memory; keeps the best-validation weights in `net`.
-
-    `callback(epoch, train_loss, val_loss)` runs after every epoch (1-based); returning True stops
-    the training early (the best checkpoint so far is kept).
-    """
-    import torch
-
-    from ..utils.progress import progress_bar
-
-    n = len(train_target)
-    gen = torch.Generator().manual_seed(int(seed))
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, int(lr_step_epochs)), gamma=lr_gamma)
-    params = [p for p in net.parameters() if p.requires_grad]
-
-    def val_loss() -> float:
-        net.eval()
-        with torch.no_grad():
-            loss = float(horizon_mse(net(*val_inputs), val_target))
-        net.train()
-        return loss
-
-    best = val_loss()
-    initial = best
-    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-    best_epoch = 0
-    history = []
-    t0 = time.perf_counter()
-    bar = progress_bar(range(1, epochs + 1), desc=desc, unit="epoch", enabled=progress)
-    net.train()
-    epoch = 0
-    for epoch in bar:
-        perm = torch.randperm(n, generator=gen)
-        total = 0.0
-        for start in range(0, n, batch_size):
-            idx = perm[start:start + batch_size]
-            loss = horizon_mse(net(*(x[idx] for x in train_inputs)), train_target[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if grad_clip:
-                torch.nn.utils.clip_grad_norm_(params, grad_clip)
-            opt.step()
-            total += loss.detach().item() * len(idx)
-        train_loss = total / n
-        lr_now = opt.param_groups[0]["lr"]
-        sched.step()
-        v = val_loss()
-        if v < best:  # strict: ties keep the earlier (smaller-step) checkpoint
-            best, best_epoch = v, epoch
-            best_state = {k: t.detach().clone() for k, t in net.state_dict().items()}
-        history.append((epoch, train_loss, v, lr_now))
-        bar.set_postfix(train=f"{train_loss:.3e}", val=f"{v:.3e}", best=f"{best:.3e}", refresh=False)
-        if not np.isfinite(train_loss):
-            bar.close()
-            raise FloatingPointError(f"{desc}: training loss became {train_loss} at epoch {epoch}; "
-                                     f"lower the learning rate (lr={lr}) or set grad_clip")
-        if callback is not None and callback(epoch, train_loss, v) is True:
-            break
-    bar.close()
-    net.load_state_dict(best_state)
-    net.eval()
-    return TrainResult(epochs_run=epoch, best_epoch=best_epoch, best_val_loss=float(best),
-                       initial_val_loss=float(initial), train_time_s=time.perf_counter() - t0, history=history)
-
-
-# --------------------------------------------------------------------------------------- data
-
-def as_datasets(data) -> list[Dataset]:
-    """A Dataset or a sequence of Datasets (separate records; windows never cross a record boundary)."""
-    items = [data] if isinstance(data, Dataset) else list(data)
-    if not items or not all(isinstance(d, Dataset) for d in items):
-        raise TypeError(f"expected a Dataset or a list of Datasets, got {type(data).__name__}")
-    return items
-
-
-def datasets_hash(items: list[Dataset]) -> str:
-    """Dataset.content_hash() for one record; for several, the sha256 of their hashes in order."""
-    if len(items) == 1:
-        return items[0].content_hash()
-    return hashlib.sha256("\n".join(d.content_hash() for d in items).encode()).hexdigest()
-
-
-def concat_windows(parts: list[Windows]) -> Windows:
-    if len(parts) == 1:
-        return parts[0]
-    return Windows(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Windows)))
-
-
-def build_windows(records: list[tuple[np.ndarray, np.ndarray]], vel_history: int, thrust_history: int,
-                  horizon: int, what: str) -> Windows:
-    parts = []
-    for i, (nu, tau) in enumerate(records):
-        try:
-            parts.append(make_windows(nu, tau, vel_history, thrust_history, horizon))
-        except ValueError as exc:
-            raise ValueError(f"{what} record {i}: {exc}") from None
-    return concat_windows(parts)
-
-
-def window_tensors(w: Windows, norm: Normalization):
-    """Normalized float32 tensors (nu_hist, tau_hist, tau_future) and the normalized target."""
-    import torch
-
-    def t(a):
-        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-
-    inputs = (t(norm.nu.normalize(w.nu_hist)), t(norm.tau.normalize(w.tau_hist)),
-              t(norm.tau.normalize(w.tau_future)))
-    return inputs, t(norm.nu.normalize(w.target))
-
-
-# --------------------------------------------------------------------------------------- CasADi
-
-def dm(a) -> "object":
-    import casadi as ca
-
-    return ca.DM(np.asarray(a, dtype=float))
-
-
-def mx_sigmoid(z):
-    """sigma(z) = (1 + tanh(z/2)) / 2: equal to 1/(1+exp(-z)) and never overflows."""
-    import casadi as ca
-
-    return 0.5 * (1.0 + ca.tanh(0.5 * z))
-
-
-# --------------------------------------------------------------------------------------- predictor base
 
 class NeuralPredictor(Predictor):
     """Shared fit / predict / save / load for the torch predictors (MS-MLP, Seq2Seq LSTM and GRU).

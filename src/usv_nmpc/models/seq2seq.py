@@ -29,7 +29,8 @@ import numpy as np
 from ..config import H_VEL
 from .registry import ModelInfo
 from .base import CodegenHooks, LstmEncoder, LstmStep, Transition, register
-from .neural import NeuralPredictor, check_training_fields, dm, mx_sigmoid
+from .casadi_ops import dm, mx_sigmoid
+from .neural import NeuralPredictor, check_training_fields
 
 
 @dataclass
