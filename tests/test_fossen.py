@@ -11,12 +11,10 @@ from usv_nmpc.config import THESIS_FOSSEN_PARAMS, THRUST_MAX, THRUST_MIN, TS
 from usv_nmpc.data.dataset import Dataset, write_dataset
 from usv_nmpc.data.windows import make_windows
 from usv_nmpc.models import available_models, load_predictor
-from usv_nmpc.models.fossen import (
-    PARAM_NAMES, FossenFitConfig, FossenModel, format_fossen_tables, identify_fossen, params_to_vector,
-    simulate_theta, vector_to_params,
-)
+from usv_nmpc.models.fossen import FossenFitConfig, FossenModel, format_fossen_tables, identify_fossen
+from usv_nmpc.models.fossen_dynamics import PARAM_NAMES, params_to_vector, simulate_theta, vector_to_params
 from usv_nmpc.data.dataset import ExcitationError
-from usv_nmpc.models.fossen import COND_WARN, identifiability
+from usv_nmpc.models.fossen_identifiability import COND_WARN, identifiability
 from usv_nmpc.models.metrics import fit_percent, format_fit, horizon_mse, joint_mse
 from usv_nmpc.utils.io import dumps_json
 
