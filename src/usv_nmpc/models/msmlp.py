@@ -39,7 +39,7 @@ class MSMLPConfig:
     seed: int = 0  # weights init, shuffling and training noise
     noise_std: float = 0.0  # train-time velocity noise std [physical units]; 0.1 for 4.5.3
     noise_on_targets: bool = False  # False: augment the velocity inputs only (4.5.3); True: as if measured
-    torch_threads: int | None = None  # None -> 1 (small nets; see neural.resolve_threads)
+    torch_threads: int | None = None  # None -> 1 (small nets; see training.resolve_threads)
 
     def __post_init__(self):
         check_training_fields(self)
