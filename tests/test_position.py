@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
-from usv_nmpc.control.missions import (Arc, Limits, Line, PathMission, Track, WaypointMission, load_mission,
-                                       s_mission, save_mission, star_mission)
+from usv_nmpc.control.missions import (Limits, PathMission, WaypointMission, load_mission, s_mission, save_mission,
+                                       star_mission)
+from usv_nmpc.control.tracks import Arc, Line, Track
 from doubles import untrained_seq2seq
 from usv_nmpc.experiments.position import path_metrics, run_metrics
 from usv_nmpc.plant.base import Observation
