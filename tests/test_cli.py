@@ -400,9 +400,11 @@ _SLOW_STUDY = textwrap.dedent("""
 def _start_study(tmp_path, mode):
     script = tmp_path / "study.py"
     script.write_text(_SLOW_STUDY)
+    # SIGINT at its default in the child: a shell starting pytest in the background ignores it, and
+    # Python then keeps it ignored (no KeyboardInterrupt), which is not what a user's Ctrl-C meets
     return subprocess.Popen([sys.executable, str(script), str(tmp_path / "study"), mode], cwd=tmp_path,
                             env=dict(os.environ, PYTHONPATH=SRC), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _wait_partial(tmp_path, proc):
