@@ -83,16 +83,18 @@ def grid_table(per_job_s: float, cores: int) -> None:
 
 def from_run(folder: str) -> None:
     """The recorded seconds of a finished run's jobs (no measurement)."""
-    import glob
-    import json
     import statistics as st
     from pathlib import Path
 
-    files = sorted(glob.glob(f"{folder}/cache/robustness-*/*.json"))
-    if not files:
+    from usv_nmpc.experiments.job_cache import JobCache
+
+    results = {}  # a job cached under two settings folders counts once
+    for folder_ in sorted(Path(folder).glob("cache/robustness-*")):
+        cache = JobCache(folder_)
+        results.update({k: cache.get(k) for k in cache.keys()})
+    if not results:
         raise SystemExit(f"error: {folder}/cache/robustness-*/ holds no finished robustness job")
-    by_job = {Path(f).name: f for f in files}  # a job cached under two settings folders counts once
-    sec = [json.load(open(f))["result"]["seconds"] for f in by_job.values()]
+    sec = [r["seconds"] for r in results.values()]
     part = lambda k: st.median(sum(s[k].values()) for s in sec)  # noqa: E731
     total = [s["total"] for s in sec]
     print(f"{len(sec)} jobs in {folder}: per job median {st.median(total):.0f} s wall ({min(total):.0f}-{max(total):.0f}); "
