@@ -7,7 +7,8 @@ They produce `Transition`s exactly as trained models would (the OCP code sees no
   hooks.lstm_step and the C encoder from hooks.lstm_encoder, as the shipped Seq2Seq has them
   (analytic=False: plain AD and the NumPy encoder; c_code=False: the MX Jacobian only).
 - `random_msmlp(H)`: 2 x 64 tanh MLP on [nu_hist (5x3), tau_hist (4x2), plan (2H)] -> 3H with the
-  residual on nu_k (3.2.2); condensed.
+  residual on nu_k (3.2.2); condensed, the network declared as layers in hooks.multistep like the
+  shipped MS-MLP (analytic=False: the MX only).
 Weights are drawn with a seed; they are scaled to keep rollouts bounded, not to be accurate.
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from usv_nmpc.config import NU_MAX, NU_MIN, TAU_MAX, TAU_MIN
 from usv_nmpc.models.base import CodegenHooks, LstmEncoder, LstmStep, Transition
+from usv_nmpc.models.layers import Affine, Dense, MultiStepNet
 from usv_nmpc.models.lstm_jacobian import decoder_transition
 from usv_nmpc.utils.io import sha256_json
 
@@ -96,7 +98,15 @@ class SyntheticModel:
         def init(nu_hist, tau_hist):
             return np.concatenate([np.asarray(nu_hist, float).ravel(), np.asarray(tau_hist, float).ravel()])
 
-        return Transition("condensed", x, u, x, nu_k, init, nu_horizon=nu_h, horizon=H, name=self.name)
+        hooks = CodegenHooks()
+        if self.analytic:  # the same network as standard layers, as the shipped MS-MLP declares it
+            mid, half = np.concatenate([np.tile(_NU_MID, nv), np.tile(_TAU_MID, nt + H)]), \
+                np.concatenate([np.tile(_NU_HALF, nv), np.tile(_TAU_HALF, nt + H)])
+            layers = (Dense(w["W1"], w["b1"], "tanh"), Dense(w["W2"], w["b2"], "tanh"), Dense(w["W3"], w["b3"]))
+            hooks = CodegenHooks(multistep=MultiStepNet(layers, Affine(mid, half),
+                                                        Affine(np.tile(_NU_MID, H), np.tile(_NU_HALF, H)),
+                                                        3 * nv + 2 * nt, tuple(3 * (nv - 1) + j % 3 for j in range(3 * H))))
+        return Transition("condensed", x, u, x, nu_k, init, nu_horizon=nu_h, horizon=H, name=self.name, hooks=hooks)
 
     def transition(self, H: int) -> Transition:
         if self.name == "seq2seq":
@@ -122,7 +132,8 @@ def random_seq2seq(seed: int = 0, hidden: int = 32, head: int = 32, vel_history:
     return SyntheticModel("seq2seq", w, vel_history, vel_history, None, analytic, c_code)
 
 
-def random_msmlp(H: int, seed: int = 0, width: int = 64, vel_history: int = 5, thrust_history: int = 4) -> SyntheticModel:
+def random_msmlp(H: int, seed: int = 0, width: int = 64, vel_history: int = 5, thrust_history: int = 4,
+                 analytic: bool = True) -> SyntheticModel:
     rng = np.random.default_rng(seed)
     n_in = 3 * vel_history + 2 * thrust_history + 2 * H
     w = {
@@ -130,7 +141,7 @@ def random_msmlp(H: int, seed: int = 0, width: int = 64, vel_history: int = 5, t
         "W2": rng.normal(0, 1 / np.sqrt(width), (width, width)), "b2": rng.normal(0, 0.1, width),
         "W3": rng.normal(0, 0.1 / np.sqrt(width), (3 * H, width)), "b3": np.zeros(3 * H),
     }
-    return SyntheticModel("msmlp", w, vel_history, thrust_history, H)
+    return SyntheticModel("msmlp", w, vel_history, thrust_history, H, analytic)
 
 
 def untrained_seq2seq(seed: int = 0, width: int = 8, head_hidden: int = 6):

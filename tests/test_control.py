@@ -18,7 +18,7 @@ from usv_nmpc.control.controller import RtiController
 from usv_nmpc.control.loop import run_closed_loop
 from usv_nmpc.control.options import VelocityOcpOptions
 from usv_nmpc.control.velocity_ocp import build_velocity_ocp
-from usv_nmpc.codegen.sources import model_step_source
+from usv_nmpc.codegen.sources import model_code, model_step_source
 from doubles import random_msmlp, random_seq2seq, untrained_seq2seq
 from usv_nmpc.models.fossen import FossenModel
 
@@ -295,8 +295,9 @@ def test_velocity_table_states_speed_against_plain_acados_timed_in_the_same_run(
     assert "thread-CPU median" in md and "First thrust vs plain acados" in md
 
 
-def _compile_c_function(src: str, name: str, tmp_path):
-    """Build a CasADi-ABI C function into a shared library and return a NumPy caller (x, u) -> (x_next, d x_next / d [u; x])."""
+def _compile_c_function(src: str, name: str, tmp_path, weights: np.ndarray):
+    """Build a CasADi-ABI C function (x, u, W) into a shared library and return a NumPy caller
+    (x, u) -> (x_next, d x_next / d [u; x]) with W the model's weight block."""
     import ctypes
     import subprocess
 
@@ -310,9 +311,11 @@ def _compile_c_function(src: str, name: str, tmp_path):
         x, u = np.ascontiguousarray(x, float), np.ascontiguousarray(u, float)
         nx = x.size
         xn, jac = np.zeros(nx), np.zeros((nx, nx + u.size))  # row i = column i of J^T (column-major J^T)
-        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), None),
+        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), W.ctypes.data_as(P)),
                    (P * 2)(xn.ctypes.data_as(P), jac.ctypes.data_as(P)), None, None, 0) == 0
         return xn, jac  # jac = d x_next / d [u; x]
+
+    W = np.ascontiguousarray(weights, float)
 
     return call
 
@@ -328,7 +331,7 @@ def test_c_decoder_step_and_jacobian_equal_casadi_ad(source, tmp_path):
         m = untrained_seq2seq()
         tr, tr_ad = m.transition(5), m.transition(5, analytic_jacobian=False)
     assert model_step_source(tr.hooks) is not None and model_step_source(tr_ad.hooks) is None
-    call = _compile_c_function(model_step_source(tr.hooks)("fj"), "fj", tmp_path)
+    call = _compile_c_function(model_step_source(tr.hooks)("fj"), "fj", tmp_path, model_code(tr.hooks).weights)
     ux = ca.vertcat(tr_ad.u, tr_ad.x)
     f = ca.Function("f", [tr_ad.x, tr_ad.u], [tr_ad.x_next, ca.jacobian(tr_ad.x_next, ux)])
     nx = tr.x.shape[0]

@@ -104,8 +104,9 @@ def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
     np.testing.assert_allclose(y[NY * H:], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu], atol=1e-10)
 
 
-def _compiled_step(src: str, name: str, tmp_path):
-    """Build a CasADi-ABI function (x, u, p) -> (x_next, J^T) with its workspace; caller -> (x_next, d x_next / d [u; x])."""
+def _compiled_step(src: str, name: str, tmp_path, weights: np.ndarray):
+    """Build a CasADi-ABI function (x, u, W) -> (x_next, J^T) with its workspace (W: the model's weight block);
+    caller -> (x_next, d x_next / d [u; x])."""
     import ctypes
     import subprocess
 
@@ -122,10 +123,12 @@ def _compiled_step(src: str, name: str, tmp_path):
     def call(x, u):
         x, u = np.ascontiguousarray(x, float), np.ascontiguousarray(u, float)
         xn, jac = np.zeros(x.size), np.zeros((x.size, x.size + u.size))  # row i = column i of J^T
-        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), None),
+        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), W.ctypes.data_as(P)),
                    (P * 2)(xn.ctypes.data_as(P), jac.ctypes.data_as(P)),
                    iw.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), w.ctypes.data_as(P), 0) == 0
         return xn, jac
+
+    W = np.ascontiguousarray(weights, float)
 
     return call
 
@@ -137,6 +140,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     model C step that writes its Jacobian in place (jac_layout) and one that does not (copied)."""
     import casadi as ca
 
+    from usv_nmpc.codegen.sources import model_code
     from usv_nmpc.control.pose import NP, pose_model
     from doubles import random_seq2seq
 
@@ -146,7 +150,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     assert pm.c_fun_jac is not None and pm.jac_xu is not None
     src = pm.c_fun_jac("pstep")
     assert ("memcpy(col + " not in src) == direct  # in place: no copy of the model's Jacobian columns
-    call = _compiled_step(src, "pstep", tmp_path)
+    call = _compiled_step(src, "pstep", tmp_path, model_code(tr.hooks).weights)
     n = pm.x.shape[0]
     ux = ca.vertcat(pm.u, pm.x)
     f = ca.Function("f", [pm.x, pm.u], [pm.x_next, ca.horzcat(pm.jac_xu[:, n:], pm.jac_xu[:, :n]),

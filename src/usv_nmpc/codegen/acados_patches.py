@@ -5,7 +5,8 @@
   itself). Why: acados_template always generates and compiles the exact cost Hessian, even under
   Gauss-Newton, which never evaluates it; ours writes structural zeros (less code to compile).
   The dynamics need no swap: they use the generic extension point (codegen/dynamics.py).
-  The swap is scoped to one generation (a context manager), never left in place.
+  The swap is scoped to one generation (a context manager), never left in place. So is the swap
+  of its EXTERNAL cost generator for our C of a cost (codegen/multistep.py), when we give one.
 - `patch_cond_alg`: HPIPM's full-condensing algorithm, which acados 0.2 fixes to "N2-nx3", set in
   the generated solver C (no option exists).
 """
@@ -80,17 +81,37 @@ def patch_cond_alg(code_dir: str, model_name: str, cond_alg: int) -> None:
         fh.write(src)
 
 
+def external_cost_writer(sources: dict):
+    """A stand-in for acados_template's EXTERNAL cost generation that writes our C files instead
+    ({file name: C}, e.g. codegen/multistep.py's cost with its Gauss-Newton Hessian)."""
+
+    def write(model, stage_type, opts):
+        cost_dir = os.path.join(opts["code_export_directory"], f"{model.name}_cost")
+        os.makedirs(cost_dir, exist_ok=True)
+        mid = {"initial": "_cost_ext_cost_0", "path": "_cost_ext_cost", "terminal": "_cost_ext_cost_e"}[stage_type]
+        names = [f for f in sources if f.startswith(model.name + mid + "_fun")]
+        if len(names) != 3:
+            raise CodegenError(f"no C for the {stage_type} EXTERNAL cost of {model.name}")
+        for fname in names:
+            with open(os.path.join(cost_dir, fname), "w") as fh:
+                fh.write(sources[fname])
+
+    return write
+
+
 @contextlib.contextmanager
-def template_generation(gauss_newton: bool = True):
+def template_generation(gauss_newton: bool = True, external_cost: dict | None = None):
     """acados_template's generation with our NONLINEAR_LS cost generator (Gauss-Newton only; see the
-    module docstring); restored on exit."""
+    module docstring) and, with `external_cost` ({file name: C}), our EXTERNAL cost files; restored on exit."""
     import acados.acados_template.acados_ocp_solver as aos
 
-    saved = aos.generate_c_code_nls_cost, aos.check_casadi_version
+    saved = aos.generate_c_code_nls_cost, aos.check_casadi_version, aos.generate_c_code_external_cost
     aos.check_casadi_version = lambda: None
     if gauss_newton:
         aos.generate_c_code_nls_cost = nls_cost_generator
+    if external_cost is not None:
+        aos.generate_c_code_external_cost = external_cost_writer(external_cost)
     try:
         yield
     finally:
-        aos.generate_c_code_nls_cost, aos.check_casadi_version = saved
+        aos.generate_c_code_nls_cost, aos.check_casadi_version, aos.generate_c_code_external_cost = saved

@@ -14,7 +14,7 @@ import os
 from . import acados_patches, dynamics, rti_step, stage_io
 from .sources import X0Source
 
-CODEGEN = 6  # bump when the generated code changes in a way the other key parts do not show
+CODEGEN = 7  # bump when the generated code changes in a way the other key parts do not show
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,11 @@ class SolverCode:
     stage_io: dimensions of the custom_update stage I/O, or None.
     rti_step: our SQP_RTI step in place of acados's (codegen/rti_step.py; it lives in the stage
         I/O's custom-update file, so it needs stage_io).
+    slot_index: index in the acados parameters of the model's weight-block slot (codegen/weights.py): the C
+        step and CasADi's code of a parametric x_next (weight_symbol) read the model's numbers there.
+    external_cost: (model name) -> {file name: C} of an EXTERNAL cost (codegen/multistep.py), else
+        acados's generation.
+    weights_as_data: no model number is compiled in (the solver serves every model of its architecture).
     """
 
     jacobian: object | None = None
@@ -52,6 +57,10 @@ class SolverCode:
     cond_alg: int | None = None
     stage_io: StageDims | None = None
     rti_step: bool = False
+    slot_index: int | None = None
+    weight_symbol: object | None = None
+    external_cost: Callable[[str], dict] | None = None
+    weights_as_data: bool = False
 
     def __post_init__(self):
         if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
@@ -71,6 +80,12 @@ class SolverCode:
             key["rti_step"] = rti_step.CODEGEN
         if self.step_source is not None:
             key["c_fun_jac"] = sha256_json({"src": self.step_source("f")})[:20]  # a fixed name: the code itself
+        if self.weights_as_data:
+            key["weights"] = "data"
+        if self.external_cost is not None:
+            key["ext_cost"] = sha256_json(self.external_cost("f"))[:20]
+        if self.weight_symbol is not None:
+            key["parametric"] = int(self.weight_symbol.shape[0])
         if self.x0 is not None:
             key["c_initial_state"] = sha256_json({"src": self.x0.source("f0"), "nv": self.x0.vel_history,
                                                   "nt": self.x0.thrust_history})[:20]
@@ -95,9 +110,10 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
             if gn:  # acados's generic dynamics extension point: it copies the source from the cwd
                 dynamics.use_generic(ocp.model)
                 dynamics.write_source(ocp.code_export_directory, ocp.model, code.jacobian, code.step_source,
-                                      None if code.x0 is None else code.x0.source, x0_symbol(ocp.model.name))
+                                      None if code.x0 is None else code.x0.source, x0_symbol(ocp.model.name),
+                                      code.slot_index, code.weight_symbol)
                 os.chdir(ocp.code_export_directory)
-            with acados_patches.template_generation(gn):
+            with acados_patches.template_generation(gn, None if code.external_cost is None else code.external_cost(ocp.model.name)):
                 template_generate(ocp, json_file=json_file)
         finally:
             os.chdir(cwd)

@@ -85,6 +85,10 @@ class PoseModel:
     # (function_name) -> C source of the whole step + Jacobian (codegen.pose_step), when the
     # Transition offers its C step (hooks, codegen.sources) and nu(x) is linear; else None (MX path)
     c_fun_jac: object | None = None
+    # the MX path of a parametric model (hooks.parametric): x_next with its parameters as the MX input
+    # weight_symbol (the compiled solver reads them as data); x_next above holds their values
+    x_next_w: object | None = None
+    weight_symbol: object | None = None
 
 
 def pose_model(tr: Transition, horizon: int, ts: float = TS, *, model_step=None, in_place: bool = True) -> PoseModel:
@@ -146,7 +150,14 @@ def pose_model(tr: Transition, horizon: int, ts: float = TS, *, model_step=None,
         if model_c is not None and Vnu is not None:
             def c_step(name, _model_c=model_c, _V=Vnu.copy(), _ts=float(ts), _direct=in_place):
                 return pose_step_c_source(name, _model_c, _V, _ts, in_place=_direct)
-        return PoseModel("recursive", X, U, None, x_next, ca.vertcat(hx, U), hx, jac_xu, nx, rollout, lin, c_step)
+        x_next_w = theta = None
+        par = tr.hooks.parametric
+        if c_step is None and par is not None and jac is None:
+            theta = par.symbol
+            x1w = ca.Function("f_model_w", [tr.x, tr.u, theta], [par.x_next])(xin, U, theta)
+            x_next_w = ca.vertcat(midpoint_pose_cs(pose, nu0, g(x1w), ts), x1w)
+        return PoseModel("recursive", X, U, None, x_next, ca.vertcat(hx, U), hx, jac_xu, nx, rollout, lin, c_step,
+                         x_next_w, theta)
 
     if tr.structure == "condensed":
         H = horizon

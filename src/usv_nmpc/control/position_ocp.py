@@ -21,7 +21,8 @@ from ..models.base import Transition
 from . import acados_env, condensing
 from .options import PositionOcpOptions
 from .pose import NY, NY_X, PoseModel, pose_model
-from .solver import CompiledOcp, apply_acados_options, build_solver, model_x0_source, rti_step_for, solver_key, stage_dims
+from .solver import (CompiledOcp, apply_acados_options, build_solver, condensed_cost, model_x0_source, rti_step_for,
+                     set_stage_params, solver_key, stage_dims, weight_code)
 from .weights import check_weights
 
 
@@ -40,6 +41,7 @@ class PositionOcp(CompiledOcp):
     n_p: int  # condensed: length of [eta; histories] (0 for recursive)
     pose: PoseModel
     _weights: tuple | None = field(default=None, init=False, repr=False)
+    _p: np.ndarray | None = field(default=None, init=False, repr=False)  # condensed EXTERNAL cost: its parameters
     _x0: np.ndarray | None = field(default=None, init=False, repr=False)  # the last prepared x0 (for `predicted`)
 
     @property
@@ -56,7 +58,11 @@ class PositionOcp(CompiledOcp):
             return
         H, s = self.horizon, self.solver
         for i, w in enumerate(stage_weights(self.structure, H, Q, R, Qf, self.options.stage_cost_scale)):
-            s.cost_set(i, "W", w)
+            if self._p is not None:  # EXTERNAL cost: the diagonal rides in the parameters
+                ny = w.shape[0]
+                self._p[-1 - ny:-1] = np.diag(w)
+            else:
+                s.cost_set(i, "W", w)
         self._weights = (Q, R, Qf)
 
     def pose_state(self, eta) -> np.ndarray:
@@ -103,12 +109,17 @@ class PositionOcp(CompiledOcp):
                     s.set(i, "x", xg[i + 1])
                 s.set(H, "x", xg[H])
         else:
-            s.set(0, "p", x0)
             yref = np.zeros(NY * H + NY_X)
             for i in range(H):
                 yref[NY * i:NY * i + NY_X] = ref[i]
             yref[NY * H:] = ref[H]
-            s.set(0, "yref", yref)
+            if self._p is not None:  # EXTERNAL cost: p = [x0; yref; w; slot]
+                p, n = self._p, self.n_p
+                p[:n], p[n:n + yref.size] = x0, yref
+                s.set(0, "p", p)
+            else:
+                s.set(0, "p", x0)
+                s.set(0, "yref", yref)
             if u_guess is not None:
                 s.set(0, "u", np.ravel(u_guess))
 
@@ -130,11 +141,19 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     recursive = pm.structure == "recursive"
     options = (condensing.resolve(options, int(pm.x.shape[0]), 2, H) if recursive
                else condensing.resolve(options, 1, 2 * H, 1))  # one stage: nothing to choose
+    mc = weight_code(transition, options)
+    blocked = recursive and (step is not None or (gn and pm.weight_symbol is not None))
+    wf = {"slot_index": 0, "weight_symbol": pm.weight_symbol if step is None else None,
+          "weights_as_data": pm.linear is not None} if blocked else {}
+    ext = None if recursive else condensed_cost(transition, mc, H, options.ts)
+    n_p = (0 if pm.p is None else int(pm.p.shape[0])) + (2 * (NY * H + NY_X) + 1 if ext else 0)
+    if ext:  # p = [eta; histories; yref; w; weight slot] (codegen/multistep.py)
+        wf = {"slot_index": n_p - 1, "weights_as_data": True, "external_cost": ext}
     code = SolverCode(jacobian=pm.jac_xu, step_source=step,
                       x0=model_x0_source(transition, options, step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg,
                       stage_io=stage_dims(options, H, int(pm.x.shape[0]), NY, NY_X) if recursive else None,
-                      rti_step=rti_step_for(options, recursive))
+                      rti_step=rti_step_for(options, recursive), **wf)
     key = solver_key("position", transition, options, model_hash, code, n_inner=pm.n_inner)
     # placeholders: the weights are set at run time (`set_weights`) and are not part of the key
     Q = np.ones(NY_X) if options.Q is None else np.asarray(options.Q)
@@ -142,14 +161,18 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     Qf = Q if options.terminal_weight is None else np.asarray(options.terminal_weight)
 
     def make_ocp(model_name):
+        import casadi as ca
+
         at = acados_env.template()
         ocp = at.AcadosOcp()
         m = at.AcadosModel()
         m.name = model_name
         m.x, m.u = pm.x, pm.u
-        m.disc_dyn_expr = pm.x_next
+        m.disc_dyn_expr = pm.x_next if wf.get("weight_symbol") is None else pm.x_next_w
+        if blocked:  # the weight slot (codegen/weights.py)
+            m.p, ocp.parameter_values = ca.MX.sym("w_slot", 1), np.zeros(1)
         ocp.cost.cost_type = "NONLINEAR_LS"
-        if pm.structure == "condensed":
+        if pm.structure == "condensed" and not ext:
             m.cost_y_expr = pm.y
         Ws = stage_weights(pm.structure, H, Q, R, Qf, options.stage_cost_scale)
         if pm.structure == "recursive":
@@ -164,6 +187,17 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
             ocp.cost.yref, ocp.cost.yref_e = np.zeros(NY), np.zeros(NY_X)
             nu = 2
             ocp.constraints.x0 = np.zeros(pm.x.shape[0])
+        elif ext:  # our C: the network's Jacobian once, the pose rolled out, the Gauss-Newton Hessian;
+            # these expressions only tell acados_template the cost's kind
+            m.p = ca.MX.sym("p", n_p)
+            ocp.parameter_values = np.zeros(n_p)
+            ocp.cost.cost_type = "EXTERNAL"
+            m.cost_expr_ext_cost = 0.5 * ca.sumsqr(pm.u)
+            m.cost_expr_ext_cost_custom_hess = ca.MX(2 * H + 1, 2 * H + 1)
+            ocp.cost.cost_type_e = "LINEAR_LS"
+            ocp.cost.Vx_e, ocp.cost.W_e, ocp.cost.yref_e = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1)
+            nu = 2 * H
+            ocp.constraints.x0 = np.zeros(1)
         else:
             m.p = pm.p
             ocp.parameter_values = np.zeros(pm.p.shape[0])
@@ -181,9 +215,14 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
         apply_acados_options(ocp, options, H if recursive else 1, False)
         return ocp
 
-    built = build_solver(key, make_ocp, options, code, pm.n_inner, transition.initial_state)
+    built = build_solver(key, make_ocp, options, code, pm.n_inner, transition.initial_state, mc.weights)
+    if blocked:
+        set_stage_params(built.handle.solver, H, np.array([float(built.slot)]))
     ocp = PositionOcp(pm.structure, H, int(pm.x.shape[0]), built.handle, options,
                       n_p=0 if pm.p is None else int(pm.p.shape[0]), pose=pm, compiled_x0=built.x0, io=built.io)
+    if ext:
+        ocp._p = np.zeros(n_p)
+        ocp._p[-1] = float(built.slot)
     if options.Q is not None and options.R is not None:
         ocp.set_weights(options.Q, options.R, options.Qf)
     return ocp

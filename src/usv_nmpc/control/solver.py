@@ -12,6 +12,7 @@ from ..codegen import sources
 from ..codegen.generate import SolverCode, StageDims, generate_solver, x0_symbol
 from ..codegen.acados_patches import CodegenError
 from ..codegen.stage_io import StageIO
+from ..codegen.weights import WeightBlocks
 from ..codegen.x0 import CInitialState
 from ..models.base import Transition
 from . import acados_env
@@ -60,10 +61,50 @@ def model_x0_source(tr: Transition, options: AcadosOptions, has_step: bool) -> s
 
 def solver_key(ocp: str, tr: Transition, options: AcadosOptions, model_hash: str, code: SolverCode,
                sqp: bool = False, **shape) -> dict:
-    """The one cache key of a compiled OCP: which OCP, the model (artifact hash, structure, name,
-    sizes in `shape`), the compiled options and the codegen additions."""
-    return {"ocp": ocp, "model": model_hash, "structure": tr.structure, "name": tr.name, **shape,
-            "options": options.solver_key(), "sqp": bool(sqp), **code.cache_key()}
+    """The one cache key of a compiled OCP: which OCP, the model (structure, name, sizes in `shape`),
+    the compiled options and the codegen additions. The model's artifact hash only when its numbers
+    are compiled in: with its weights as data (code.weights_as_data) the generated sources' text
+    (in code.cache_key()) holds its architecture, and every model of that architecture shares the solver."""
+    return {"ocp": ocp, "model": "weights as data" if code.weights_as_data else model_hash,
+            "structure": tr.structure, "name": tr.name, **shape, "options": options.solver_key(), "sqp": bool(sqp),
+            **code.cache_key()}
+
+
+def weight_code(tr: Transition, options: AcadosOptions) -> sources.ModelCode:
+    """The generated C of the model's hooks and its weight block (none without Gauss-Newton: then
+    acados's own code generation runs on the MX expressions)."""
+    return sources.model_code(tr.hooks) if options.gauss_newton else sources.ModelCode()
+
+
+def weight_fields(mc: sources.ModelCode, compiled_cost_free: bool) -> dict:
+    """The SolverCode fields of a model's weight block: the slot is the last acados parameter of every
+    stage (index 0 of a recursive OCP's p); weights as data when every compiled function reads its
+    numbers there (compiled_cost_free: the cost holds none of them, e.g. LINEAR_LS)."""
+    if mc.step is None and mc.parametric is None:
+        return {}
+    return {"slot_index": 0, "weight_symbol": mc.parametric, "weights_as_data": bool(compiled_cost_free)}
+
+
+def condensed_cost(tr: Transition, mc: sources.ModelCode, H: int, ts: float):
+    """(model name) -> our EXTERNAL cost C of the condensed position OCP (codegen/multistep.py), when the
+    model declares its network as layers and nu_k is linear in its histories; else None."""
+    if mc.multistep is None:
+        return None
+    V = linear_output(tr.nu, tr.x, tr.u)
+    if V is None:
+        return None
+    from functools import partial
+
+    from ..codegen.multistep import position_cost_sources
+
+    return partial(position_cost_sources, stages=("initial", "path"), kernel=mc.multistep, n_hist=int(tr.x.shape[0]),
+                   V=V, ts=float(ts))
+
+
+def set_stage_params(solver, N: int, p: np.ndarray) -> None:
+    """The same parameters p on every stage 0..N (the weight slot of a recursive OCP)."""
+    for i in range(N + 1):
+        solver.set(i, "p", p)
 
 
 @dataclass
@@ -73,12 +114,14 @@ class Built:
     handle: acados_env.SolverHandle
     io: StageIO | None
     x0: CInitialState | None
+    slot: int = 0  # the model's weight block in the solver library (0: none)
 
 
 def build_solver(key: dict, make_ocp: Callable[[str], object], options: AcadosOptions, code: SolverCode,
-                 n_model_x: int, fallback_x0: Callable) -> Built:
-    """Compile (or load from the cache) the solver with its codegen additions; wire the stage I/O
-    and the compiled x0 map (n_model_x states of the model, fallback: the Transition's own x0)."""
+                 n_model_x: int, fallback_x0: Callable, weights: np.ndarray | None = None) -> Built:
+    """Compile (or load from the cache) the solver with its codegen additions; register the model's
+    weight block in it (when code.slot_index is set); wire the stage I/O and the compiled x0 map (n_model_x
+    states of the model, fallback: the Transition's own x0)."""
 
     def hook(ocp, json_file):
         try:
@@ -91,12 +134,16 @@ def build_solver(key: dict, make_ocp: Callable[[str], object], options: AcadosOp
     if code.stage_io is not None:
         d = code.stage_io
         io = StageIO(handle.solver, d.N, d.nx, d.nu, d.ny_x)
+    name = handle.meta["model_name"]
+    lib = str(handle.directory / f"libacados_ocp_solver_{name}.so")
+    slot = 0
+    if code.slot_index is not None:
+        slot = WeightBlocks.slot(lib, name, np.zeros(0) if weights is None else weights)
     x0 = None
     if code.x0 is not None:
-        name = handle.meta["model_name"]
-        x0 = CInitialState(str(handle.directory / f"libacados_ocp_solver_{name}.so"), x0_symbol(name), n_model_x,
-                           int(code.x0.vel_history), int(code.x0.thrust_history), fallback_x0)
-    return Built(handle, io, x0)
+        x0 = CInitialState(lib, x0_symbol(name), n_model_x, int(code.x0.vel_history), int(code.x0.thrust_history),
+                           fallback_x0, WeightBlocks.address(lib, name, slot))
+    return Built(handle, io, x0, slot)
 
 
 def stage_dims(options: AcadosOptions, N: int, nx: int, ny: int, ny_x: int) -> StageDims | None:

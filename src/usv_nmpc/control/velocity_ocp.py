@@ -27,17 +27,18 @@ custom_update call. Without hooks, CasADi's AD and code generation are used.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
-from ..codegen import sources
 from ..codegen.generate import SolverCode
+from ..codegen.multistep import velocity_cost_sources
 from ..models.base import Transition
 from . import acados_env, condensing
 from .options import VelocityOcpOptions
 from .solver import (CompiledOcp, apply_acados_options, build_solver, linear_output, model_x0_source, rti_step_for,
-                     solver_key, stage_dims)
+                     set_stage_params, solver_key, stage_dims, weight_code, weight_fields)
 
 
 @dataclass
@@ -46,6 +47,7 @@ class VelocityOcp(CompiledOcp):
 
     n_hist: int  # condensed: length of the history parameter (0 for recursive)
     sqp: bool = False  # a full SQP solve (for the converged reference), not RTI
+    _p: np.ndarray | None = field(default=None, init=False, repr=False)  # condensed EXTERNAL cost: its parameters
 
     def prepare(self, x0: np.ndarray, ref: np.ndarray, u_guess: np.ndarray | None = None) -> None:
         """x0 (nx,) or history (n_hist,); ref (H+1, 3) = nu_ref[k .. k+H]; u_guess (H, 2) warm start."""
@@ -72,6 +74,13 @@ class VelocityOcp(CompiledOcp):
                     for i in range(1, H):
                         s.set(i, "x", xg[i + 1])
                     s.set(H, "x", xg[H])
+        elif self._p is not None:  # EXTERNAL cost: the references ride in the parameters
+            p, n = self._p, self.n_hist
+            p[:n] = x0
+            p[n:n + 3 * H] = ref[1:].ravel()
+            s.set(0, "p", p)
+            if u_guess is not None:
+                s.set(0, "u", u_guess.ravel())
         else:
             s.set(0, "p", x0)
             s.set(0, "yref", np.concatenate([ref[1:].ravel(), np.zeros(2 * H)]))
@@ -106,10 +115,12 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     Vnu = linear_output(tr.nu, x, u)
     gn = options.gauss_newton
     # the C step covers value + Jacobian only, not the exact Hessian's code
-    step = sources.model_step_source(tr.hooks) if gn else None
-    code = SolverCode(jacobian=tr.hooks.jacobian, step_source=step, x0=model_x0_source(tr, options, step is not None),
-                      gauss_newton=gn, cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3),
-                      rti_step=rti_step_for(options, True))
+    mc = weight_code(tr, options)
+    blocked = mc.step is not None or mc.parametric is not None  # the model's numbers in a weight block
+    code = SolverCode(jacobian=tr.hooks.jacobian, step_source=mc.step,
+                      x0=model_x0_source(tr, options, mc.step is not None), gauss_newton=gn,
+                      cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3),
+                      rti_step=rti_step_for(options, True), **weight_fields(mc, Vnu is not None))
     key = solver_key("velocity", tr, options, model_hash, code, sqp, nx=nx,
                      cost="LINEAR_LS" if Vnu is not None else "NONLINEAR_LS")
 
@@ -120,6 +131,8 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         m.name = model_name
         m.x, m.u = x, u
         m.disc_dyn_expr = tr.x_next
+        if blocked:  # the weight slot (codegen/weights.py)
+            m.p, ocp.parameter_values = ca.MX.sym("w_slot", 1), np.zeros(1)
         ocp.model = m
         W = options.stage_cost_scale * np.diag(np.concatenate([options.Q, options.R]))
         We = np.diag(options.terminal_weight)
@@ -142,7 +155,9 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         apply_acados_options(ocp, options, H, sqp)
         return ocp
 
-    built = build_solver(key, make_ocp, options, code, nx, tr.initial_state)
+    built = build_solver(key, make_ocp, options, code, nx, tr.initial_state, mc.weights)
+    if blocked:
+        set_stage_params(built.handle.solver, H, np.array([float(built.slot)]))
     return VelocityOcp("recursive", H, nx, built.handle, options, n_hist=0, sqp=sqp, compiled_x0=built.x0,
                        io=built.io)
 
@@ -157,27 +172,39 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
         raise ValueError(f"{tr.name}: condensed Transition needs u in R^{2 * H} and nu_horizon in R^{3 * H}")
     n_hist = tr.x.shape[0]
     options = condensing.resolve(options, 1, 2 * H, 1)  # one stage: nothing to choose (N3-nx2)
-    code = SolverCode(gauss_newton=options.gauss_newton, cond_alg=options.hpipm_cond_alg)
+    ms = weight_code(tr, options)
+    ext = None if ms.multistep is None else partial(velocity_cost_sources, stages=("initial", "path"),
+                                                    kernel=ms.multistep, n_hist=n_hist)
+    n_p = n_hist + (10 * H + 1 if ext else 0)  # EXTERNAL cost: p = [histories; yref; w; weight slot]
+    code = SolverCode(gauss_newton=options.gauss_newton, cond_alg=options.hpipm_cond_alg, external_cost=ext,
+                      **({"slot_index": n_p - 1, "weights_as_data": True} if ext else {}))
     key = solver_key("velocity", tr, options, model_hash, code, sqp, n_hist=n_hist)
+    q = options.stage_cost_scale * np.tile(np.asarray(options.Q, float), H)
+    q[-3:] = options.terminal_weight  # nu_{k+H} is the terminal output of eq. (3.5)
+    w = np.concatenate([q, options.stage_cost_scale * np.tile(np.asarray(options.R, float), H)])
 
     def make_ocp(model_name):
         at = acados_env.template()
         ocp = at.AcadosOcp()
         m = at.AcadosModel()
         m.name = model_name
-        hist = ca.MX.sym("hist", n_hist)
+        hist = ca.MX.sym("hist", n_p)
         plan = ca.MX.sym("plan", 2 * H)
-        f = ca.Function(f"{model_name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
         dummy = ca.MX.sym("x", 1)
         m.x, m.u, m.p = dummy, plan, hist
         m.disc_dyn_expr = dummy  # the histories are constant over the one stage
-        m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
+        if ext:  # our C (the network's Jacobian once, the Gauss-Newton Hessian J^T diag(w) J); these
+            # expressions only tell acados_template the cost's kind
+            ocp.cost.cost_type = "EXTERNAL"
+            m.cost_expr_ext_cost = 0.5 * ca.sumsqr(plan)
+            m.cost_expr_ext_cost_custom_hess = ca.MX(2 * H + 1, 2 * H + 1)
+        else:
+            f = ca.Function(f"{model_name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
+            m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
+            ocp.cost.cost_type = "NONLINEAR_LS"
+            ocp.cost.W = np.diag(w)
+            ocp.cost.yref = np.zeros(5 * H)
         ocp.model = m
-        q = options.stage_cost_scale * np.tile(np.asarray(options.Q, float), H)
-        q[-3:] = options.terminal_weight  # nu_{k+H} is the terminal output of eq. (3.5)
-        ocp.cost.cost_type = "NONLINEAR_LS"
-        ocp.cost.W = np.diag(np.concatenate([q, options.stage_cost_scale * np.tile(np.asarray(options.R, float), H)]))
-        ocp.cost.yref = np.zeros(5 * H)
         ocp.cost.cost_type_e = "LINEAR_LS"  # nothing left at the terminal node: a zero-weight dummy
         ocp.cost.Vx_e = np.ones((1, 1))
         ocp.cost.W_e = np.zeros((1, 1))
@@ -185,9 +212,12 @@ def _build_condensed(tr: Transition, options: VelocityOcpOptions, model_hash: st
         ocp.constraints.lbu, ocp.constraints.ubu = options.thrust_box(H)  # plan = [tau_0; tau_1; ...]
         ocp.constraints.idxbu = np.arange(2 * H)
         ocp.constraints.x0 = np.zeros(1)
-        ocp.parameter_values = np.zeros(n_hist)
+        ocp.parameter_values = np.zeros(n_p)
         apply_acados_options(ocp, options, 1, sqp)
         return ocp
 
-    built = build_solver(key, make_ocp, options, code, 0, tr.initial_state)
-    return VelocityOcp("condensed", H, 1, built.handle, options, n_hist=n_hist, sqp=sqp)
+    built = build_solver(key, make_ocp, options, code, 0, tr.initial_state, ms.weights)
+    ocp = VelocityOcp("condensed", H, 1, built.handle, options, n_hist=n_hist, sqp=sqp)
+    if ext:
+        ocp._p = np.concatenate([np.zeros(n_hist + 5 * H), w, [float(built.slot)]])
+    return ocp

@@ -18,6 +18,8 @@ from typing import Callable, ClassVar, Literal
 import numpy as np
 
 from ..utils.io import read_json
+from .layers import (Affine, Dense, GruCell, LstmCell, LstmEncoder, LstmStep, MultiStepNet, Parametric,  # noqa: F401
+                     RecurrentEncoder, RecurrentStep)
 from .registry import ModelInfo, available_models, predictor_class, register  # noqa: F401
 
 ARTIFACT_META = "model.json"  # every saved model folder has this file, with at least {"model": name}
@@ -37,74 +39,32 @@ def load_predictor(path: str | Path) -> "Predictor":
 
 
 @dataclass(frozen=True, eq=False)
-class LstmStep:
-    """x_next as one 1-layer LSTM decoder step and its MLP head (PyTorch nn.LSTM / nn.Linear
-    conventions, gates (i, f, g, o)), with the normalization of tau in and nu out: what
-    codegen/lstm.py needs to write the step and its Jacobian as C. x = [nu; h; c], u = tau."""
-
-    W_ih: np.ndarray  # (4n, 2)
-    W_hh: np.ndarray  # (4n, n)
-    b_ih: np.ndarray  # (4n,)
-    b_hh: np.ndarray  # (4n,)
-    head: tuple  # ((W1, b1), (W2, b2), ...) Linear layers, the activation between consecutive ones
-    head_activation: str = "tanh"
-    tau_mean: tuple = (0.0, 0.0)
-    tau_scale: tuple = (1.0, 1.0)
-    nu_mean: tuple = (0.0, 0.0, 0.0)
-    nu_scale: tuple = (1.0, 1.0, 1.0)
-
-    def __post_init__(self):
-        _check_lstm(self, 2, "LSTM")
-
-    @property
-    def hidden(self) -> int:
-        return int(self.W_hh.shape[1])
-
-
-@dataclass(frozen=True, eq=False)
-class LstmEncoder:
-    """initial_state as one 1-layer LSTM encoder pass from zero state over `history` rows
-    (nu_t, tau_{t-1}) normalized by (in_mean, in_scale), x0 = [nu_k; h; c] (eq. 3.16)."""
-
-    W_ih: np.ndarray  # (4n, 5)
-    W_hh: np.ndarray  # (4n, n)
-    b_ih: np.ndarray
-    b_hh: np.ndarray
-    in_mean: tuple  # 5 values: (u, v, r, F_left, F_right)
-    in_scale: tuple
-    history: int  # rows of nu_hist and of tau_hist
-
-    def __post_init__(self):
-        _check_lstm(self, 5, "encoder")
-
-    @property
-    def hidden(self) -> int:
-        return int(self.W_hh.shape[1])
-
-
-def _check_lstm(cell, n_in: int, what: str) -> None:
-    """W_ih (4n, n_in) and W_hh (4n, n) as float arrays, or a ValueError naming the shapes."""
-    W_ih, W_hh = np.asarray(cell.W_ih, float), np.asarray(cell.W_hh, float)
-    n = W_hh.shape[1] if W_hh.ndim == 2 else -1
-    if W_ih.shape != (4 * n, n_in) or W_hh.shape != (4 * n, n):
-        raise ValueError(f"{what} weights: expected W_ih (4n, {n_in}) and W_hh (4n, n), got {W_ih.shape}, {W_hh.shape}")
-    object.__setattr__(cell, "W_ih", W_ih)
-    object.__setattr__(cell, "W_hh", W_hh)
-
-
-@dataclass(frozen=True, eq=False)
 class CodegenHooks:
     """What a model offers the code generation beyond its MX expressions (all optional: a model
     without hooks goes through CasADi's AD and code generation, and just works).
 
     jacobian: MX d x_next / d [x; u] (nx x (nx + nu)) in the Transition's own symbols, compiled
         instead of CasADi's AD of x_next (e.g. the analytic LSTM-cell Jacobian).
-    lstm_step / lstm_encoder: x_next / initial_state in a form codegen writes as hand-written C
-        (the per-stage dynamics call and the preparation's x0)."""
+    step / encoder: x_next / initial_state of a recursive Transition as standard layers
+        (models/layers.py); codegen writes their C (the per-stage step with its Jacobian, the x0 map).
+    multistep: nu_horizon of a condensed Transition as standard layers (its C and Jacobian).
+    parametric: x_next with the model's parameters as an MX input (CasADi's code reads them as data).
+    With these, the compiled solver holds no weights: it serves every model of the architecture.
+    lstm_step / lstm_encoder: the single-layer LSTM in its earlier form, read as step / encoder."""
 
     jacobian: object | None = None
+    step: RecurrentStep | None = None
+    encoder: RecurrentEncoder | None = None
+    multistep: MultiStepNet | None = None
+    parametric: Parametric | None = None
     lstm_step: LstmStep | None = None
     lstm_encoder: LstmEncoder | None = None
+
+    def __post_init__(self):
+        if self.step is None and self.lstm_step is not None:
+            object.__setattr__(self, "step", self.lstm_step.as_layers())
+        if self.encoder is None and self.lstm_encoder is not None:
+            object.__setattr__(self, "encoder", self.lstm_encoder.as_layers())
 
 
 @dataclass

@@ -23,7 +23,8 @@ from .. import __version__
 from ..config import NU_NAMES, THESIS_FOSSEN_FIT, THESIS_FOSSEN_MSE, THESIS_FOSSEN_PARAMS
 from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
 from .registry import ModelInfo
-from .base import ARTIFACT_META, Predictor, Transition, register
+from .base import ARTIFACT_META, CodegenHooks, Predictor, Transition, register
+from .layers import Parametric
 from .boat import BoatRecord, boat_from_data, check_data_boat
 from .fossen_dynamics import (
     N_PARAMS, PARAM_NAMES, check_params, one_step_least_squares, params_to_vector, simulate_theta, state_bound,
@@ -185,10 +186,13 @@ class FossenModel(Predictor):
 
     # ---- CasADi --------------------------------------------------------------------------------
 
-    def _casadi_expr(self):
+    def _casadi_expr(self, symbolic: bool = False):
+        """(nu, tau, nu_next) in MX; symbolic: the 13 parameters as an MX column theta, returned fourth."""
         import casadi as ca
 
-        p = vector_to_params(self.theta)  # raises the clear error when unfitted
+        theta = ca.MX.sym("theta", len(PARAM_NAMES)) if symbolic else None
+        p = ({n: theta[i] for i, n in enumerate(PARAM_NAMES)} if symbolic
+             else vector_to_params(self.theta))  # raises the clear error when unfitted
         nu = ca.MX.sym("nu", 3)
         tau = ca.MX.sym("tau", 2)
         u, v, r = nu[0], nu[1], nu[2]
@@ -200,7 +204,7 @@ class FossenModel(Predictor):
             p["gamma1"] * r + p["gamma2"] * ca.fabs(r) * r + p["gamma3"] * u * v + p["gamma4"] * u * r
             + p["gamma5"] * (f1 - f2),
         )
-        return nu, tau, nxt
+        return (nu, tau, nxt, theta) if symbolic else (nu, tau, nxt)
 
     def casadi_step(self):
         """casadi.Function('fossen', [nu (3), tau (2)], [nu_next (3)])."""
@@ -210,12 +214,18 @@ class FossenModel(Predictor):
         return ca.Function("fossen", [nu, tau], [nxt], ["nu", "tau"], ["nu_next"])
 
     def transition(self, horizon: int) -> Transition:
+        """Recursive form x = nu; hooks.parametric: x_next with the 13 parameters as an MX input (the
+        compiled solver reads them as data, so one build serves every identified Fossen model)."""
+        import casadi as ca
+
         self.check_horizon(horizon)
         nu, tau, nxt = self._casadi_expr()
+        nu_s, tau_s, nxt_s, theta = self._casadi_expr(symbolic=True)
+        nxt_p = ca.substitute([nxt_s], [nu_s, tau_s], [nu, tau])[0]  # in the Transition's own symbols
         return Transition(
             structure="recursive", x=nu, u=tau, x_next=nxt, nu=nu,
             initial_state=lambda nu_hist, tau_hist: np.asarray(nu_hist, float).reshape(-1, 3)[-1].copy(),
-            name=self.name,
+            name=self.name, hooks=CodegenHooks(parametric=Parametric(theta, self.theta, nxt_p)),
         )
 
     # ---- artifacts -----------------------------------------------------------------------------

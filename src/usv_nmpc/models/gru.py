@@ -20,6 +20,7 @@ import numpy as np
 
 from .base import register
 from .casadi_ops import dm, mx_sigmoid
+from .layers import GruCell
 from .registry import ModelInfo
 from .seq2seq import EncoderDecoder, Seq2SeqConfig, fold_input_normalization
 
@@ -90,6 +91,7 @@ class Seq2SeqGRU(EncoderDecoder):
                      thesis_epochs=None, architecture={"layers": 1, "width": 32}, order=15)
     epoch_cost = 0.9  # training time per epoch relative to the LSTM's: 0.82-1.13 measured (docs/models-notes.md)
     mx_cell = staticmethod(mx_gru_cell)
+    layer_cell = GruCell
 
     def numpy_encoder(self) -> NumpyGRUEncoder:
         c = self.config

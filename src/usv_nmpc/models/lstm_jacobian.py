@@ -13,8 +13,8 @@ z = (tau - tau_mean) / tau_scale; the head maps h' to the normalized velocity,
 nu' = head(h') * nu_scale + nu_mean (eq. 3.13), head = Linear -> act -> Linear (-> ...).
 State x = [nu (3); h (n); c (n)], input u = tau (2).
 
-The same step as hand-written C is codegen/lstm.py, from the same `LstmStep` (a model offers it
-as `CodegenHooks(lstm_step=...)`).
+The same step as generated C comes from the layer kernels (codegen/kernels.py) of the same
+network declared as standard layers (`LstmStep.as_layers()`, `CodegenHooks(step=...)`).
 """
 from __future__ import annotations
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from ..config import H_THRUST, H_VEL
 from .registry import ModelInfo
-from .base import Transition, register
+from .base import CodegenHooks, Transition, register
+from .layers import Affine, Dense, MultiStepNet
 from .casadi_ops import dm
 from .neural import NeuralPredictor, check_training_fields
 
@@ -176,4 +177,18 @@ class MSMLP(NeuralPredictor):
         nu_horizon = f.call([x[:3 * hv], x[3 * hv:], u], True, False)[0]
         return Transition(structure="condensed", x=x, u=u, x_next=x, nu=x[3 * (hv - 1):3 * hv],
                           initial_state=self.initial_state, nu_horizon=nu_horizon, horizon=horizon,
-                          name=self.name)
+                          name=self.name, hooks=CodegenHooks(multistep=self.multistep_layers()))
+
+    def multistep_layers(self) -> MultiStepNet:
+        """The network of eq. (3.19) as standard layers: [x; u] = [nu_hist; tau_hist; plan] normalized,
+        the tanh layers, the linear output, and the residual on the normalized nu_k (eq. 3.3)."""
+        w, nm = self.numpy_weights(), self.normalization
+        hv, hu, h = self.vel_history, self.thrust_history, self.horizon
+        mu_nu, sg_nu = np.asarray(nm.nu.mu, float), np.asarray(nm.nu.sigma, float)
+        mu_tau, sg_tau = np.asarray(nm.tau.mu, float), np.asarray(nm.tau.sigma, float)
+        layers = tuple(Dense(w[f"hidden.{i}.weight"], w[f"hidden.{i}.bias"], "tanh") for i in range(self.config.layers))
+        layers += (Dense(w["out.weight"], w["out.bias"]),)
+        in_norm = Affine(np.concatenate([np.tile(mu_nu, hv), np.tile(mu_tau, hu), np.tile(mu_tau, h)]),
+                         np.concatenate([np.tile(sg_nu, hv), np.tile(sg_tau, hu), np.tile(sg_tau, h)]))
+        return MultiStepNet(layers, in_norm, Affine(np.tile(mu_nu, h), np.tile(sg_nu, h)), 3 * hv + 2 * hu,
+                            tuple(3 * (hv - 1) + j % 3 for j in range(3 * h)))

@@ -28,7 +28,8 @@ import numpy as np
 
 from ..config import H_VEL
 from .registry import ModelInfo
-from .base import CodegenHooks, LstmEncoder, LstmStep, Transition, register
+from .base import CodegenHooks, LstmStep, Transition, register
+from .layers import Affine, Dense, LstmCell, RecurrentEncoder, RecurrentStep
 from .casadi_ops import dm, mx_sigmoid
 from .neural import NeuralPredictor, check_training_fields
 
@@ -164,6 +165,7 @@ class EncoderDecoder(NeuralPredictor):
 
     config_cls = Seq2SeqConfig
     cell: ClassVar[str]  # torch.nn class of encoder and decoder: "LSTM", "GRU"
+    layer_cell: ClassVar[type]  # its standard layer (models/layers.py: LstmCell, GruCell)
     state_names: ClassVar[tuple[str, ...]]  # per-layer state vectors, the hidden state h first
     architecture_extra: ClassVar[dict] = {}  # cell-specific architecture fields (saved in model.json)
     trained_horizon = None  # recursive decoder: any prediction horizon
@@ -304,7 +306,28 @@ class EncoderDecoder(NeuralPredictor):
         nxt = fns["f_dec"].call([u, *(x[3 + i * m:3 + (i + 1) * m] for i in range(k))], True, False)
         nu_next = fns["f_head_vel"].call([nxt[0]], True, False)[0]
         return Transition(structure="recursive", x=x, u=u, x_next=ca.vertcat(nu_next, *nxt), nu=x[:3],
-                          initial_state=self.initial_state, name=self.name)
+                          initial_state=self.initial_state, name=self.name,
+                          hooks=CodegenHooks(step=self.step_layers(), encoder=self.encoder_layers()))
+
+    # --- the same network as standard layers (codegen writes its C from these)
+    def _cells(self, prefix: str) -> tuple:
+        w = self.numpy_weights()
+        return tuple(self.layer_cell(w[f"{prefix}.weight_ih_l{i}"], w[f"{prefix}.weight_hh_l{i}"],
+                                     w[f"{prefix}.bias_ih_l{i}"], w[f"{prefix}.bias_hh_l{i}"])
+                     for i in range(self.config.layers))
+
+    def step_layers(self) -> RecurrentStep:
+        """The decoder step x = [nu; state] -> x_next (3.17-3.18) as standard layers."""
+        w, nm = self.numpy_weights(), self.normalization
+        head = (Dense(w["head.0.weight"], w["head.0.bias"], "tanh"), Dense(w["head.2.weight"], w["head.2.bias"]))
+        return RecurrentStep(self._cells("decoder"), head, Affine(nm.tau.mu, nm.tau.sigma), Affine(nm.nu.mu, nm.nu.sigma))
+
+    def encoder_layers(self) -> RecurrentEncoder:
+        """The encoder pass x0 = [nu_k; state] (3.16) as standard layers."""
+        nm = self.normalization
+        mu = np.concatenate([nm.nu.mu, nm.tau.mu]).astype(float)
+        sg = np.concatenate([nm.nu.sigma, nm.tau.sigma]).astype(float)
+        return RecurrentEncoder(self._cells("encoder"), Affine(mu, sg), int(self.config.history))
 
 
 @register
@@ -318,6 +341,7 @@ class Seq2Seq(EncoderDecoder):
     info = ModelInfo(label="Seq2Seq LSTM", color="tab:green", is_network=True, default_epochs=Seq2SeqConfig.epochs,
                      thesis_epochs=2000, architecture={"layers": 1, "width": 32}, order=10)
     mx_cell = staticmethod(mx_lstm_cell)
+    layer_cell = LstmCell
 
     def numpy_encoder(self) -> "NumpyEncoder":
         c = self.config
@@ -327,33 +351,24 @@ class Seq2Seq(EncoderDecoder):
         """Recursive form (3.17-3.18): x = [nu; h; c], u = tau, x+ = [f_head_vel(h+); h+; c+].
 
         With one LSTM layer and `analytic_jacobian`, hooks.jacobian holds d x+ / d [x; u] in
-        closed form (models/lstm_jacobian.py) in these same symbols; the OCP builder compiles it
-        instead of CasADi's AD (cheaper per RTI step). Deeper decoders are left to AD.
-        With `c_code` too, hooks.lstm_step / lstm_encoder carry the weights from which codegen/
-        writes the step + Jacobian (the hot per-stage call) and the encoder pass (x0) as C.
+        closed form (models/lstm_jacobian.py) in these same symbols (the OCP's MX path without C).
+        With `c_code` (and `analytic_jacobian`), hooks.step / encoder declare the network as standard
+        layers, from which codegen/ writes the step + Jacobian (the hot per-stage call) and the
+        encoder pass (x0) as C, the weights read as data. analytic_jacobian=False: CasADi's AD only.
         """
         tr = super().transition(horizon)
-        if not (analytic_jacobian and self.config.layers == 1):
-            return tr
-        step = self._lstm_step()
-        hooks = CodegenHooks(jacobian=self._analytic_jacobian(step, tr.x, tr.u), lstm_step=step if c_code else None,
-                             lstm_encoder=self._lstm_encoder() if c_code else None)
-        return replace(tr, hooks=hooks)
+        if not analytic_jacobian:
+            return replace(tr, hooks=CodegenHooks())
+        jac = self._analytic_jacobian(self._lstm_step(), tr.x, tr.u) if self.config.layers == 1 else None
+        return replace(tr, hooks=CodegenHooks(jacobian=jac, step=tr.hooks.step if c_code else None,
+                                              encoder=tr.hooks.encoder if c_code else None))
 
     def _lstm_step(self) -> LstmStep:
-        """The single-layer decoder step + head with its normalization (for the analytic Jacobian and C)."""
+        """The single-layer decoder step + head with its normalization (for the analytic Jacobian)."""
         w, nm = self.numpy_weights(), self.normalization
         return LstmStep(w["decoder.weight_ih_l0"], w["decoder.weight_hh_l0"], w["decoder.bias_ih_l0"],
                         w["decoder.bias_hh_l0"], ((w["head.0.weight"], w["head.0.bias"]), (w["head.2.weight"], w["head.2.bias"])),
                         "tanh", tau_mean=nm.tau.mu, tau_scale=nm.tau.sigma, nu_mean=nm.nu.mu, nu_scale=nm.nu.sigma)
-
-    def _lstm_encoder(self) -> LstmEncoder:
-        """The single-layer encoder pass x0 = [nu_k; h; c] (for its C twin in the preparation step)."""
-        w, nm = self.numpy_weights(), self.normalization
-        mu = np.concatenate([nm.nu.mu, nm.tau.mu]).astype(float)
-        sg = np.concatenate([nm.nu.sigma, nm.tau.sigma]).astype(float)
-        return LstmEncoder(w["encoder.weight_ih_l0"], w["encoder.weight_hh_l0"], w["encoder.bias_ih_l0"],
-                           w["encoder.bias_hh_l0"], mu, sg, int(self.config.history))
 
     @staticmethod
     def _analytic_jacobian(step: LstmStep, x, u):
