@@ -90,3 +90,129 @@ def test_a_solver_whose_weights_were_never_set_fails_the_update_instead_of_using
     tau = c(np.array([0.4, 0.0, 0.0]), refs.yaw_task(2.0).window(0.0, 4))
     assert c.statuses[-1] != 0 and c.failures["qp_status"] + c.failures["non_finite"] == 1
     np.testing.assert_array_equal(tau, 0.0)
+
+
+# ---- the generated C of standard layers against CasADi's AD of the model's own MX (no solver builds)
+
+def _untrained(cls, layers: int, seed: int = 0):
+    import torch
+
+    torch.manual_seed(seed)
+    m = cls(width=5, head_hidden=4, layers=layers, epochs=1)
+    m._set_net(m.build_net(m.architecture()))
+    return m
+
+
+def _compile(sources: dict, tmp_path, prefix: str):
+    """Compile C files (and a weight-block registry) into one library; (library, slot of `block`)."""
+    import ctypes
+    import subprocess
+
+    from usv_nmpc.codegen import weights
+
+    files = []
+    for i, src in enumerate(list(sources.values()) + [weights.registry_source(prefix)]):
+        f = tmp_path / f"{prefix}_{i}.c"
+        f.write_text(src)
+        files.append(str(f))
+    so = tmp_path / f"{prefix}.so"
+    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-o", str(so), *files, "-lm"], check=True)
+    return ctypes.CDLL(str(so))
+
+
+def _P(a):
+    import ctypes
+
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+@pytest.mark.parametrize("cell,layers", [("gru", 1), ("gru", 2), ("lstm", 2)])
+def test_generated_recursive_step_jacobian_and_x0_are_the_models(cell, layers, tmp_path):
+    """Any stack of LSTM / GRU cells with a Dense head: the generated step and Jacobian are the MX
+    transition and its AD Jacobian, the generated x0 map the model's encoder (NumPy)."""
+    import ctypes
+
+    import casadi as ca
+
+    from usv_nmpc.codegen.sources import model_code
+    from usv_nmpc.models.gru import Seq2SeqGRU
+    from usv_nmpc.models.seq2seq import Seq2Seq
+
+    m = _untrained(Seq2SeqGRU if cell == "gru" else Seq2Seq, layers)
+    tr = m.transition(5)
+    mc = model_code(tr.hooks)
+    assert mc.step is not None and mc.x0 is not None
+    lib = _compile({"s": mc.step("fj"), "e": mc.x0.source("x0f")}, tmp_path, "k")
+    fj, x0f = lib.fj, lib.x0f
+    W = np.ascontiguousarray(mc.weights)
+    P = ctypes.POINTER(ctypes.c_double)
+    nx = tr.x.shape[0]
+    ad = ca.Function("f", [tr.x, tr.u], [tr.x_next, ca.jacobian(tr.x_next, ca.vertcat(tr.u, tr.x))])
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        x, u = rng.normal(size=nx), rng.uniform(-19.88, 33.6, size=2)
+        xn, J = np.zeros(nx), np.zeros((nx, nx + 2))
+        assert fj((P * 3)(_P(x), _P(u), _P(W)), (P * 2)(_P(xn), _P(J)), None, None, 0) == 0
+        xa, Ja = (np.asarray(v) for v in ad(x, u))
+        np.testing.assert_allclose(xn, xa.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J, Ja, rtol=0, atol=1e-12)
+        nh, th = rng.normal(scale=0.5, size=(5, 3)), rng.uniform(-19.88, 33.6, size=(5, 2))
+        x0 = np.zeros(nx)
+        assert x0f(_P(nh), _P(th), _P(x0), _P(W)) == 0
+        np.testing.assert_allclose(x0, m.initial_state(nh, th), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("ocp", ["velocity", "position"])
+def test_generated_condensed_cost_is_the_mx_cost_with_its_gauss_newton_hessian(ocp, tmp_path):
+    """The condensed OCP's EXTERNAL cost from the MS-MLP's layers: value, gradient J^T w (y - yref) and
+    Gauss-Newton Hessian J^T diag(w) J of the MX outputs (velocity: [nu_horizon; plan]; position: the
+    pose rolled out over them), for its own weights found through the slot in p."""
+    import casadi as ca
+
+    from usv_nmpc.codegen.multistep import position_cost_sources, velocity_cost_sources
+    from usv_nmpc.codegen.sources import model_code
+    from usv_nmpc.control.pose import pose_model
+    from usv_nmpc.control.solver import linear_output
+
+    H = 4
+    m = random_msmlp(H=H, seed=3, width=6)
+    tr = m.transition(H)
+    mc = model_code(tr.hooks)
+    n_hist = tr.x.shape[0]
+    rng = np.random.default_rng(5)
+    hist = np.concatenate([rng.normal(scale=0.3, size=15), rng.uniform(-19, 33, 8)])
+    plan = rng.uniform(-19, 33, 2 * H)
+    u = ca.MX.sym("u", 2 * H)
+    if ocp == "velocity":
+        src = velocity_cost_sources("c", ("initial",), mc.multistep, n_hist)
+        y = ca.vertcat(ca.Function("f", [tr.x, tr.u], [tr.nu_horizon])(hist, u), u)
+        head = hist
+    else:
+        src = position_cost_sources("c", ("initial",), mc.multistep, n_hist, linear_output(tr.nu, tr.x, tr.u), 0.1)
+        pm = pose_model(tr, H, 0.1)
+        head = np.concatenate([[2.0, -1.0, 0.6], hist])
+        y = ca.Function("y", [pm.p, pm.u], [pm.y])(head, u)
+    lib = _compile(src, tmp_path, "c")
+    import ctypes
+
+    add = lib.c_weights_add
+    add.argtypes, add.restype = [ctypes.c_void_p, ctypes.c_int], ctypes.c_int
+    W = np.ascontiguousarray(mc.weights)
+    slot = add(W.ctypes.data, W.size)
+    ny = y.shape[0]
+    yref, w = rng.normal(size=ny), rng.uniform(0.1, 10, ny)
+    p = np.concatenate([head, yref, w, [slot]])
+    nux = 2 * H + 1
+    cost, g, Hs = np.zeros(1), np.zeros(nux), np.zeros(nux * nux)
+    P = ctypes.POINTER(ctypes.c_double)
+    x = np.zeros(1)
+    assert lib.c_cost_ext_cost_0_fun_jac_hess((P * 4)(_P(x), _P(plan), None, _P(p)),
+                                              (P * 5)(_P(cost), _P(g), _P(Hs), None, None), None, None, 0) == 0
+    J = ca.jacobian(y, u)
+    r = y - yref
+    ref = ca.Function("r", [u], [0.5 * ca.sum1(w * r * r), ca.mtimes(J.T, w * r), ca.mtimes([J.T, ca.diag(w), J])])
+    c0, g0, H0 = (np.asarray(v) for v in ref(plan))
+    np.testing.assert_allclose(cost, c0.ravel(), rtol=1e-12)
+    np.testing.assert_allclose(g[:-1], g0.ravel(), rtol=0, atol=1e-10 * np.abs(g0).max())
+    np.testing.assert_allclose(Hs.reshape(nux, nux)[:-1, :-1], H0, rtol=0, atol=1e-10 * np.abs(H0).max())
+    assert g[-1] == 0.0 and not np.any(Hs.reshape(nux, nux)[-1])  # nothing on the dummy state

@@ -24,6 +24,14 @@ from .weights import GET, Packer, declare
 
 CODEGEN = 1  # bump when the C below changes
 
+# AVX2 and baseline clones of the network function, picked at load time by the CPU (GCC on x86-64):
+# ~2.5x on its matrix products; no FMA, so both clones round alike (the same numbers on every CPU)
+CLONES = """#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define USV_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define USV_CLONES
+#endif"""
+
 
 class MultiStepKernel:
     """The prediction of a `MultiStepNet` (see the module docstring); its numbers go into `pk`."""
@@ -45,7 +53,7 @@ class MultiStepKernel:
         net, nx, nu = self.net, self.net.n_x, self.n_u
         n_in, n_out = net.n_in, net.n_out
         L = len(net.layers)
-        c = [f"static void {fname}(const double* xin, const double* uin, const double* W, double* out, double* Jn, int ldj) {{",
+        c = [f"static USV_CLONES void {fname}(const double* xin, const double* uin, const double* W, double* out, double* Jn, int ldj) {{",
              f"  double z[{n_in}];",
              f"  for (int i = 0; i < {nx}; ++i) z[i] = (xin[i] - W[{self.o_mean} + i]) / W[{self.o_scale} + i];",
              f"  for (int i = 0; i < {nu}; ++i) z[{nx} + i] = (uin[i] - W[{self.o_mean + nx} + i]) / W[{self.o_scale + nx} + i];"]
@@ -86,11 +94,9 @@ class MultiStepKernel:
             if not last:
                 c.append(f"  double D{k}[{m * nu}];")
             scale = f"d{k}[r] * W[{self.o_os} + r]" if last else f"d{k}[r]"
-            c.append(f"  for (int r = 0; r < {m}; ++r) {{ double* Dr = {dst} + r * {stride}; for (int q = 0; q < {nu}; ++q) Dr[q] = 0.0;"
-                     f" const double* wr = W + {ow} + r * {mp};"
-                     f" for (int j = 0; j < {mp}; ++j) {{ const double a = wr[j]; const double* Dj = D{k - 1} + j * {nu};"
-                     f" for (int q = 0; q < {nu}; ++q) Dr[q] += a * Dj[q]; }}"
-                     f" const double s = {scale}; for (int q = 0; q < {nu}; ++q) Dr[q] *= s; }}")
+            c.append(f"  for (int r = 0; r < {m}; ++r) {{ double* Dr = {dst} + r * {stride}; const double* wr = W + {ow} + r * {mp};")
+            c.append(_row_times(f"D{k - 1}", mp, nu))
+            c.append(f"    const double s = {scale}; for (int q = 0; q < {nu}; ++q) Dr[q] *= s; }}")
         if res is not None and any(r >= nx for r in res):
             c.append(f"  for (int j = 0; j < {n_out}; ++j) if (RES[j] >= {nx}) Jn[j * ldj + RES[j] - {nx}] += "
                      f"W[{self.o_os} + j] / W[{self.o_scale} + RES[j]];")
@@ -98,11 +104,47 @@ class MultiStepKernel:
         return "\n".join(c) + "\n"
 
 
-def _ext_cost(name: str, n_x: int, nu: int, np_: int, y_c: str, ny: int, kernel_c: str, hess: bool, grad: bool) -> str:
+def _row_times(D: str, mp: int, nu: int) -> str:
+    """C of Dr[0..nu) = sum_j wr[j] D[j][0..nu) (D row-major, nu columns): one axpy per j (vectorized)."""
+    return (f"    for (int q = 0; q < {nu}; ++q) Dr[q] = 0.0;\n"
+            f"    for (int j = 0; j < {mp}; ++j) {{ const double a = wr[j]; const double* Dj = {D} + j * {nu};"
+            f" for (int q = 0; q < {nu}; ++q) Dr[q] += a * Dj[q]; }}")
+
+
+def _gauss_newton(fname: str, ny: int, nu: int, nux: int, unit: list[int]) -> str:
+    """`static void fname(y, Jy, yref, wy, g, Hs)`: the gradient J^T w (y - yref) and the Gauss-Newton
+    Hessian J^T diag(w) J (lower triangle, then mirrored) over the stacked outputs; rows whose plan
+    Jacobian is a unit vector (unit[i] = its column, else -1) are added directly."""
+    dense = [i for i in range(ny) if unit[i] < 0]
+    return f"""static const int {fname}_ROWS[{max(len(dense), 1)}] = {{{','.join(map(str, dense)) or '0'}}};
+static const int {fname}_UNIT[{ny}] = {{{','.join(map(str, unit))}}};
+static USV_CLONES void {fname}(const double* y, const double* Jy, const double* yref, const double* wy, double* g, double* Hs) {{
+  if (g) {{
+    for (int q = 0; q < {nux}; ++q) g[q] = 0.0;
+    for (int k = 0; k < {len(dense)}; ++k) {{ const int i = {fname}_ROWS[k]; const double a = wy[i] * (y[i] - yref[i]);
+      const double* Ji = Jy + i * {nu}; for (int q = 0; q < {nu}; ++q) g[q] += a * Ji[q]; }}
+    for (int i = 0; i < {ny}; ++i) if ({fname}_UNIT[i] >= 0) g[{fname}_UNIT[i]] += wy[i] * (y[i] - yref[i]);
+  }}
+  if (Hs) {{
+    for (int q = 0; q < {nux * nux}; ++q) Hs[q] = 0.0;
+    for (int k = 0; k < {len(dense)}; ++k) {{ const int i = {fname}_ROWS[k]; const double* Ji = Jy + i * {nu};
+      const double wi = wy[i]; if (wi == 0.0) continue;
+      for (int a = 0; a < {nu}; ++a) {{ const double v = wi * Ji[a]; double* col = Hs + a * {nux};
+        for (int b = a; b < {nu}; ++b) col[b] += v * Ji[b]; }} }}
+    for (int i = 0; i < {ny}; ++i) if ({fname}_UNIT[i] >= 0) Hs[{fname}_UNIT[i] * {nux + 1}] += wy[i];
+    for (int a = 0; a < {nu}; ++a) for (int b = a + 1; b < {nu}; ++b) Hs[b * {nux} + a] = Hs[a * {nux} + b];
+  }}
+}}
+"""
+
+
+def _ext_cost(name: str, n_x: int, nu: int, np_: int, y_c: str, ny: int, kernel_c: str, hess: bool, grad: bool,
+              unit: list[int]) -> str:
     """One of acados's EXTERNAL cost functions (CasADi ABI: (x, u, z, p) -> (cost[, grad[, hess_ux, hess_z,
     hess_z_ux]])) around y_c, C that sets y (ny) and, with `want_j`, its plan Jacobian rows Jy (ny x nu)."""
     nux = nu + n_x
     outs = [(1, 1)] + ([(nux, 1)] if grad else []) + ([(nux, nux), (0, 0), (0, nux)] if hess else [])
+    gn = f"{name}_gn"
     body = f"""  const double* p = arg[3];
   const double* W = {GET}((int) p[{np_ - 1}]);
 {nan_guard([(i, r * cc) for i, (r, cc) in enumerate(outs) if r * cc])}  const double* yref = p + {np_ - 1 - 2 * ny}; const double* wy = yref + {ny};
@@ -113,23 +155,10 @@ def _ext_cost(name: str, n_x: int, nu: int, np_: int, y_c: str, ny: int, kernel_
   double f = 0.0;
   for (int i = 0; i < {ny}; ++i) {{ const double r = y[i] - yref[i]; f += wy[i] * r * r; }}
   if (res[0]) res[0][0] = 0.5 * f;
-  if ({'1' if grad else '0'} && res[1]) {{
-    double* g = res[1];
-    for (int q = 0; q < {nux}; ++q) g[q] = 0.0;
-    for (int i = 0; i < {ny}; ++i) {{ const double a = wy[i] * (y[i] - yref[i]); const double* Ji = Jy + i * {nu};
-      for (int q = 0; q < {nu}; ++q) g[q] += a * Ji[q]; }}
-  }}
-  if ({'1' if hess else '0'} && res[2]) {{  /* Gauss-Newton: J^T diag(w) J, lower triangle then mirrored */
-    double* Hs = res[2];
-    for (int q = 0; q < {nux * nux}; ++q) Hs[q] = 0.0;
-    for (int i = 0; i < {ny}; ++i) {{ const double* Ji = Jy + i * {nu}; const double wi = wy[i]; if (wi == 0.0) continue;
-      for (int a = 0; a < {nu}; ++a) {{ const double v = wi * Ji[a]; if (v == 0.0) continue; double* col = Hs + a * {nux};
-        for (int b = a; b < {nu}; ++b) col[b] += v * Ji[b]; }} }}
-    for (int a = 0; a < {nu}; ++a) for (int b = a + 1; b < {nu}; ++b) Hs[b * {nux} + a] = Hs[a * {nux} + b];
-  }}
+  {f"{gn}(y, Jy, yref, wy, res[1], {'res[2]' if hess else '0'});" if grad else ""}
   return 0;"""
-    return casadi_abi_source(name, body, [(n_x, 1), (nu, 1), (0, 0), (np_, 1)], outs,
-                             statics=declare() + kernel_c)
+    statics = declare() + CLONES + "\n" + kernel_c + (_gauss_newton(gn, ny, nu, nux, unit) if grad else "")
+    return casadi_abi_source(name, body, [(n_x, 1), (nu, 1), (0, 0), (np_, 1)], outs, statics=statics)
 
 
 def velocity_cost_sources(model_name: str, stages: tuple[str, ...], kernel: MultiStepKernel, n_hist: int) -> dict:
@@ -143,16 +172,17 @@ def velocity_cost_sources(model_name: str, stages: tuple[str, ...], kernel: Mult
   for (int i = 0; i < {nu}; ++i) y[{n_out} + i] = arg[1][i];
   if (want_j) {{ double* Ju = Jy + {n_out * nu}; for (int q = 0; q < {nu * nu}; ++q) Ju[q] = 0.0;
     for (int i = 0; i < {nu}; ++i) Ju[i * {nu} + i] = 1.0; }}"""
-    return _cost_files(model_name, stages, 1, nu, np_, y_c, ny, kernel.net_source(netf))
+    return _cost_files(model_name, stages, 1, nu, np_, y_c, ny, kernel.net_source(netf),
+                       [-1] * n_out + list(range(nu)))
 
 
-def _cost_files(model_name, stages, n_x, nu, np_, y_c, ny, kernel_c) -> dict:
+def _cost_files(model_name, stages, n_x, nu, np_, y_c, ny, kernel_c, unit) -> dict:
     out = {}
     for st in stages:
         mid = {"initial": "_cost_ext_cost_0", "path": "_cost_ext_cost"}[st]
         for suffix, grad, hess in (("_fun", False, False), ("_fun_jac", True, False), ("_fun_jac_hess", True, True)):
             name = f"{model_name}{mid}{suffix}"
-            out[name + ".c"] = _ext_cost(name, n_x, nu, np_, y_c, ny, kernel_c, hess, grad)
+            out[name + ".c"] = _ext_cost(name, n_x, nu, np_, y_c, ny, kernel_c, hess, grad, unit)
     return out
 
 
@@ -212,4 +242,7 @@ def position_cost_sources(model_name: str, stages: tuple[str, ...], kernel: Mult
     }}
     ex += {T} * (c * ua - s * va); ey += {T} * (s * ua + c * va); ps += {T} * ra;
   }}"""
-    return _cost_files(model_name, stages, 1, nu, np_, y_c, ny, kernel.net_source(netf))
+    unit = [-1] * ny
+    for i in range(H):
+        unit[9 * i + 7], unit[9 * i + 8] = 2 * i, 2 * i + 1
+    return _cost_files(model_name, stages, 1, nu, np_, y_c, ny, kernel.net_source(netf), unit)

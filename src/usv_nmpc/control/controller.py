@@ -56,6 +56,7 @@ class RtiController:
     def __init__(self, model: Predictor, options: VelocityOcpOptions | None = None, sqp: bool = False,
                  transition: Transition | None = None):
         self.options = (options or VelocityOcpOptions()).bounded_for(model)  # thrust bounds: the model's boat
+        self._box = self.options.thrust_box()
         H = self.options.horizon
         self.model = model
         self.transition = transition if transition is not None else model.transition(H)
@@ -97,11 +98,11 @@ class RtiController:
         """The previous plan shifted by one step (zero thrust if there is none)."""
         if self._plan is None:
             return np.zeros((self.horizon, 2))
-        return np.vstack([self._plan[1:], self._plan[-1:]])
+        return np.concatenate((self._plan[1:], self._plan[-1:]))
 
     def _push(self, tau: np.ndarray) -> None:
         if self.n_thr:
-            self._tau_hist = np.vstack([self._tau_hist[1:], tau[None, :]])
+            self._tau_hist = np.concatenate((self._tau_hist[1:], tau[None, :]))
         self._last_tau = tau
 
     def __call__(self, nu_measured, ref_window) -> np.ndarray:
@@ -112,7 +113,7 @@ class RtiController:
         if ref.shape != (self.horizon + 1, self.ref_width):
             raise ValueError(f"reference window must be (H+1, {self.ref_width}) = ({self.horizon + 1}, "
                              f"{self.ref_width}), got {ref.shape}")
-        if not np.all(np.isfinite(nu)):
+        if not np.isfinite(nu).all():
             # no usable measurement: keep the plan, never feed NaN to the solver
             self.failures["bad_measurement"] += 1
             plan = self._fallback()
@@ -126,21 +127,21 @@ class RtiController:
         if self._nu_hist is None:  # start: pad with the first measurement (and zero thrust)
             self._nu_hist = np.tile(nu, (self.n_vel, 1))
         else:
-            self._nu_hist = np.vstack([self._nu_hist[1:], nu[None, :]])
+            self._nu_hist = np.concatenate((self._nu_hist[1:], nu[None, :]))
         x0 = np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel()
-        guess = None if self._plan is None else np.vstack([self._plan[1:], self._plan[-1:]])
+        guess = None if self._plan is None else np.concatenate((self._plan[1:], self._plan[-1:]))
         self.ocp.prepare(x0, ref, guess)
         t1 = time.perf_counter()
         status, plan = self.ocp.solve()
         t2 = time.perf_counter()
         self.statuses.append(status)
-        if status not in self._ok_status or not np.all(np.isfinite(plan)):
+        if status not in self._ok_status or not np.isfinite(plan).all():
             self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
             plan = self._fallback()
             self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
             self.ocp.forget_states()
-        lo, hi = self.options.thrust_box()
-        plan = np.clip(plan, lo, hi)  # QP bounds hold up to solver tolerance; the plant checks them exactly
+        lo, hi = self._box  # QP bounds hold up to solver tolerance; the plant checks them exactly
+        plan = np.minimum(np.maximum(plan, lo), hi)
         self._plan = plan
         tau = plan[0].copy()
         self._push(tau)
