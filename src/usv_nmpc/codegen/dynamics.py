@@ -45,8 +45,13 @@ def _adapter(generic: str, target: str, nx: int, nu: int, nx1: int, jac: bool, n
     pack = (f"  struct blasfeo_dmat_args* ja = (struct blasfeo_dmat_args*) out[1];\n"
             f"  blasfeo_pack_dmat({nu + nx}, {nx1}, J, {nu + nx}, ja->A, ja->ai, ja->aj);\n" if jac else "")
     w_c = ""
-    if w_arg is not None:
-        w_c = f"  arg[{w_arg}] = {weights.GET}((int) ((const double*) params)[{slot}]);\n"
+    if w_arg is not None:  # no block (the slot never set): NaN, a failed solve, never other numbers
+        nan = f"for (int q = 0; q < {nx1}; ++q) fa->x->pa[fa->xi + q] = NAN;"
+        if jac:
+            nan += (f" struct blasfeo_dmat_args* jn = (struct blasfeo_dmat_args*) out[1];"
+                    f" blasfeo_dgese({nu + nx}, {nx1}, NAN, jn->A, jn->ai, jn->aj);")
+        w_c = (f"  arg[{w_arg}] = {weights.GET}((int) ((const double*) params)[{slot}]);\n"
+               f"  if (!arg[{w_arg}]) {{ {nan} return 1; }}\n")
     return f"""
 int {generic}(void** in, void** out, void* params) {{
   struct blasfeo_dvec_args* xa = (struct blasfeo_dvec_args*) in[0];
@@ -89,6 +94,8 @@ def write_source(directory: str, model, jac_xu=None, step_source: Callable[[str]
         p = ca.MX.sym("p", 0, 1)
     if (step_source is not None or weight_symbol is not None) and slot is None:
         raise ValueError("a C step or parametric x_next reads a weight block: give its slot")
+    if weight_symbol is not None and not ca.depends_on(phi, weight_symbol):
+        raise ValueError(f"{model.name}: x_next does not read the parametric weights; give its parametric form")
     n = model.name
     value, value_jac = fun_name(n), fun_jac_name(n)
     parts = []
@@ -108,7 +115,8 @@ def write_source(directory: str, model, jac_xu=None, step_source: Callable[[str]
     if x0_source is not None:
         parts.append(x0_source(x0_symbol))
     parts.append(weights.registry_source(n))
-    parts.append('\n#include "acados/utils/external_function_generic.h"\n#include "blasfeo/include/blasfeo_d_aux.h"\n')
+    parts.append('\n#include <math.h>\n#include "acados/utils/external_function_generic.h"\n'
+                 '#include "blasfeo/include/blasfeo_d_aux.h"\n')
     if step_source is not None:  # value and Jacobian from the one C step (the value without its Jacobian)
         parts.append(_adapter(model.dyn_disc_fun, value_jac, nx, nu, nx1, False, 2, 2, slot))
         parts.append(_adapter(model.dyn_disc_fun_jac, value_jac, nx, nu, nx1, True, 2, 2, slot))

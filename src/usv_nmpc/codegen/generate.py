@@ -14,7 +14,7 @@ import os
 from . import acados_patches, dynamics, rti_step, stage_io
 from .sources import X0Source
 
-CODEGEN = 7  # bump when the generated code changes in a way the other key parts do not show
+CODEGEN = 9  # bump when the generated code changes in a way the other key parts do not show
 
 
 @dataclass(frozen=True)

@@ -130,7 +130,7 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
         m = at.AcadosModel()
         m.name = model_name
         m.x, m.u = x, u
-        m.disc_dyn_expr = tr.x_next
+        m.disc_dyn_expr = tr.x_next if code.weight_symbol is None else tr.hooks.parametric.x_next
         if blocked:  # the weight slot (codegen/weights.py)
             m.p, ocp.parameter_values = ca.MX.sym("w_slot", 1), np.zeros(1)
         ocp.model = m
