@@ -33,7 +33,7 @@ bench: $(VENV)
 
 # The README's docs/results/*.png from a finished study in $(OUT), each at most 150 KiB.
 figures: $(VENV)
-	$(BIN)/python -c "import sys; from usv_nmpc.experiments.readme_figures import main; sys.exit(main('$(OUT)'))"
+	$(BIN)/python -c "import sys; from usv_nmpc.experiments.report.readme_figures import main; sys.exit(main('$(OUT)'))"
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info

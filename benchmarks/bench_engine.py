@@ -20,14 +20,14 @@ import platform
 import time
 
 from usv_nmpc.data.collect import collect_dataset
-from usv_nmpc.experiments.engine import Job, LocalEngine, RayEngine, usable_cores
-from usv_nmpc.experiments.job_payloads import dataset_payload
+from usv_nmpc.engine import Job, LocalEngine, RayEngine, usable_cores
+from usv_nmpc.experiments.jobs import dataset_payload
 from usv_nmpc.experiments.study_models import budget_epochs
-from usv_nmpc.experiments.sweep import SMALL_GRID
+from usv_nmpc.experiments.stages.sweep import SMALL_GRID
 from usv_nmpc.models import registry
 
 HORIZON = 5  # the quick sweep's only horizon
-TRAIN = "usv_nmpc.experiments.job_payloads:train_predictor_job"
+TRAIN = "usv_nmpc.experiments.jobs:train_predictor_job"
 
 
 def sweep_jobs(scale: float) -> list[Job]:

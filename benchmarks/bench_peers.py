@@ -68,7 +68,7 @@ def machine() -> dict:
 def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -> list[dict]:
     """Fly each peer in its own closed loop, one update each per round; per-peer timing records."""
     from peers.loop import timed_update
-    from usv_nmpc.experiments.peer_timing import interleave
+    from usv_nmpc.experiments.peers.timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
 
     plants = [HeronPlant(seed=seed) for _ in peers]

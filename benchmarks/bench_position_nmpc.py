@@ -27,7 +27,7 @@ from usv_nmpc.config import THESIS_STAR_TIMING_MS
 from usv_nmpc.control.missions import s_mission, star_mission
 from usv_nmpc.control.mission_run import run_mission
 from usv_nmpc.cli.modelpaths import find_model  # the CLI's model-folder conventions
-from usv_nmpc.experiments.position import controller_for
+from usv_nmpc.experiments.stages.position import controller_for
 from usv_nmpc.plant.heron import HeronPlant
 
 H = 20  # thesis 4.6

@@ -1,6 +1,6 @@
 """Core-seconds of one robustness grid point (#15), and what the grids cost on one machine and on Ray.
 
-Measures one job of the robustness stage (experiments/robustness_job.py) in this process on a small
+Measures one job of the robustness stage (experiments/robustness/job.py) in this process on a small
 point: the thesis's point (sigma 0.1, 50 ms, no current), short data (--train-s / --val-s), the
 quick epoch budget, but H = 20 and the full task durations (30 s noisy surge and yaw, the S map), so
 the flights and the solver builds are what a real point runs. CPU time is this process's plus its
@@ -27,10 +27,10 @@ import platform
 import resource
 import time
 
-from usv_nmpc.experiments.engine import single_thread_torch, usable_cores
+from usv_nmpc.engine import single_thread_torch, usable_cores
 from usv_nmpc.experiments.pipeline import RunContext
-from usv_nmpc.experiments.robustness import RobustnessConfig, grid_points, make_jobs, robustness_settings
-from usv_nmpc.experiments.robustness_job import robustness_job
+from usv_nmpc.experiments.robustness.stage import RobustnessConfig, grid_points, make_jobs, robustness_settings
+from usv_nmpc.experiments.robustness.job import robustness_job
 from usv_nmpc.experiments.study_models import budget_epochs
 from usv_nmpc.models import registry
 
@@ -41,7 +41,7 @@ def cpu_seconds() -> float:
 
 
 def point_payload(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
-    from usv_nmpc.experiments.velocity import TASKS
+    from usv_nmpc.experiments.stages.velocity import TASKS
 
     cfg = RobustnessConfig()
     ctx = RunContext(out=None, quick=True, options={"seed": seed})
@@ -56,7 +56,7 @@ def point_payload(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
 def peer_seconds(seed: int) -> float:
     """One noisy-surge flight of the first identified model on a warm solver [core-s]."""
     from usv_nmpc.data.collect import collect_dataset
-    from usv_nmpc.experiments.velocity import run_velocity_task
+    from usv_nmpc.experiments.stages.velocity import run_velocity_task
     from usv_nmpc.plant.heron import HeronPlant
 
     name = next(m for m in registry.available_models() if not registry.model_info(m).is_network)
@@ -86,7 +86,7 @@ def from_run(folder: str) -> None:
     import statistics as st
     from pathlib import Path
 
-    from usv_nmpc.experiments.job_cache import JobCache
+    from usv_nmpc.engine.cache import JobCache
 
     results = {}  # a job cached under two settings folders counts once
     for folder_ in sorted(Path(folder).glob("cache/robustness-*")):

@@ -16,10 +16,10 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from usv_nmpc.experiments.identification import latency_settings, neural_settings, sweep_settings
+from usv_nmpc.experiments.stages.identification import latency_settings, neural_settings, sweep_settings
 from usv_nmpc.experiments.jobs import job_cost
 from usv_nmpc.experiments.pipeline import RunContext
-from usv_nmpc.experiments.sweep import sweep_jobs
+from usv_nmpc.experiments.stages.sweep import sweep_jobs
 
 
 def stage_jobs(ctx: RunContext) -> dict[str, list[dict]]:

@@ -346,7 +346,7 @@ def _fake_velocity_run(stale: int, fallbacks: int, median_ms: float, n: int = 10
 ])
 def test_a_degraded_run_says_so_is_marked_and_exits_3(tmp_path, monkeypatch, capsys, stale, fallbacks,
                                                       argv_extra, code):
-    import usv_nmpc.experiments.velocity as velocity
+    import usv_nmpc.experiments.stages.velocity as velocity
 
     monkeypatch.setattr(velocity, "run_velocity_task", _fake_velocity_run(stale, fallbacks, 20.0))
     monkeypatch.setattr(velocity, "plot_velocity", lambda *a, **k: b"")
@@ -367,7 +367,7 @@ def test_a_degraded_run_says_so_is_marked_and_exits_3(tmp_path, monkeypatch, cap
 
 
 def test_a_horizon_slower_than_ts_gets_a_warning_with_the_measured_time(tmp_path, monkeypatch, capsys):
-    import usv_nmpc.experiments.velocity as velocity
+    import usv_nmpc.experiments.stages.velocity as velocity
 
     monkeypatch.setattr(velocity, "run_velocity_task", _fake_velocity_run(0, 0, 1100.0))
     monkeypatch.setattr(velocity, "plot_velocity", lambda *a, **k: b"")

@@ -256,8 +256,8 @@ def test_cli_missing_model_folder_is_a_clear_error(tmp_path, capsys):
 
 
 def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller, tmp_path):
-    from usv_nmpc.experiments.velocity import run_velocity_study
-    from usv_nmpc.experiments.velocity_tables import format_velocity_tables
+    from usv_nmpc.experiments.stages.velocity import run_velocity_study
+    from usv_nmpc.experiments.stages.velocity_tables import format_velocity_tables
 
     res = run_velocity_study({H: {"fossen": fossen}}, {}, tmp_path, progress=False, horizons=(H,),
                              duration={"yaw": 3.0, "surge": 3.0})
@@ -275,8 +275,8 @@ def test_velocity_study_writes_runs_figures_and_tables(fossen, fossen_controller
 def test_velocity_table_states_speed_against_plain_acados_timed_in_the_same_run(fossen, tmp_path):
     """Table 4.6 gains a "x plain acados" column: plain acados flown beside ours in the same process,
     with the first-thrust check (same OCP) recorded; thread CPU per update beside the wall clock."""
-    from usv_nmpc.experiments.velocity import run_velocity_study
-    from usv_nmpc.experiments.velocity_tables import format_velocity_tables
+    from usv_nmpc.experiments.stages.velocity import run_velocity_study
+    from usv_nmpc.experiments.stages.velocity_tables import format_velocity_tables
 
     res = run_velocity_study({H: {"fossen": fossen}}, {}, tmp_path, progress=False, horizons=(H,),
                              duration={"yaw": 2.0}, tasks=["yaw"], peers={"enabled": True, "updates": 8})

@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usv_nmpc.experiments import engine as eng
-from usv_nmpc.experiments.engine import EngineError, Job, JobError, LocalEngine, RayEngine, make_engine
-from usv_nmpc.experiments.job_cache import JobCache, run_cached
-from usv_nmpc.experiments.job_payloads import dataset_payload, pack_folder, payload_dataset, unpack_folder
+from usv_nmpc import engine as eng
+from usv_nmpc.engine import EngineError, Job, JobError, LocalEngine, RayEngine, make_engine
+from usv_nmpc.engine.cache import JobCache, run_cached
+from usv_nmpc.engine.payloads import pack_folder, unpack_folder
+from usv_nmpc.experiments.jobs import dataset_payload, payload_dataset
 
-TRAIN = "usv_nmpc.experiments.job_payloads:train_predictor_job"
+TRAIN = "usv_nmpc.experiments.jobs:train_predictor_job"
 TESTS = Path(__file__).resolve().parent
 
 
@@ -175,8 +176,8 @@ DRIVER = """
 import sys
 sys.path.insert(0, {tests!r})
 from test_engine import training_jobs
-from usv_nmpc.experiments.engine import LocalEngine
-from usv_nmpc.experiments.job_cache import JobCache, run_cached
+from usv_nmpc.engine import LocalEngine
+from usv_nmpc.engine.cache import JobCache, run_cached
 run_cached(LocalEngine(workers=1), training_jobs(), JobCache({cache!r}), progress=False)
 """
 
@@ -292,7 +293,7 @@ def test_duplicate_job_keys_are_refused():
 
 
 def test_job_progress_in_a_log_is_a_line_with_jobs_done_and_time_left(monkeypatch, capsys):
-    from usv_nmpc.experiments.engine_base import JobBar
+    from usv_nmpc.engine.base import JobBar
 
     monkeypatch.setenv("USV_NMPC_LOG_EVERY", "1e-9")  # every update prints (a minute by default)
     jobs = [Job(f"k{i}", "math:sqrt", {}, cost=c) for i, c in enumerate((1.0, 3.0))]
@@ -308,3 +309,4 @@ def test_job_progress_in_a_log_is_a_line_with_jobs_done_and_time_left(monkeypatc
     bar.finish(jobs[0])
     bar.close()
     assert capsys.readouterr().err == ""
+

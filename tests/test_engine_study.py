@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from usv_nmpc.cli import main
-from usv_nmpc.experiments import engine as eng
+from usv_nmpc import engine as eng
 from usv_nmpc.experiments.seeds import MeanStd, merge_results
 
 QUICK_SWEEP = ["reproduce", "--quick", "--only", "sweep", "--no-progress", "--workers", "2"]
@@ -103,7 +103,7 @@ def test_mean_std_keeps_the_single_seed_format():
 
 
 def test_a_stage_table_over_seeds_is_the_single_seed_table_with_spread():
-    from usv_nmpc.experiments import identification as ident
+    from usv_nmpc.experiments.stages import identification as ident
     from usv_nmpc.experiments.pipeline import RunContext
 
     report = {s.name: s for s in ident.stages()}["latency"].report
@@ -179,3 +179,4 @@ def test_rmse_growth_over_seeds_is_redrawn_with_its_band(tmp_path):
     figs = merged["identification"]["figures"]
     assert figs[1] == "segment_H5.png"  # seed 0's example segment stays
     assert Path(figs[0]) == (tmp_path / "rmse_growth_H5_seeds.png").resolve() and Path(figs[0]).stat().st_size > 10_000
+

@@ -10,9 +10,10 @@ from usv_nmpc.cli import main as cli_main
 from usv_nmpc.config import THESIS_FOSSEN_PARAMS, TS
 from usv_nmpc.data.collect import collect_dataset
 from usv_nmpc.data.dataset import Dataset, write_dataset
-from usv_nmpc.experiments import evaluation, identification as ident, identification_figures, sweep
+from usv_nmpc.experiments import evaluation
+from usv_nmpc.experiments.stages import identification as ident, identification_figures, sweep
 from usv_nmpc.experiments import jobs as job_runner
-from usv_nmpc.experiments.tables import format_mse_table
+from usv_nmpc.experiments.report.tables import format_mse_table
 from usv_nmpc.models.base import load_predictor
 from usv_nmpc.models.fossen import FossenModel
 

@@ -1,5 +1,5 @@
-"""The package's imports run one way (issue 11.1): utils/config < plant < data < models < codegen <
-control < experiments < cli. Walked with ast over every module, including imports inside functions
+"""The package's imports run one way: utils/config < plant < data < models < codegen < control <
+experiments < cli, with the job engine (`engine/`, which knows no study) on the ground beside utils. Walked with ast over every module, including imports inside functions
 (a lazy import is still a dependency), so the rule holds as the code grows."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "usv_nmpc"
-ORDER = {"utils": 0, "config": 0, "plant": 1, "data": 2, "models": 3, "codegen": 4, "control": 5,
+ORDER = {"utils": 0, "config": 0, "engine": 0.5, "plant": 1, "data": 2, "models": 3, "codegen": 4, "control": 5,
          "experiments": 6, "cli": 7}
 
 
@@ -145,6 +145,13 @@ def test_no_import_cycle_between_modules():
 def test_nothing_imports_a_private_name_from_another_module():
     _, private, _ = scan()
     assert not private, "private imports:\n  " + "\n  ".join(private)
+
+
+def test_the_job_engine_knows_no_study():
+    """engine/ runs any "package.module:function" job: it imports nothing of ours but utils."""
+    bad = [f"{f.relative_to(PKG)}:{line} imports {'.'.join(target)}" for f in (PKG / "engine").rglob("*.py")
+           for line, target, _, _ in imports(f) if target[:1] not in (("engine",), ("utils",))]
+    assert not bad, "the engine imports a study layer:\n  " + "\n  ".join(bad)
 
 
 def test_nothing_imports_the_cli():

@@ -17,7 +17,7 @@ from usv_nmpc.control.missions import (Limits, PathMission, WaypointMission, loa
                                        star_mission)
 from usv_nmpc.control.tracks import Arc, Line, Track
 from doubles import untrained_seq2seq
-from usv_nmpc.experiments.position import path_metrics, run_metrics
+from usv_nmpc.experiments.stages.position import path_metrics, run_metrics
 from usv_nmpc.plant.base import Observation
 
 
@@ -304,7 +304,7 @@ def test_fossen_completes_a_three_waypoint_mission(controller):
 
 def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, controller):
     """fly(timing_flights=3): the seeded plant repeats the flight, the time per update pools every flight."""
-    from usv_nmpc.experiments.position import fly
+    from usv_nmpc.experiments.stages.position import fly
 
     mission = WaypointMission(waypoints=((8.0, 0.0),), acceptance_radius=2.0, u_ref=1.5, start=(0.0, 0.0, 0.0),
                               limits=Limits(time_limit_s=30.0), name="one")
@@ -398,7 +398,7 @@ def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):
     """Table 4.10's "x plain acados": the plain-acados position OCP flown beside ours on the star map,
     interleaved; the same first thrust (same OCP), the cold first update left out, recursive models only."""
     from doubles import random_msmlp
-    from usv_nmpc.experiments.peer_timing import position_vs_plain
+    from usv_nmpc.experiments.peers.timing import position_vs_plain
 
     peer = position_vs_plain(fossen, controller, star_mission(), n_updates=8)
     assert peer["first_thrust_diff"] <= 1e-6 and peer["first_thrust_ok"]

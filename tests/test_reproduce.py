@@ -26,7 +26,7 @@ def _numbers(obj, path=""):
 
 
 def test_report_html_embeds_figures_and_renders_tables(tmp_path):
-    from usv_nmpc.experiments.report_html import markdown_to_html
+    from usv_nmpc.experiments.report.html import markdown_to_html
 
     (tmp_path / "stages").mkdir()
     png = b"\x89PNG\r\n\x1a\n" + b"\0" * 16
@@ -66,8 +66,8 @@ def test_a_registered_identified_model_gets_its_own_stage_before_the_networks():
 
 
 def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
-    from usv_nmpc.experiments.position import format_tables
-    from usv_nmpc.experiments.velocity_tables import format_velocity_tables
+    from usv_nmpc.experiments.stages.position import format_tables
+    from usv_nmpc.experiments.stages.velocity_tables import format_velocity_tables
     from usv_nmpc.models.msmlp import MSMLP
     from usv_nmpc.models.registry import ModelInfo, register, unregister
 
@@ -98,9 +98,9 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
 
 def test_plain_acados_timing_is_on_by_default_off_in_quick_unless_asked_and_keys_the_stage_caches(tmp_path):
     from usv_nmpc.experiments.pipeline import RunContext
-    from usv_nmpc.experiments.position import position_settings
+    from usv_nmpc.experiments.stages.position import position_settings
     from usv_nmpc.experiments.study import resolve
-    from usv_nmpc.experiments.velocity import velocity_settings
+    from usv_nmpc.experiments.stages.velocity import velocity_settings
 
     def peers(quick, **over):
         ctx = RunContext(out=tmp_path, quick=quick, options=resolve(None, over).options())
@@ -120,8 +120,8 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     import numpy as np
     from PIL import Image
 
-    from usv_nmpc.experiments import readme_figures as rf
-    from usv_nmpc.experiments.plotting import pyplot
+    from usv_nmpc.experiments.report import readme_figures as rf
+    from usv_nmpc.experiments.report.plotting import pyplot
 
     readme = tmp_path / "README.md"
     readme.write_text("![a](docs/results/segment_H20.png)\n![b](docs/results/s_trajectories.png)\n"

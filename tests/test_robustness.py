@@ -5,10 +5,10 @@ import math
 import pytest
 
 from usv_nmpc.experiments.pipeline import RunContext
-from usv_nmpc.experiments.robustness import (GridPoint, RobustnessConfig, default_point, grid_points,
+from usv_nmpc.experiments.robustness.stage import (GridPoint, RobustnessConfig, default_point, grid_points,
                                              robustness_settings, run_robustness)
-from usv_nmpc.experiments.robustness_stats import aggregate
-from usv_nmpc.experiments.robustness_tables import format_table, reading
+from usv_nmpc.experiments.robustness.stats import aggregate
+from usv_nmpc.experiments.robustness.tables import format_table, reading
 from usv_nmpc.models.registry import available_models, label
 
 
@@ -98,8 +98,8 @@ def test_reading_says_where_a_learned_model_overtakes_the_identified_one_from_th
 
 
 def test_a_lead_inside_the_seed_spread_is_a_tie_and_the_who_wins_map_draws_it(tmp_path):
-    from usv_nmpc.experiments.robustness_figures import draw_figures
-    from usv_nmpc.experiments.robustness_stats import lead
+    from usv_nmpc.experiments.robustness.figures import draw_figures
+    from usv_nmpc.experiments.robustness.stats import lead
 
     res, net, phys = _fake_result(learned_fit_at_100ms=80.0)  # net 80 / 81 against 80.0 / 80.1
     table = aggregate(res)
@@ -125,7 +125,7 @@ def test_reading_compares_the_thesis_noisy_fit_with_the_seed_spread():
 
 
 def test_paired_seed_differences_decide_a_lead_not_the_spread_across_seeds():
-    from usv_nmpc.experiments.robustness_stats import paired, state, stats
+    from usv_nmpc.experiments.robustness.stats import paired, state, stats
 
     # a large spread across seeds (the data draw) that both models share: every seed says a > b
     a = stats({0: 60.0, 1: 75.0, 2: 90.0})
@@ -187,7 +187,7 @@ def test_one_seed_tables_have_no_spread_and_say_so():
 
 
 def test_the_job_cache_follows_what_changes_a_job_and_not_the_grid_or_the_seeds(tmp_path):
-    from usv_nmpc.experiments.robustness import cache_folder
+    from usv_nmpc.experiments.robustness.stage import cache_folder
 
     def folder(**options):
         ctx = RunContext(out=tmp_path, quick=True, options={"progress": False, **options})
@@ -208,7 +208,7 @@ def test_the_job_cache_follows_what_changes_a_job_and_not_the_grid_or_the_seeds(
 
 
 def test_a_plant_the_grid_cannot_set_is_not_flown_and_the_report_says_why(tmp_path):
-    from usv_nmpc.experiments.robustness import stages
+    from usv_nmpc.experiments.robustness.stage import stages
 
     stage = stages()[0]
     ctx = RunContext(out=tmp_path, quick=True, options={"plant": "ws://127.0.0.1:9", "progress": False})
@@ -265,8 +265,8 @@ def test_adding_a_point_runs_only_that_point(tiny_grid):
 
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_numbers(tiny_grid):
-    from usv_nmpc.experiments.robustness import make_jobs
-    from usv_nmpc.experiments.robustness_job import robustness_job
+    from usv_nmpc.experiments.robustness.stage import make_jobs
+    from usv_nmpc.experiments.robustness.job import robustness_job
 
     out, settings, res = tiny_grid
     job = make_jobs(settings)[0]

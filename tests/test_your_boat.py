@@ -21,7 +21,7 @@ from usv_nmpc.data.collect import collect_dataset
 from usv_nmpc.data.dataset import DatasetError, read_dataset, write_dataset
 from usv_nmpc.data.normalization import Normalization
 from usv_nmpc.data.top_speed import measure_top_speed
-from usv_nmpc.experiments.position import mission_speed
+from usv_nmpc.experiments.stages.position import mission_speed
 from usv_nmpc.experiments.study import StudyConfig, StudyFileError, load_study, resolve
 from usv_nmpc.models.boat import DATA_MARGIN, HERON_RECORD, boat_from_data, thrust_bounds
 from usv_nmpc.models.fossen import FossenModel

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from usv_nmpc.experiments.plain_acados import solver_stats
-from usv_nmpc.experiments.plain_acados_position import PlainAcadosPosition
+from usv_nmpc.experiments.peers.plain_acados import solver_stats
+from usv_nmpc.experiments.peers.plain_acados_position import PlainAcadosPosition
 
 
 class UsvNmpcPosition:
@@ -80,7 +80,7 @@ def same_ocp_check(peers, mission, H: int, Ts: float, seed: int) -> list[dict]:
 def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int) -> list[dict]:
     """Each peer flies the star map in its own closed loop, one update each per round (order rotated)."""
     from peers.loop import timed_update
-    from usv_nmpc.experiments.peer_timing import interleave
+    from usv_nmpc.experiments.peers.timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
 
     plants = [HeronPlant(seed=seed, initial_eta=mission.start) for _ in peers]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from usv_nmpc.experiments.plain_acados import solver_stats
+from usv_nmpc.experiments.peers.plain_acados import solver_stats
 
 
 def make_controller(model, H: int, qp_solver: str = "FULL_CONDENSING_HPIPM", cond_N: int | None = None,

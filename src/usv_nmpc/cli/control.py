@@ -98,7 +98,7 @@ def _add_velocity(sub) -> None:
 
 def _run_velocity(args: argparse.Namespace) -> int:
     from ..control.options import VelocityOcpOptions
-    from ..experiments.velocity import get_task, plot_velocity, run_velocity_task, write_run
+    from ..experiments.stages.velocity import get_task, plot_velocity, run_velocity_task, write_run
     from ..plant.factory import make_plant
 
     out = _check_run(args)
@@ -173,7 +173,7 @@ def _add_position(sub) -> None:
 
 def _run_position(args: argparse.Namespace) -> int:
     from ..control.missions import get_mission
-    from ..experiments.position import run_scenario
+    from ..experiments.stages.position import run_scenario
     from ..models.boat import model_boat
 
     out = _check_run(args)

@@ -180,7 +180,7 @@ def _add_evaluate(subparsers) -> None:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from ..data.dataset import read_dataset
     from ..experiments.evaluate import evaluate_folders
-    from ..experiments.tables import format_mse_table
+    from ..experiments.report.tables import format_mse_table
 
     if args.out is not None:
         require_output(args.out, args.force)

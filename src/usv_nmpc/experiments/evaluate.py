@@ -8,7 +8,7 @@ from ..config import HORIZONS
 from ..models.base import load_predictor
 from ..utils.io import atomic_write_json
 from .evaluation import evaluate_horizon, group_by_horizon
-from .identification_figures import horizon_figures
+from .stages.identification_figures import horizon_figures
 
 
 def evaluate_folders(val, model_dirs: Sequence, horizons: Sequence[int] = HORIZONS, out_dir=None,

@@ -1,8 +1,8 @@
 """Training jobs of the study: one network per job, seeded, evaluated where it was trained.
 
 A job is a dict {"key", "model", "horizon", "config", "train", "val", "eval", "save_to"}; the
-datasets may be Dataset objects or CSV paths. `run_jobs` hands them to an engine (engine.py: the
-local process pool or Ray; one torch thread per job, so the numbers do not depend on the engine or
+datasets may be Dataset objects or CSV paths. `run_jobs` hands them to an engine (the
+local process pool or Ray, usv_nmpc.engine; one torch thread per job, so the numbers do not depend on the engine or
 the worker count), longest first by the model's `estimate_train_seconds`. Each distinct dataset
 is one top-level payload value shared by every job (Ray puts it in the object store once); a job
 with "save_to" gets its trained model back as bytes and the driver writes the folder (no shared
@@ -16,14 +16,64 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
+from ..engine import Engine, Job, LocalEngine, report_progress
+from ..engine.cache import JobCache, run_cached
+from ..engine.payloads import pack_folder, unpack_folder
 from ..models.base import Predictor
 from ..models.registry import model_info, predictor_class
-from .engine import Engine, Job, LocalEngine, report_progress
-from .job_cache import JobCache, run_cached
-from .job_payloads import dataset_payload, pack_folder, payload_dataset, unpack_folder
 from .evaluation import evaluate_horizon
 
 JOB_FUNCTION = "usv_nmpc.experiments.jobs:train_job"
+
+
+# ------------------------------------------------------------------ what crosses the process boundary
+
+
+def dataset_payload(ds) -> dict:
+    """A Dataset as plain arrays plus its content hash (checked again in the worker)."""
+    return {"t": np.asarray(ds.t), "tau": np.asarray(ds.tau), "nu": np.asarray(ds.nu), "eta": np.asarray(ds.eta),
+            "meta": dict(ds.meta), "hash": ds.content_hash()}
+
+
+def payload_dataset(d: Mapping[str, Any]):
+    """The Dataset of a `dataset_payload`, refused if its content no longer matches the hash."""
+    from ..data.dataset import Dataset
+
+    ds = Dataset(t=np.array(d["t"], float), tau=np.array(d["tau"], float), nu=np.array(d["nu"], float),
+                 eta=np.array(d["eta"], float), meta=dict(d.get("meta") or {}))
+    if d.get("hash") is not None and ds.content_hash() != d["hash"]:
+        raise ValueError(f"dataset content hash {ds.content_hash()[:12]} differs from the job's {d['hash'][:12]}")
+    return ds
+
+
+def train_predictor_job(payload: Mapping[str, Any]) -> dict:
+    """A job function: fit one predictor and return its artifact and training record.
+
+    payload: model (registry name), horizon, config (overrides of the model's config, e.g.
+    layers, width, epochs, seed), train and optional val (`dataset_payload`). Returns model,
+    horizon, config (the full config used), training, history, artifact_hash, artifact
+    (`pack_folder` of the saved model folder) and fit_seconds.
+    """
+    import tempfile
+
+    train = payload_dataset(payload["train"])
+    val = payload_dataset(payload["val"]) if payload.get("val") is not None else None
+    config = {"torch_threads": 1, **dict(payload.get("config") or {})}
+    t0 = time.perf_counter()
+    model = predictor_class(payload["model"])(horizon=int(payload["horizon"]), **config)
+    epochs = max(1, int(getattr(getattr(model, "config", None), "epochs", 0) or 1))
+    model.fit(train, val, progress=False, callback=lambda epoch, *_: report_progress(epoch / epochs))
+    fit_s = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="usv-nmpc-job-") as tmp:
+        artifact = pack_folder(model.save(Path(tmp) / "model"))
+    cfg = getattr(model, "config", None)
+    return {"model": payload["model"], "horizon": int(payload["horizon"]),
+            "config": dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else config,
+            "training": dict(getattr(model, "training", {}) or {}),
+            "history": [list(row) for row in getattr(model, "history", [])],
+            "artifact_hash": model.artifact_hash(), "artifact": artifact, "fit_seconds": fit_s}
 
 
 def train_model(name: str, train, val, horizon: int, *, progress: bool = False, scale_schedule: bool = True,

@@ -47,7 +47,7 @@ class RunContext:
     def job_cache(self, name: str):
         """The JobCache of stage `name`'s training jobs, DIR/jobs/<name>-<key>: outside the stage's
         folder, so a killed run's finished jobs survive it (removed when the stage finishes)."""
-        from .job_cache import JobCache
+        from ..engine.cache import JobCache
 
         return JobCache(self.out / "jobs" / f"{name}-{self._keys[name]}")
 

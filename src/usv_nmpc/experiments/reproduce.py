@@ -135,7 +135,7 @@ def _data_report(ctx: RunContext, res: dict) -> str:
     if top:
         rows.append(f"\nTop speed (both thrusters at {top['thrust']} N for {top['duration_s']:g} s): "
                     f"{top['top_speed']:.3f} m/s" + (" (heron.md: about 2.74 m/s)" if heron else "") + ".")
-    from .captions import figure_md
+    from .report.captions import figure_md
 
     figs = "".join("\n" + figure_md(f"stages/{ctx.stage_dir('data').name}/{res[k]}") for k in res
                    if k.startswith("figure_"))
@@ -154,10 +154,10 @@ def base_stages() -> list[Stage]:
 
 # Later stages come from their own modules, each exposing `stages() -> list[Stage]`, in study order.
 STAGE_MODULES = (
-    "usv_nmpc.experiments.identification",  # identified models, neural training, Table 4.5, sweeps, latency
-    "usv_nmpc.experiments.velocity",  # Tables 4.6-4.8
-    "usv_nmpc.experiments.position",  # Tables 4.9-4.11
-    "usv_nmpc.experiments.robustness",  # closed loop over noise x latency x current (#15)
+    "usv_nmpc.experiments.stages.identification",  # identified models, neural training, Table 4.5, sweeps, latency
+    "usv_nmpc.experiments.stages.velocity",  # Tables 4.6-4.8
+    "usv_nmpc.experiments.stages.position",  # Tables 4.9-4.11
+    "usv_nmpc.experiments.robustness.stage",  # closed loop over noise x latency x current (#15)
 )
 
 
@@ -246,7 +246,7 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
     own = engine is None
     try:
         if own:
-            from .engine import make_engine
+            from ..engine import make_engine
 
             engine = make_engine(str(opts.get("engine") or "local"), opts.get("ray_address") or None,
                                  opts.get("workers"))
@@ -317,7 +317,7 @@ def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_
                   seed_stats: dict | None = None, seed_results: dict | None = None) -> dict:
     """results.json (the first seed's numbers, plus "seeds": mean/std/values per quantity), report.md
     and report.html (with seed_results: every seeded stage's tables as mean ± std over the seeds)."""
-    from .report_html import markdown_to_html
+    from .report.html import markdown_to_html
 
     doc = build_results(ctx, all_stages, results)
     doc["wall_time_s"] = wall_time_s

@@ -113,7 +113,7 @@ def submit_seed_jobs(runs: Sequence[tuple[RunContext, list[Stage]]], seeded: Seq
 def spread_figures(merged: dict, folder: Path, n: int) -> dict:
     """The merged results with their metric figures redrawn showing the spread over the seeds, in
     `folder`; figure entries become absolute paths (a report's relative links resolve to them)."""
-    from .identification_figures import plot_latency, plot_rmse_spread, plot_sweep_heatmap
+    from .stages.identification_figures import plot_latency, plot_rmse_spread, plot_sweep_heatmap
 
     folder = Path(folder)
     out = dict(merged)

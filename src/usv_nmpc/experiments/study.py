@@ -27,7 +27,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from ..config import HORIZONS, NOISE_STD
 from ..utils.errors import UsageError
-from .robustness_grid import RobustnessConfig
+from .robustness.grid import RobustnessConfig
 
 STUDY_FILE_NAME = "study.resolved.json"
 
@@ -237,7 +237,7 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
         hs = getattr(cfg.models, k)
         if not hs or any(h < 1 for h in hs):
             bad(f"models.{k}", f"must be a non-empty list of positive step counts, got {hs}")
-    from .velocity import TASKS
+    from .stages.velocity import TASKS
 
     unknown = [t for t in cfg.tasks.velocity if t not in TASKS]
     if unknown:

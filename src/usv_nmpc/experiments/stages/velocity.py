@@ -12,7 +12,7 @@ the noisy ones (6 periods).
 Fit: eq. (4.8) between the reference and the TRUE (noise-free) response; window t >= 2 s for surge
 (Table 4.7), the whole run for yaw rate (Table 4.8); the noiseless tasks use the same windows.
 Timing: per update, preparation and solve separately, wall clock and thread CPU (Table 4.6, from the
-noiseless yaw runs), and beside it plain acados timed in the same process (experiments/peer_timing.py).
+noiseless yaw runs), and beside it plain acados timed in the same process (experiments/peers/timing.py).
 """
 from __future__ import annotations
 
@@ -22,17 +22,17 @@ from typing import Callable
 
 import numpy as np
 
-from ..config import HORIZONS, NOISE_STD, TS
-from ..control import references as refs
-from ..control.controller import RtiController
-from ..control.loop import ClosedLoopLog, run_closed_loop
-from ..control.options import VelocityOcpOptions
-from ..models.metrics import fit_percent
-from ..models.registry import label
-from ..utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
-from ..utils.progress import progress_bar
-from .peer_timing import peer_setting
-from .study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
+from ...config import HORIZONS, NOISE_STD, TS
+from ...control import references as refs
+from ...control.controller import RtiController
+from ...control.loop import ClosedLoopLog, run_closed_loop
+from ...control.options import VelocityOcpOptions
+from ...models.metrics import fit_percent
+from ...models.registry import label
+from ...utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ...utils.progress import progress_bar
+from ..peers.timing import peer_setting
+from ..study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
 from .velocity_figures import plot_velocity
 from .velocity_tables import format_velocity_tables
 
@@ -81,10 +81,10 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
     The task's reference is scaled to the velocity ranges of the model's boat (`references.boat_scale`,
     1 on the Heron), the thrust bounds are that boat's, and a plant declaring other limits is refused.
     """
-    from ..models.boat import check_same_boat, model_boat
-    from ..plant.base import plant_limits
-    from ..plant.factory import make_plant
-    from ..plant.heron import HeronPlant
+    from ...models.boat import check_same_boat, model_boat
+    from ...plant.base import plant_limits
+    from ...plant.factory import make_plant
+    from ...plant.heron import HeronPlant
 
     task = get_task(task) if isinstance(task, str) else task
     duration = task.duration if duration is None else float(duration)
@@ -130,7 +130,7 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
     in the study's order (`study_models`), any other name after them.
     Writes per-run log CSVs, figures and velocity.json under out_dir; returns the summary dict
     {"timing_ms", "fit", "noisy_fit", "qp_failures", "figures", "durations_s"}.
-    peers: {"enabled", "updates"} (peer_timing.peer_setting): after each yaw run, time plain acados beside
+    peers: {"enabled", "updates"} (peers.timing.peer_setting): after each yaw run, time plain acados beside
     ours (timing_ms[H][name]["peer"]); None or disabled: not timed.
     """
     out = Path(out_dir)
@@ -195,9 +195,9 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
 
 
 def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args) -> dict:
-    """Ours and plain acados on the noiseless yaw task, interleaved (peer_timing.velocity_vs_plain)."""
-    from ..models.boat import model_boat
-    from .peer_timing import PEER_UPDATES, velocity_vs_plain
+    """Ours and plain acados on the noiseless yaw task, interleaved (peers.timing.velocity_vs_plain)."""
+    from ...models.boat import model_boat
+    from ..peers.timing import PEER_UPDATES, velocity_vs_plain
 
     if plant_spec != "builtin" or plant_args or not model_boat(model).is_heron:
         return {"skipped": "plain acados is timed on the built-in Heron only"}
@@ -235,7 +235,7 @@ def _run_velocity(ctx, folder: Path) -> dict:
 
 
 def _report_velocity(ctx, res: dict) -> str:
-    from .captions import figure_md
+    from ..report.captions import figure_md
 
     rel = f"stages/{ctx.stage_dir('velocity').name}"
     figs = "\n".join(figure_md(f"{rel}/{f}") for f in res.get("figures", []))
@@ -251,7 +251,7 @@ def _summary_velocity(res: dict) -> str:
 
 
 def stages() -> list:
-    from .pipeline import Stage
+    from ..pipeline import Stage
 
     return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
                   settings=velocity_settings, requires=(*identified_models(), "neural"),

@@ -40,8 +40,8 @@ GRID_SET = ("seed", "noise_std", "latency", "disturbance", "initial_eta")  # pla
 def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = True, current: bool = True,
            initial_eta=(0.0, 0.0, 0.0), plant_args: Mapping | None = None):
     """The built-in plant (with the study's other plant settings) at the point's noise, latency and current."""
-    from ..plant.disturbance import Disturbance
-    from ..plant.factory import make_plant
+    from ...plant.disturbance import Disturbance
+    from ...plant.factory import make_plant
 
     c = float(point["current"]) if current else 0.0
     dist = Disturbance(current_velocity=current_vector(c, direction_deg)) if c else None
@@ -51,9 +51,9 @@ def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = Tru
 
 
 def _models(p: Mapping, train, val) -> tuple[dict, dict]:
-    from ..models.registry import predictor_class
-    from .engine import report_progress
-    from .jobs import train_model
+    from ...models.registry import predictor_class
+    from ...engine import report_progress
+    from ..jobs import train_model
 
     point, seed = p["point"], int(p["seed"])
     variant = training_variant(float(point["noise_std"]), p["noise_training"])
@@ -78,13 +78,13 @@ def _models(p: Mapping, train, val) -> tuple[dict, dict]:
 
 def robustness_job(payload: Mapping[str, Any]) -> dict:
     """The engine's job function (see the module docstring); returns the point's numbers per model."""
-    from ..control.mission_run import run_mission
-    from ..control.missions import get_mission
-    from ..data.collect import collect_dataset
-    from .engine import report_progress
-    from .evaluation import evaluate_horizon, noisy_input_mse
-    from .position import controller_for, path_metrics
-    from .velocity import run_velocity_task
+    from ...control.mission_run import run_mission
+    from ...control.missions import get_mission
+    from ...data.collect import collect_dataset
+    from ...engine import report_progress
+    from ..evaluation import evaluate_horizon, noisy_input_mse
+    from ..stages.position import controller_for, path_metrics
+    from ..stages.velocity import run_velocity_task
 
     from dataclasses import replace
 

@@ -53,7 +53,7 @@ class quiet_fd:
 
 
 def _cache_dir() -> Path:
-    from ..control import acados_env
+    from ...control import acados_env
 
     return acados_env.cache_root() / "bench-peers"
 
@@ -80,7 +80,7 @@ def _rti_options(ocp, opts: dict) -> None:
 def nls_ocp(m, H: int, weights, nx: int, opts: dict, Ts: float):
     """The H-stage plain OCP of model m (x, u = 2 thrusts, disc_dyn_expr, cost_y_expr(_e) set):
     NONLINEAR_LS with W = diag(Q, R), W_e = diag(Qf) for weights (Q, R, Qf), the thrust box, tf = H Ts."""
-    from ..control import acados_env
+    from ...control import acados_env
 
     Q, R, Qf = weights
     ocp = acados_env.template().AcadosOcp()
@@ -100,7 +100,7 @@ def nls_ocp(m, H: int, weights, nx: int, opts: dict, Ts: float):
 def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
     import casadi as ca
 
-    from ..control import acados_env
+    from ...control import acados_env
 
     at = acados_env.template()
     m = at.AcadosModel()
@@ -141,7 +141,7 @@ def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
 def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_extra: dict | None = None):
     """(ctypes AcadosOcpSolver, build seconds, built now?) from the cache, building it on first use.
     make_ocp(name) -> AcadosOcp replaces the velocity OCP (key_extra then tells the builds apart)."""
-    from ..control import acados_env
+    from ...control import acados_env
 
     acados_env.setup()
     at = acados_env.template()

@@ -7,10 +7,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..config import HORIZONS
+from ...config import HORIZONS
 from .identification_figures import plot_sweep_heatmap
-from .jobs import run_jobs
-from .study_models import networks
+from ..jobs import run_jobs
+from ..study_models import networks
 
 SMALL_GRID = {"widths": (32, 64), "layers": (1, 2)}  # default sweep: holds the selected architectures
 FULL_GRID = {"widths": (16, 32, 64, 128), "layers": (1, 2, 3)}  # thesis-like grid (Figs. 4.5-4.7)

@@ -7,11 +7,11 @@ from typing import Mapping
 
 import numpy as np
 
-from ..config import TS
-from ..models.registry import color, label
-from .evaluation import HorizonEvaluation
-from .plotting import pyplot, save_figure
-from .study_models import identified_models, in_study_order, selected_architectures
+from ...config import TS
+from ...models.registry import color, label
+from ..evaluation import HorizonEvaluation
+from ..report.plotting import pyplot, save_figure
+from ..study_models import identified_models, in_study_order, selected_architectures
 
 
 def latency_order(mse: Mapping) -> list[str]:

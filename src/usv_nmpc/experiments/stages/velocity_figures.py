@@ -1,15 +1,15 @@
 """Figures of the velocity experiments (thesis 4.5, Figs. 4.14-4.23); the runs are in velocity.py."""
 from __future__ import annotations
 
-from ..control.loop import ClosedLoopLog
-from ..models.registry import color, label
+from ...control.loop import ClosedLoopLog
+from ...models.registry import color, label
 
 
 def plot_velocity(logs: dict[str, ClosedLoopLog], title: str, noisy: bool = False) -> bytes:
     """Figs. 4.14-4.23 style: (u, v, r) vs the reference and the thrusts (F1, F2), models overlaid -> PNG."""
     import io
 
-    from .plotting import pyplot
+    from ..report.plotting import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True)

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import NOISE_STD, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS
-from ..models.metrics import format_fit
-from ..models.registry import label
-from .peer_timing import ratio_cell, ratio_note
-from .study_models import in_study_order
+from ...config import NOISE_STD, THESIS_NOISY_FIT, THESIS_VEL_TIMING_MS
+from ...models.metrics import format_fit
+from ...models.registry import label
+from ..peers.timing import ratio_cell, ratio_note
+from ..study_models import in_study_order
 
 
 def _result_models(result: dict) -> list[str]:

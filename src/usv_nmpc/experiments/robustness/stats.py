@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from ..config import NOISE_STD
-from .robustness_grid import AXES, job_key
-from .study_models import in_study_order
+from ...config import NOISE_STD
+from .grid import AXES, job_key
+from ..study_models import in_study_order
 
 # metric -> (what, unit, True if higher is better)
 METRICS = {"noisy-surge": ("noisy-surge fit", "%", True), "noisy-yaw": ("noisy-yaw fit", "%", True),

@@ -6,11 +6,11 @@ import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from ..models.registry import model_info, predictor_class
-from .evaluation import evaluate_horizon
+from ...models.registry import model_info, predictor_class
+from ..evaluation import evaluate_horizon
 from .identification_figures import plot_latency
-from .jobs import run_jobs
-from .study_models import identified_models, networks
+from ..jobs import run_jobs
+from ..study_models import identified_models, networks
 from .sweep import epochs_map
 
 LATENCIES = (0.0, 0.025, 0.05, 0.1)  # [s] actuation latencies of the latency study
@@ -50,7 +50,7 @@ def latency_jobs(latencies: Sequence[float], train_duration: float, val_duration
                  ) -> tuple[list[dict], dict[str, list[float]]]:
     """The latency study's training jobs, and the identified models' MSE per latency (fitted here:
     each latency's data is collected here, once)."""
-    from ..data.collect import collect_dataset
+    from ...data.collect import collect_dataset
 
     models = networks() if models is None else list(models)
     val_seed = seed + 1 if val_seed is None else int(val_seed)

@@ -11,7 +11,7 @@ import io
 import re
 from pathlib import Path
 
-from ..utils.io import atomic_write_bytes, read_json
+from ...utils.io import atomic_write_bytes, read_json
 
 MAX_BYTES = 150 * 1024  # a figure in the repository stays below this
 WIDTHS = (1400, 1200, 1000, 850, 700, 560)  # [px] tried in turn until the PNG is small enough
@@ -25,8 +25,8 @@ def readme_figure_names(readme: str | Path) -> list[str]:
 
 def stage_folders(results: str | Path) -> list[Path]:
     """The stage folders of the finished run in `results` (the ones its results.json settings name)."""
-    from .pipeline import RunContext, load_stages
-    from .reproduce import stages
+    from ..pipeline import RunContext, load_stages
+    from ..reproduce import stages
 
     results = Path(results)
     doc = read_json(results / "results.json", "the results of `usv-nmpc reproduce`")

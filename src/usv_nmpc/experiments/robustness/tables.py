@@ -1,14 +1,14 @@
 """The robustness study's table and its reading: sentences computed from the numbers (where each
 learned model overtakes each identified one, the thesis's noisy fits against the seed spread,
-closed-loop trends its open loop lacks). The statistics are in robustness_stats.py."""
+closed-loop trends its open loop lacks). The statistics are in stats.py."""
 from __future__ import annotations
 
-from ..config import THESIS_NOISY_FIT
-from ..models.registry import label, model_info
-from .robustness_grid import AXES, AXIS_TITLES, AXIS_UNITS
-from .robustness_stats import (CONFIDENCE, METRICS, OPEN_LOOP, OPEN_LOOP_NOISY, axis_points, cell, higher_is_better,
+from ...config import THESIS_NOISY_FIT
+from ...models.registry import label, model_info
+from .grid import AXES, AXIS_TITLES, AXIS_UNITS
+from .stats import (CONFIDENCE, METRICS, OPEN_LOOP, OPEN_LOOP_NOISY, axis_points, cell, higher_is_better,
                                paired, state, t_quantile, winner)
-from .study_models import in_study_order
+from ..study_models import in_study_order
 
 WIDE_SPREAD = 5.0  # [fit points] a seed std above this is a finding of its own (our choice)
 
@@ -141,7 +141,7 @@ def thesis_gaps(table: dict) -> list[str]:
 
 
 def _noisy_epochs() -> dict:
-    from .study_models import budget_epochs
+    from ..study_models import budget_epochs
 
     return budget_epochs("neural_noisy")  # thesis 4.5.3's noise-trained networks
 
@@ -226,7 +226,7 @@ def reading(table: dict) -> list[str]:
 
 
 def format_report(res: dict, rel: str, quick: bool = False) -> str:
-    from .captions import figure_md
+    from ..report.captions import figure_md
 
     t, js = res["table"], res["settings"]["job"]
     d = t["default_point"]

@@ -1,11 +1,11 @@
 """Closed-loop robustness (issue #15): where learned predictors pay off under noise, latency and current.
 
 A grid over measurement noise sigma, actuation latency and a constant water current. At every
-point and seed one engine job (robustness_job.py) collects data at the point's latency, identifies
+point and seed one engine job (job.py) collects data at the point's latency, identifies
 and trains every registered model on it and flies the noisy velocity tasks and the S map on a Heron
 with the point's noise, latency and current. Jobs are cached one per (point, seed) outside the stage
 folder, under settings that do not include the grid, so adding a point or a seed runs only the new
-jobs. Tables and the reading are in robustness_tables.py, the figures in robustness_figures.py.
+jobs. Tables and the reading are in tables.py, the figures in figures.py.
 
 Default grid (coarse): the default point (sigma 0.1, 50 ms, no current: the thesis's) and each axis's
 extremes with the other axes at their defaults: 6 points; `full_grid` runs every combination (36).
@@ -14,13 +14,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..utils.io import sha256_json
-from .robustness_job import S_MAP
-from .robustness_grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOCITY_TASKS, GridPoint,  # noqa: F401
+from ...utils.io import sha256_json
+from .job import S_MAP
+from .grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOCITY_TASKS, GridPoint,  # noqa: F401
                               RobustnessConfig, default_point, grid_points, job_key)
-from .study_models import budget_epochs, identified_models, networks, selected_architectures
+from ..study_models import budget_epochs, identified_models, networks, selected_architectures
 
-JOB_FUNCTION = "usv_nmpc.experiments.robustness_job:robustness_job"
+JOB_FUNCTION = "usv_nmpc.experiments.robustness.job:robustness_job"
 JOB_SCHEMA = 2  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
 
 
@@ -43,7 +43,7 @@ def robustness_settings(ctx) -> dict:
 def grid_plant(ctx) -> dict:
     """The study's plant as the grid uses it: only the built-in one has noise, latency and current to
     set; its other settings (--plant-arg m=30 ...) are kept, the ones the grid sets are dropped."""
-    from .robustness_job import GRID_SET
+    from .job import GRID_SET
 
     spec = str(ctx.options.get("plant", "builtin"))
     args = dict(ctx.options.get("plant_args") or {})
@@ -55,15 +55,15 @@ def grid_plant(ctx) -> dict:
 
 def s_map_speed(ctx, plant_args: dict) -> tuple[float, str]:
     """The S map's u_ref as the position stage chooses it ([missions.s], else the thesis's on the Heron)."""
-    from ..control.missions import get_mission
-    from .position import mission_speed
+    from ...control.missions import get_mission
+    from ..stages.position import mission_speed
 
     spec = (ctx.options.get("mission_speeds") or {}).get(S_MAP) or {}
     heron = not plant_args
     top = None
     if not spec.get("u_ref") and (spec.get("u_ref_fraction") or not heron):
-        from ..data.top_speed import measure_top_speed
-        from ..plant.factory import make_plant
+        from ...data.top_speed import measure_top_speed
+        from ...plant.factory import make_plant
 
         top = measure_top_speed(make_plant("builtin", plant_args))["top_speed"]
     return mission_speed(get_mission(S_MAP), spec, top, heron)
@@ -71,14 +71,14 @@ def s_map_speed(ctx, plant_args: dict) -> tuple[float, str]:
 
 def job_settings(ctx, cfg: RobustnessConfig) -> dict:
     """Everything a job needs but its point and seed: the cache key of the jobs."""
-    from .. import __version__
-    from .study_models import study_horizons
+    from ... import __version__
+    from ..study_models import study_horizons
 
     H = max(study_horizons(ctx)) if ctx.quick else int(cfg.horizon)
     budget = "robustness_quick" if ctx.quick else cfg.epochs_budget
     scale = float(ctx.options.get("epochs_scale", 1.0))
     epochs = {m: max(1, int(round(e * scale))) for m, e in budget_epochs(budget).items()}
-    from .velocity import TASKS
+    from ..stages.velocity import TASKS
 
     dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
     plant = grid_plant(ctx)
@@ -96,8 +96,8 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
 
 def make_jobs(settings: dict) -> list:
     """One engine Job per (point, seed), costed by the networks' training estimates."""
-    from ..models.registry import predictor_class
-    from .engine import Job
+    from ...models.registry import predictor_class
+    from ...engine import Job
 
     js = settings["job"]
     train_cost = sum(predictor_class(m).estimate_train_seconds(js["horizon"], js["architectures"][m]["layers"],
@@ -119,8 +119,8 @@ def cache_folder(out: Path, settings: dict) -> Path:
 def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | None = None, progress: bool = True,
                    engine_name: str = "local", address: str | None = None) -> dict:
     """Run (or load from the cache) every job of `settings`; returns the stage's result."""
-    from .engine import make_engine
-    from .job_cache import JobCache, run_cached
+    from ...engine import make_engine
+    from ...engine.cache import JobCache, run_cached
 
     jobs = make_jobs(settings)
     cache = JobCache(cache_folder(out, settings))
@@ -140,8 +140,8 @@ def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | Non
 
 # ---------------------------------------------------------------- the stage
 def _run(ctx, folder: Path) -> dict:
-    from .robustness_figures import draw_figures
-    from .robustness_stats import aggregate
+    from .figures import draw_figures
+    from .stats import aggregate
 
     s = robustness_settings(ctx)
     if not s["plant"]["usable"]:
@@ -156,7 +156,7 @@ def _run(ctx, folder: Path) -> dict:
 
 
 def _report(ctx, res: dict) -> str:
-    from .robustness_tables import format_report
+    from .tables import format_report
 
     if res.get("skipped"):
         return f"## Closed-loop robustness (issue #15)\n\n{res['skipped']} (docs/robustness-notes.md).\n"
@@ -164,7 +164,7 @@ def _report(ctx, res: dict) -> str:
 
 
 def _summary(res: dict) -> str:
-    from .robustness_tables import reading
+    from .tables import reading
 
     if res.get("skipped"):
         return res["skipped"]
@@ -186,7 +186,7 @@ def _enabled(ctx) -> bool:
 
 
 def stages() -> list:
-    from .pipeline import Stage
+    from ..pipeline import Stage
 
     return [Stage("robustness", "Closed-loop robustness over noise x latency x current (#15)", _run,
                   settings=robustness_settings, publish=_publish, report=_report, summary=_summary,

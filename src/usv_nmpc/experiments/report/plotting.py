@@ -16,7 +16,7 @@ def pyplot():
 
 def save_figure(fig, path, dpi: int = 120) -> Path:
     """Write `fig` to `path` (folders made as needed) and close it."""
-    from ..utils.io import atomic_write_bytes
+    from ...utils.io import atomic_write_bytes
     import io
 
     path = Path(path)

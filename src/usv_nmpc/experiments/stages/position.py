@@ -9,7 +9,7 @@ Metrics:
   circle is entered (None if the mission ended otherwise, with its status); time per update
   (x0 incl. the Seq2Seq encoder pass + preparation + SQP_RTI solve), mean and max, wall clock
   (as the thesis) and CPU time (the machine may be shared; wall time then includes waiting); and
-  against plain acados timed in the same process, noiseless (experiments/peer_timing.py).
+  against plain acados timed in the same process, noiseless (experiments/peers/timing.py).
 - S map (Table 4.11): distance from the TRUE position at every update of the run to the closest
   point of the continuous track (exact for lines and arcs), mean and max; fit (eq. 4.8) of the
   stacked true (x, y) trajectory against those closest points:
@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import NOISE_STD, THESIS_S_MAP, THESIS_STAR_COMPLETION_S, THESIS_STAR_TIMING_MS
-from ..control.missions import Mission, PathMission, WaypointMission, get_mission
-from ..models.metrics import format_fit
-from ..models.registry import label
-from ..utils.io import atomic_write_json, atomic_write_text
+from ...config import NOISE_STD, THESIS_S_MAP, THESIS_STAR_COMPLETION_S, THESIS_STAR_TIMING_MS
+from ...control.missions import Mission, PathMission, WaypointMission, get_mission
+from ...models.metrics import format_fit
+from ...models.registry import label
+from ...utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
-from .peer_timing import peer_setting
-from .study_models import identified_models, in_study_order, network_dirs
+from ..peers.timing import peer_setting
+from ..study_models import identified_models, in_study_order, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
 S_SNAPSHOTS = (0.0, 5.0, 7.5, 12.5, 15.0, 20.0)  # Figs. 4.28-4.30
@@ -87,14 +87,14 @@ def run_metrics(mission: Mission, run) -> dict:
 def load_models(paths: dict[str, str | Path]) -> dict:
     """{name: model folder} -> {name: Predictor}."""
     import usv_nmpc.models  # noqa: F401  (registers every model)
-    from ..models.base import load_predictor
+    from ...models.base import load_predictor
 
     return {name: load_predictor(p) for name, p in paths.items()}
 
 
 def controller_for(model, horizon: int, options=None):
-    from ..control.options import PositionOcpOptions
-    from ..control.position_controller import PositionController
+    from ...control.options import PositionOcpOptions
+    from ...control.position_controller import PositionController
 
     opts = options or PositionOcpOptions(horizon=horizon)
     if getattr(model, "trained_horizon", None) not in (None, horizon):
@@ -128,11 +128,11 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
     address, which must be placed at the mission's start by the user); returns {name: MissionRun}.
     timing_flights > 1 (built-in plant only) flies it again that many times in all and pools the
     time per update of every flight into the first run's timing_ms."""
-    from ..control.mission_run import run_mission
-    from ..models.boat import check_same_boat, model_boat
-    from ..plant.base import plant_limits
-    from ..plant.factory import make_plant
-    from ..plant.frames import MissionFramePlant
+    from ...control.mission_run import run_mission
+    from ...models.boat import check_same_boat, model_boat
+    from ...plant.base import plant_limits
+    from ...plant.factory import make_plant
+    from ...plant.frames import MissionFramePlant
 
     def builtin():
         return make_plant("builtin", plant_args, seed=seed, noise_std=noise_std, initial_eta=mission.start)
@@ -243,7 +243,7 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
             rows.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
                         f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
         lines += ["Table 4.9 (star map): mission completion time [s].", ""] + keep(rows, {3})
-        from .peer_timing import ratio_cell, ratio_note
+        from ..peers.timing import ratio_cell, ratio_note
 
         rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | thesis mean | thesis max |",
                 "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -287,8 +287,8 @@ def position_settings(ctx) -> dict:
     s = PositionSettings(gif=bool(ctx.options.get("gif", False)), seed=int(ctx.options.get("seed", 0)),
                          noise_std=float(ctx.options.get("noise_std", NOISE_STD)),
                          maps=tuple(ctx.options.get("missions") or PositionSettings.maps))
-    from .. import __version__
-    from ..control.options import PositionOcpOptions
+    from ... import __version__
+    from ...control.options import PositionOcpOptions
 
     d = asdict(s)
     d["quick"] = bool(ctx.quick)
@@ -324,7 +324,7 @@ def _model_paths(ctx) -> tuple[dict, int, str]:
 def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, heron: bool) -> tuple[float, str]:
     """(u_ref [m/s], how it was chosen): the study file's u_ref, or its u_ref_fraction of the boat's measured
     top speed; neither: the thesis's m/s on the Heron, the thesis's fraction of 2.74 m/s on another boat."""
-    from ..config import HERON_TOP_SPEED
+    from ...config import HERON_TOP_SPEED
 
     spec = spec or {}
     if spec.get("u_ref"):
@@ -345,7 +345,7 @@ def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, 
 def _run(ctx, folder: Path) -> dict:
     from dataclasses import replace
 
-    from ..models.boat import model_boat
+    from ...models.boat import model_boat
 
     s = position_settings(ctx)
     paths, H, note = _model_paths(ctx)
@@ -387,8 +387,8 @@ def get_star(s: dict, top, heron: bool) -> Mission:
 
 def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, progress: bool) -> None:
     """Ours and plain acados on the star map, noiseless, interleaved: star["timing_ms"][model]["peer"]."""
-    from ..models.boat import model_boat
-    from .peer_timing import position_peer_skip, position_vs_plain
+    from ...models.boat import model_boat
+    from ..peers.timing import position_peer_skip, position_vs_plain
 
     for name in in_study_order(models):
         model = models[name]
@@ -420,7 +420,7 @@ def _publish(results: dict, res: dict) -> None:
 
 
 def _report(ctx, res: dict) -> str:
-    from .captions import figure_md
+    from ..report.captions import figure_md
 
     folder = ctx.stage_dir("position").name
     speeds = res.get("speeds", {})
@@ -450,7 +450,7 @@ def _report(ctx, res: dict) -> str:
 
 
 def stages() -> list:
-    from .pipeline import Stage
+    from ..pipeline import Stage
 
     return [Stage("position", "Position NMPC on the star and S maps (Tables 4.9-4.11)", _run,
                   settings=position_settings, requires=(*identified_models(), "neural"), publish=_publish,

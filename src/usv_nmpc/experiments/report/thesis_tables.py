@@ -8,10 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from ..config import THESIS_FOSSEN_FIT
-from ..models.fossen import format_fossen_tables
-from ..models.metrics import format_fit
-from ..models.registry import label
+from ...config import THESIS_FOSSEN_FIT
+from ...models.fossen import format_fossen_tables
+from ...models.metrics import format_fit
+from ...models.registry import label
 
 
 @dataclass(frozen=True)

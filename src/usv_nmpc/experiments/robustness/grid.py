@@ -7,8 +7,8 @@ from __future__ import annotations
 import itertools
 from dataclasses import asdict, dataclass, field
 
-from ..config import NOISE_STD
-from .robustness_job import AUGMENT, S_MAP, TRAINING_VARIANTS
+from ...config import NOISE_STD
+from .job import AUGMENT, S_MAP, TRAINING_VARIANTS
 
 AXES = ("noise_std", "latency_ms", "current")  # grid axes, in table order
 AXIS_UNITS = {"noise_std": "", "latency_ms": "ms", "current": "m/s"}

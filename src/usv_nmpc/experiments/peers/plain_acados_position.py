@@ -24,8 +24,8 @@ NP = 4  # (x, y, cos psi, sin psi)
 def _pose_ocp(tr, H: int, opts: dict, Q, R, Qf, name: str, Ts: float):
     import casadi as ca
 
-    from ..control import acados_env
-    from ..control.pose import midpoint_pose_cs
+    from ...control import acados_env
+    from ...control.pose import midpoint_pose_cs
 
     at = acados_env.template()
     nx = tr.x.shape[0]

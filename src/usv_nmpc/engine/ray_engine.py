@@ -1,4 +1,4 @@
-"""The Ray engine: core tasks, one CPU each, on a cluster or a loopback Ray (import it from engine.py)."""
+"""The Ray engine: core tasks, one CPU each, on a cluster or a loopback Ray ."""
 from __future__ import annotations
 
 import os
@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .engine_base import (THREAD_ENV, Engine, EngineError, JobError, call_job, drain_progress, set_progress_sink,
+from .base import (THREAD_ENV, Engine, EngineError, JobError, call_job, drain_progress, set_progress_sink,
                           single_thread_torch, usable_cores)
 
 RAY_HINT = "pip install 'usv-nmpc[cluster]'"

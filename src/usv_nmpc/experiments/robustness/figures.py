@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..models.registry import color, label
-from .plotting import pyplot, save_figure
-from .robustness_grid import AXES, AXIS_TITLES
-from .robustness_stats import CONFIDENCE, METRICS, axis_points, cell, lead
+from ...models.registry import color, label
+from ..report.plotting import pyplot, save_figure
+from .grid import AXES, AXIS_TITLES
+from .stats import CONFIDENCE, METRICS, axis_points, cell, lead
 
 
 def plot_axes(table: dict, path: Path) -> Path:

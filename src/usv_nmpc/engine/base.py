@@ -1,6 +1,6 @@
 """The job engines' common ground: a `Job`, the `Engine` interface with its progress bar, and
 what a worker process runs (call_job, report_progress, one torch thread). The local pool is in
-engine.py, the Ray engine in engine_ray.py; import all of them from engine.py."""
+local.py, the Ray engine in ray_engine.py; import any of them from the package."""
 from __future__ import annotations
 
 import importlib

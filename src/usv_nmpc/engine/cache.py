@@ -14,7 +14,7 @@ import numpy as np
 from ..utils.io import atomic_write_bytes, atomic_write_json, read_json
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .engine import Engine, Job
+    from .local import Engine, Job
 
 
 class JobCache:

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import TS
-from ..control.missions import Mission, PathMission, WaypointMission
-from ..models.registry import color, label
-from .plotting import pyplot, save_figure
+from ...config import TS
+from ...control.missions import Mission, PathMission, WaypointMission
+from ...models.registry import color, label
+from ..report.plotting import pyplot, save_figure
 
 HULL_LENGTH = 1.3  # [m] Heron overall length (drawn outline)
 HULL_BEAM = 0.98  # [m] Heron overall beam

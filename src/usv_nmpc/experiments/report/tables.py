@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
-from ..config import THESIS_ID_MSE
-from ..models.registry import label
-from .study_models import study_models
+from ...config import THESIS_ID_MSE
+from ...models.registry import label
+from ..study_models import study_models
 
 
 def format_mse_table(mse: Mapping[str, Mapping[str, float]], thesis: Mapping = THESIS_ID_MSE,
@@ -61,7 +61,7 @@ def without_thesis_columns(md: str) -> str:
 
 def study_is_on_the_heron(ctx) -> bool:
     """The study's boat is the thesis's Heron with its limits (from the data stage's plant limits)."""
-    from .reproduce import study_boat
+    from ..reproduce import study_boat
 
     try:
         data = ctx.result("data")

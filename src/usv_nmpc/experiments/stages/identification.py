@@ -15,19 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import NOISE_STD, THESIS_ID_MSE
-from ..models.neural import MIN_LR_STEP
-from ..models.registry import label, predictor_class
-from ..utils.io import atomic_write_json
-from .captions import figure_md
-from .evaluation import evaluate_horizon
+from ...config import NOISE_STD, THESIS_ID_MSE
+from ...models.neural import MIN_LR_STEP
+from ...models.registry import label, predictor_class
+from ...utils.io import atomic_write_json
+from ..report.captions import figure_md
+from ..evaluation import evaluate_horizon
 from .identification_figures import horizon_figures, latency_order, plot_rmse_growth
-from .jobs import run_jobs
+from ..jobs import run_jobs
 from .latency import LATENCIES, latency_jobs, latency_study
-from .study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
+from ..study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
                            networks, selected_architectures, study_horizons, study_models, thesis_epochs)
 from .sweep import FULL_GRID, SMALL_GRID, run_sweep, sweep_jobs
-from .tables import format_mse_table, study_is_on_the_heron, without_thesis_columns
+from ..report.tables import format_mse_table, study_is_on_the_heron, without_thesis_columns
 
 LR_SCHEDULE = f"compressed to the epochs, halving period >= {MIN_LR_STEP}"
 
@@ -51,13 +51,13 @@ def _and(names) -> str:
 
 # ---------------------------------------------------------------- identified (non-network) models
 def _identified_stage(name: str):
-    from .pipeline import Stage
-    from .thesis_tables import identified_section
+    from ..pipeline import Stage
+    from ..report.thesis_tables import identified_section
 
     section = identified_section(name)
 
     def run(ctx, folder: Path) -> dict:
-        from ..data.dataset import read_dataset
+        from ...data.dataset import read_dataset
 
         train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
         model = predictor_class(name)().fit(train, val, progress=ctx.progress)
@@ -109,7 +109,7 @@ def model_key(model: str, horizon: int, noisy: bool = False) -> str:
 
 def _neural_jobs(ctx, folder: Path | None = None) -> list[dict]:
     """The neural stage's training jobs; with `folder`, each model is written to folder/<key>."""
-    from ..data.dataset import read_dataset
+    from ...data.dataset import read_dataset
 
     s = neural_settings(ctx)
     train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
@@ -157,7 +157,7 @@ def identification_settings(ctx) -> dict:
 
 
 def _run_identification(ctx, folder: Path) -> dict:
-    from ..data.dataset import read_dataset
+    from ...data.dataset import read_dataset
 
     s = identification_settings(ctx)
     val = read_dataset(ctx.path("data", "val"))
@@ -259,7 +259,7 @@ def sweep_settings(ctx) -> dict:
 
 
 def _run_sweep(ctx, folder: Path) -> dict:
-    from ..data.dataset import read_dataset
+    from ...data.dataset import read_dataset
 
     s = sweep_settings(ctx)
     train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
@@ -270,7 +270,7 @@ def _run_sweep(ctx, folder: Path) -> dict:
 
 
 def _sweep_jobs(ctx) -> list[dict]:
-    from ..data.dataset import read_dataset
+    from ...data.dataset import read_dataset
 
     s = sweep_settings(ctx)
     train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
@@ -363,7 +363,7 @@ def _summary_latency(result: dict) -> str:
 # ---------------------------------------------------------------- the stages
 def stages() -> list:
     """The identification stages, in order (after the "data" stage)."""
-    from .pipeline import Stage
+    from ..pipeline import Stage
 
     fixed = identified_models()
     return [

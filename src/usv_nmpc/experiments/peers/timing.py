@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from ..config import TS
+from ...config import TS
 
 FIRST_THRUST_TOL = 1e-6  # [N] issue #14.1: the same OCP gives the same first thrust
 PEER_UPDATES = 150  # per controller (issue #14.4: bounded extra cost)
@@ -120,7 +120,7 @@ def _velocity_options(o) -> dict:
 def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
     """Our velocity `controller` (an RtiController of `model`) against plain acados on `reference`
     (the noiseless yaw task), interleaved; see the module docstring. {"skipped": why} if not comparable."""
-    from ..plant.heron import HeronPlant
+    from ...plant.heron import HeronPlant
     from .plain_acados import PlainAcados
 
     o, H = controller.options, controller.horizon
@@ -148,7 +148,7 @@ def position_peer_skip(model, H: int) -> str | None:
 def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
     """Our PositionController (weights set) against plain acados on `mission` (the star map) from its
     start, noiseless, interleaved. Recursive models only; {"skipped": why} otherwise."""
-    from ..plant.heron import HeronPlant
+    from ...plant.heron import HeronPlant
     from .plain_acados_position import PlainAcadosPosition
 
     H, o = controller.horizon, controller.options
