@@ -6,9 +6,10 @@ import pytest
 
 @pytest.fixture(scope="module")
 def ray_cluster():
-    """A Ray on the loopback with 2 CPUs for the module's tests (skipped without Ray)."""
-    ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             log_to_driver=False)
+    """A Ray of this machine on loopback only, with 2 CPUs, for the module's tests (skipped without Ray)."""
+    pytest.importorskip("ray")
+    from usv_nmpc.engine import init_local_ray
+
+    ray = init_local_ray(2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()

@@ -446,10 +446,13 @@ def test_a_killed_studys_partial_is_removed_by_the_next_run(tmp_path):
 def test_serve_sim_on_a_host_it_cannot_bind_is_one_clear_line(tmp_path):
     pytest.importorskip("twisted")
     pytest.importorskip("autobahn")
-    proc = _cli("serve-sim", "--host", "192.0.2.1", "--port", "0", "--max-duration", "1", cwd=tmp_path, timeout=60)
+    from loopback import not_on_this_machine
+
+    host = not_on_this_machine()  # a documentation address no interface here holds: the bind must fail
+    proc = _cli("serve-sim", "--host", host, "--port", "0", "--max-duration", "1", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("usv-nmpc: error: serve-sim: cannot listen on host '192.0.2.1'")
+    assert len(lines) == 1 and lines[0].startswith(f"usv-nmpc: error: serve-sim: cannot listen on host '{host}'")
 
 
 # ---- a failed study stage (reproduce, study robustness): one line, exit 1, what is kept --------

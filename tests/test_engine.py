@@ -310,3 +310,23 @@ def test_job_progress_in_a_log_is_a_line_with_jobs_done_and_time_left(monkeypatc
     bar.close()
     assert capsys.readouterr().err == ""
 
+
+# ------------------------------------------------------------------------------------------ exit
+
+POOL = """
+import sys
+sys.path.insert(0, {tests!r})
+from usv_nmpc.engine import Job, LocalEngine
+engine = LocalEngine(workers=2)
+out = engine.run([Job(f"chatty {{i}}", "engine_jobs:chatty_job") for i in range(40)], progress=False)
+engine.close()
+print(len(out))
+"""
+
+
+def test_a_pool_whose_progress_nobody_watches_still_exits():
+    """40 jobs x 100 progress reports, nobody watching: more than a pipe holds. The workers must
+    still exit when the pool closes (they used to wait forever to flush the reports)."""
+    proc = subprocess.run([sys.executable, "-c", POOL.format(tests=str(TESTS))], capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0 and proc.stdout.strip() == "40", proc.stderr[-2000:]

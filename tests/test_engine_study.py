@@ -180,3 +180,60 @@ def test_rmse_growth_over_seeds_is_redrawn_with_its_band(tmp_path):
     assert figs[1] == "segment_H5.png"  # seed 0's example segment stays
     assert Path(figs[0]) == (tmp_path / "rmse_growth_H5_seeds.png").resolve() and Path(figs[0]).stat().st_size > 10_000
 
+
+# ------------------------------------------------------------------------------------------ exit
+
+TINY_STUDY = """
+[data]
+quick_train_duration = 40.0
+quick_val_duration = 20.0
+"""
+
+
+def _session_members(sid: int) -> list[str]:
+    """The processes still in session `sid` (a study started with start_new_session=True)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+                out.append(f"{d.name}: {cmd[:100]}")
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_a_two_seed_study_exits_and_leaves_no_process_behind(tmp_path, engine):
+    """`reproduce --seeds 2` on tiny data, in its own session: exit 0 well inside the timeout, and
+    nothing it started (pool workers, a local Ray) is left running."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "tiny.toml").write_text(TINY_STUDY)
+    cmd = [sys.executable, "-m", "usv_nmpc.cli", "reproduce", "--quick", "--only", "sweep", "--seeds", "2",
+           "--workers", "2", "--epochs-scale", "0.2", "--no-progress", "--config", str(tmp_path / "tiny.toml"),
+           "--engine", engine, "--out", str(tmp_path / "R")]
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, 9)
+        out, err = proc.communicate()
+        pytest.fail(f"the study did not exit within 600 s; last output: {(out + err)[-1500:]}")
+    assert proc.returncode == 0, err[-2000:]
+    assert (tmp_path / "R" / "results.json").is_file()
+    deadline = time.monotonic() + 20  # a process that is exiting gets a moment
+    while _session_members(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = _session_members(proc.pid)
+    if left:
+        os.killpg(proc.pid, 9)
+    assert not left, "left running:\n" + "\n".join(left)

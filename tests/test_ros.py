@@ -193,6 +193,14 @@ def _start_serve_sim(*extra: str) -> tuple[subprocess.Popen, int]:
     if f":{port}" not in line:
         proc.kill()
         raise AssertionError(f"serve-sim did not start: {line!r} {proc.stderr.read()}")
+    from loopback import listening_addresses, off_loopback
+
+    # It listens on its port, on loopback only, and names no other address.
+    assert any(a.endswith(f":{port}") for a in listening_addresses(proc.pid)), listening_addresses(proc.pid)
+    bad = off_loopback([proc.pid])
+    if bad:
+        proc.kill()
+        raise AssertionError("serve-sim is not on loopback only:\n" + "\n".join(bad))
     return proc, port
 
 

@@ -17,8 +17,8 @@ process pool, `make_engine`), `ray_engine` (Ray), `cache` (JobCache, run_cached)
 from .base import (THREAD_ENV, Engine, EngineError, Job, JobBar, JobError, call_job, drain_progress, report_progress,
                    resolve, set_progress_sink, single_thread_torch, usable_cores)
 from .local import ENGINES, LocalEngine, make_engine
-from .ray_engine import RAY_HINT, SHARE_BYTES, RayEngine, task_name
+from .ray_engine import LOOPBACK, RAY_HINT, SHARE_BYTES, RayEngine, init_local_ray, task_name
 
-__all__ = ["ENGINES", "RAY_HINT", "SHARE_BYTES", "THREAD_ENV", "Engine", "EngineError", "Job", "JobBar", "JobError",
-           "LocalEngine", "RayEngine", "call_job", "drain_progress", "make_engine", "report_progress", "resolve",
+__all__ = ["ENGINES", "LOOPBACK", "RAY_HINT", "SHARE_BYTES", "THREAD_ENV", "Engine", "EngineError", "Job", "JobBar", "JobError",
+           "LocalEngine", "RayEngine", "call_job", "drain_progress", "init_local_ray", "make_engine", "report_progress", "resolve",
            "set_progress_sink", "single_thread_torch", "task_name", "usable_cores"]

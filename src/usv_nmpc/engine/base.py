@@ -105,14 +105,16 @@ def set_progress_sink(sink: Callable[[str, float], object] | None) -> Callable[[
 
 
 def drain_progress(get_batch: Callable[[], list], on_progress) -> None:
-    if on_progress is None:
-        return
+    """Read every waiting progress report, handing each to on_progress (None: dropped). Reports are
+    read even when nobody watches: a worker whose queue nobody reads fills its pipe and then
+    cannot exit."""
     try:
         items = get_batch()
     except Exception:  # an empty or closed queue
         return
-    for key, frac in items:
-        on_progress(key, frac)
+    if on_progress is not None:
+        for key, frac in items:
+            on_progress(key, frac)
 
 
 # ------------------------------------------------------------------------------------------ progress

@@ -32,6 +32,18 @@ def _init_pool_worker(queue) -> None:
     set_progress_sink(lambda key, frac: queue.put_nowait((key, frac)))
 
 
+def _read_all(queue) -> list:
+    """Every report waiting on the queue, without blocking."""
+    import queue as q
+
+    out = []
+    try:
+        while True:
+            out.append(queue.get_nowait())
+    except (q.Empty, OSError, ValueError, EOFError):
+        return out
+
+
 class LocalEngine(Engine):
     """concurrent.futures process pool on this machine (spawned workers, one torch thread each).
 
@@ -75,14 +87,7 @@ class LocalEngine(Engine):
         pool, queue = self._start()
 
         def batch():
-            import queue as q
-
-            out = []
-            try:
-                while True:
-                    out.append(queue.get_nowait())
-            except (q.Empty, OSError, ValueError):
-                return out
+            return _read_all(queue)
 
         batch()  # reports left over from an earlier run
         try:
@@ -112,7 +117,26 @@ class LocalEngine(Engine):
         if kill:
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
-        pool.shutdown(wait=not kill, cancel_futures=kill)
+            pool.shutdown(wait=False, cancel_futures=True)
+        else:
+            # Read the workers' progress reports while they exit: a worker whose reports fill the pipe
+            # cannot flush them, and so cannot exit, unless someone reads.
+            import threading
+
+            done = threading.Event()
+
+            def drain():
+                while not done.is_set():
+                    _read_all(queue)
+                    done.wait(0.05)
+
+            reader = threading.Thread(target=drain, name="usv-nmpc-progress-drain", daemon=True)
+            reader.start()
+            try:
+                pool.shutdown(wait=True)
+            finally:
+                done.set()
+                reader.join()
         queue.close()
 
     def close(self) -> None:

@@ -1,4 +1,4 @@
-"""The Ray engine: core tasks, one CPU each, on a cluster or a loopback Ray ."""
+"""The Ray engine: core tasks, one CPU each, on a cluster or on a Ray of this machine that stays on loopback."""
 from __future__ import annotations
 
 import os
@@ -23,6 +23,13 @@ def _ray_call(fn: str, key: str, sink, payload: dict, shared: tuple[str, ...], *
     return call_job(fn, {**payload, **dict(zip(shared, values))}, key)
 
 
+LOOPBACK = "127.0.0.1"
+# On Linux, Ray replaces a loopback node address by the machine's interface address ("a remotely
+# reachable IP") unless this is 0 when Ray is imported; then every process it starts (GCS, raylet,
+# workers, agents) binds and connects on loopback only.
+LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
 def _import_ray():
     try:
         import ray
@@ -31,11 +38,25 @@ def _import_ray():
     return ray
 
 
+def init_local_ray(num_cpus: int, **kw):
+    """Start a Ray of this machine on 127.0.0.1 only (nothing listens on another interface) and
+    return the ray module. For tests and for runs that start their own Ray; a user's cluster is
+    reached through `RayEngine(address)` instead, which leaves Ray's addressing alone."""
+    os.environ.update(LOOPBACK_ENV)
+    ray = _import_ray()
+    from ray._private import ray_constants
+
+    # Ray read the variable when it was first imported; an earlier import (a user's, a test's) read the default.
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    ray.init(address="local", num_cpus=num_cpus, _node_ip_address=LOOPBACK, **kw)
+    return ray
+
+
 class RayEngine(Engine):
     """Ray core tasks, one CPU each, on the cluster at `address`.
 
-    address "auto": $RAY_ADDRESS if set, else a Ray started on 127.0.0.1 for this engine (all
-    usable cores, no dashboard) and shut down by close(). If this process is already connected
+    address "auto": $RAY_ADDRESS if set, else a Ray started for this engine on loopback only
+    (`init_local_ray`: all usable cores, no dashboard) and shut down by close(). If this process is already connected
     to Ray, that connection is used. A task whose worker process dies is re-run up to
     `max_retries` times; an exception raised by the job itself is not retried. Payload values
     above 64 kB (datasets) are put in the object store once and shared by every job that holds
@@ -60,8 +81,7 @@ class RayEngine(Engine):
                 _check_reachable(address)
             try:
                 if address in ("auto", "local"):
-                    ray.init(address="local", num_cpus=num_cpus or usable_cores(), _node_ip_address="127.0.0.1",
-                             **kw)
+                    init_local_ray(num_cpus or usable_cores(), **kw)
                 else:
                     kw.pop("include_dashboard")
                     ray.init(address=address, **kw)
