@@ -59,9 +59,12 @@ def cmd_collect(args) -> int:
         plant_kwargs["latency"] = args.latency
     ds = collect_dataset(args.duration, args.seed, noise_std=args.noise_std, plant_kwargs=plant_kwargs,
                          plant=args.plant, plant_args=parse_plant_args(args.plant_arg),
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, capability=True)
     write_collected(out, ds, force=args.force)
     print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s, seed {args.seed}; {_range_summary(ds)}")
+    from ..data.capability import BoatCapability
+
+    print(f"capability: {BoatCapability.from_dict(ds.meta['capability']).describe()}")
     if args.plot:
         from ..data.figures import plot_dataset
 

@@ -263,7 +263,8 @@ def describe_plant(plant) -> dict:
 def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
                     plant_factory: Callable[..., Any] | None = None, plant_kwargs: dict | None = None,
                     excitation: ExcitationConfig | None = None, progress: bool = True,
-                    plant: Any = None, plant_args: Mapping[str, Any] | None = None) -> Dataset:
+                    plant: Any = None, plant_args: Mapping[str, Any] | None = None,
+                    capability: bool = False) -> Dataset:
     """Excite a plant for `duration` s (round(duration / Ts) rows) and return the synchronized Dataset.
 
     The plant is, in this order: `plant` (a spec for `make_plant` such as "builtin", "ws://...",
@@ -273,6 +274,8 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
     declared thrust bounds (`ExcitationConfig.for_limits`); a plant without limits gets the
     default (Heron) ranges and a warning. meta records everything needed to remake the file
     (and nothing that differs between two identical runs), including meta["plant_limits"].
+    capability: also record the boat's capability (meta["capability"], data/capability.py): step tests
+    on the plant afterwards, or, behind ws:// (a real boat is not driven full ahead), the record's envelope.
     """
     from .. import __version__
 
@@ -336,6 +339,12 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         ds.meta["plant_spec"] = spec
         ds.meta["plant_args"] = _jsonable(dict(plant_args or {}))
     ds.meta["raw"]["odometry_true"] = None if raw.odom_true is None else int(len(raw.odom_true))
+    if capability:
+        from .capability import capability_from_data, measure_capability
+
+        remote = spec is not None and spec.startswith("ws://")
+        cap = capability_from_data(ds) if remote or limits is None else measure_capability(plant)
+        ds.meta["capability"] = cap.to_dict()
     return ds
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from .. import __version__
 from ..config import NOISE_STD
 from ..utils.io import atomic_write_json, atomic_write_text, read_json
+from ..data.capability import CAPABILITY_TESTS
 from .pipeline import RunContext, Stage, load_stages, run_stages
 from .study_models import identified_models, select_models
 
@@ -71,6 +72,7 @@ def study_boat(data_result: dict):
 
 # ---------------------------------------------------------------- data
 def _data_run(ctx: RunContext, folder: Path) -> dict:
+    from ..data.capability import capability_for
     from ..data.collect import collect_dataset
     from ..data.dataset import write_dataset
     from ..data.figures import plot_dataset
@@ -87,9 +89,17 @@ def _data_run(ctx: RunContext, folder: Path) -> dict:
         "val_noisy": (s.val_duration, s.val_seed, s.noise_std),
     }
     out: dict = {"summary": {}}
+    records = {key: collect_dataset(duration, seed, noise_std=noise, plant=p["plant"], plant_args=p["plant_args"],
+                                    progress=ctx.progress)
+               for key, (duration, seed, noise) in jobs.items()}
+    # The boat's capability (data/capability.py): step tests on a simulator, the training record's envelope
+    # behind ws:// (a real boat is not driven full ahead unasked); recorded in every sidecar.
+    cap = capability_for(p["plant"], p["plant_args"], seed=s.train_seed, data=[records["train"]])
+    out["capability"] = None if cap is None else cap.to_dict()
     for key, (duration, seed, noise) in jobs.items():
-        ds = collect_dataset(duration, seed, noise_std=noise, plant=p["plant"], plant_args=p["plant_args"],
-                             progress=ctx.progress)
+        ds = records[key]
+        if cap is not None:
+            ds.meta["capability"] = out["capability"]
         out.setdefault("plant_limits", ds.meta.get("plant_limits"))
         write_dataset(folder / f"{key}.csv", ds)
         out[key] = f"{key}.csv"
@@ -135,6 +145,13 @@ def _data_report(ctx: RunContext, res: dict) -> str:
     if top:
         rows.append(f"\nTop speed (both thrusters at {top['thrust']} N for {top['duration_s']:g} s): "
                     f"{top['top_speed']:.3f} m/s" + (" (heron.md: about 2.74 m/s)" if heron else "") + ".")
+    if res.get("capability"):
+        from ..data.capability import BoatCapability
+
+        cap = BoatCapability.from_dict(res["capability"])
+        rows.append(f"\nCapability: {cap.describe()}; the tightest steady turn at "
+                    + ", ".join(f"{u:g} m/s: {cap.yaw_rate_at(u):.3f} rad/s, radius {cap.turning_radius_at(u):.2f} m"
+                                for u in _report_speeds(cap)) + "." + "".join(f" {n}." for n in cap.notes))
     from .report.captions import figure_md
 
     figs = "".join("\n" + figure_md(f"stages/{ctx.stage_dir('data').name}/{res[k]}") for k in res
@@ -143,10 +160,16 @@ def _data_report(ctx: RunContext, res: dict) -> str:
             + figs)
 
 
+def _report_speeds(cap) -> list[float]:
+    """Surge speeds at which the report reads the turn curve: a third, half and two thirds of the top speed."""
+    return [round(f * cap.top_speed_ahead, 2) for f in (1 / 3, 1 / 2, 2 / 3)]
+
+
 def base_stages() -> list[Stage]:
     return [
         Stage("data", "collect identification data from the boat", _data_run,
-              settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__} | plant_settings(ctx),
+              settings=lambda ctx: vars(data_settings(ctx)) | {"version": __version__} | plant_settings(ctx)
+              | {"capability_tests": CAPABILITY_TESTS},
               report=_data_report,
               summary=lambda r: ", ".join(f"{k} {v['rows']} rows" for k, v in r["summary"].items()), weight=4.0),
     ]

@@ -6,18 +6,21 @@ Every model reads it from its training data's sidecar (`plant_limits`, written b
   be the built-in Heron's (thesis Tables 4.1 / 4.4, as before plant limits existed);
 - the networks' normalization (eqs. 4.3-4.6) uses the declared ranges as they are (the Heron:
   Table 4.4), data-derived ones widened by DATA_MARGIN of their width on each side;
-- the NMPC's input bounds and the velocity tasks' scale come from here (control/, experiments/).
+- the NMPC's input bounds and the velocity tasks' scale come from here (control/, experiments/);
+- the boat's measured capability (sidecar `capability`, data/capability.py) travels with it, for the
+  missions' fit to the boat.
 """
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from ..config import NU_NAMES, TAU_NAMES, THRUST_MAX, THRUST_MIN
+from ..data.capability import BoatCapability
 from ..data.normalization import MinMaxScaler, Normalization
 from ..plant.base import PlantLimits
 from ..plant.heron import HERON_LIMITS
@@ -40,6 +43,7 @@ class BoatRecord:
     thrust_source: str = DECLARED
     velocity_source: str = DECLARED
     limits: PlantLimits | None = None  # what the boat declared (None: nothing)
+    capability: BoatCapability | None = None  # what it was measured to do (None: not recorded)
 
     # ---- derived
     @property
@@ -108,16 +112,18 @@ class BoatRecord:
                 "velocity": {n: list(r) for n, r in zip(NU_NAMES, self.velocity)},
                 "thrust_source": self.thrust_source, "velocity_source": self.velocity_source,
                 "plant_limits": None if self.limits is None else self.limits.to_dict(),
-                "normalization_margin": DATA_MARGIN if DATA in (self.thrust_source, self.velocity_source) else 0.0}
+                "normalization_margin": DATA_MARGIN if DATA in (self.thrust_source, self.velocity_source) else 0.0,
+                "capability": None if self.capability is None else self.capability.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "model.json") -> "BoatRecord":
         try:
-            lim = d.get("plant_limits")
+            lim, cap = d.get("plant_limits"), d.get("capability")
             return cls(name=str(d["name"]), thrust=tuple(_pair(d["thrust"][n]) for n in TAU_NAMES),
                        velocity=tuple(_pair(d["velocity"][n]) for n in NU_NAMES),
                        thrust_source=str(d["thrust_source"]), velocity_source=str(d["velocity_source"]),
-                       limits=None if lim is None else PlantLimits.from_dict(lim))
+                       limits=None if lim is None else PlantLimits.from_dict(lim),
+                       capability=None if cap is None else BoatCapability.from_dict(cap))
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{where}: invalid 'boat' record ({type(exc).__name__}: {exc})") from None
 
@@ -153,9 +159,26 @@ def recorded_limits(ds) -> tuple[bool, PlantLimits | None]:
         raise ValueError(f"{where or 'dataset'} sidecar: plant_limits: {exc}") from None
 
 
+def recorded_capability(records) -> BoatCapability | None:
+    """The capability recorded in the first sidecar that has one (data/capability.py), else None."""
+    for ds in records:
+        raw = (getattr(ds, "meta", None) or {}).get("capability")
+        if raw is not None:
+            try:
+                return BoatCapability.from_dict(raw)
+            except ValueError as exc:
+                raise ValueError(f"{getattr(ds, 'path', None) or 'dataset'} sidecar: {exc}") from None
+    return None
+
+
 def boat_from_data(datasets: Sequence, warn: bool = True) -> BoatRecord:
-    """The boat of a training set: declared limits from the sidecar, else ranges from the rows."""
+    """The boat of a training set: declared limits from the sidecar, else ranges from the rows; the
+    capability its sidecar records."""
     records = list(datasets) if isinstance(datasets, (list, tuple)) else [datasets]
+    return replace(_boat_from_data(records, warn), capability=recorded_capability(records))
+
+
+def _boat_from_data(records: list, warn: bool) -> BoatRecord:
     said = [recorded_limits(ds) for ds in records]
     known = [lim for has, lim in said if has]
     if not known and not any(has for has, _ in said):
@@ -173,7 +196,7 @@ def boat_from_data(datasets: Sequence, warn: bool = True) -> BoatRecord:
         if warn:
             warnings.warn("the plant declares no limits: thrust and velocity ranges (normalization, NMPC bounds) "
                           f"come from the training data (normalization widened by {DATA_MARGIN:.0%} each side)",
-                          stacklevel=3)
+                          stacklevel=4)
         return BoatRecord("boat without declared limits", _data_range(tau), _data_range(nu), DATA, DATA, None)
     if lim.has_velocity_ranges:
         return BoatRecord(lim.name, (lim.F_left, lim.F_right), (lim.u, lim.v, lim.r), limits=lim)
