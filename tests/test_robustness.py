@@ -207,14 +207,25 @@ def test_the_job_cache_follows_what_changes_a_job_and_not_the_grid_or_the_seeds(
     assert robustness_settings(ctx)["job"]["s_u_ref"] == 2.0  # [missions.s] u_ref, as the position stage
 
 
-def test_a_plant_the_grid_cannot_set_is_not_flown_and_the_report_says_why(tmp_path):
+def test_a_real_boat_is_not_flown_by_the_grid_and_the_report_says_why(tmp_path):
     from usv_nmpc.experiments.robustness.stage import stages
 
     stage = stages()[0]
     ctx = RunContext(out=tmp_path, quick=True, options={"plant": "ws://127.0.0.1:9", "progress": False})
     res = stage.run(ctx, tmp_path)
-    assert res["skipped"].startswith("not run: the grid sets the noise, latency and current of the built-in")
+    assert res["skipped"].startswith("not run on ws://127.0.0.1:9: the grid collects data and flies at every point")
     assert "ws://127.0.0.1:9" in stage.report(ctx, res) and stage.summary(res) == res["skipped"]
+
+
+def test_the_grid_runs_on_a_plugin_boat_without_the_points_it_cannot_set(tmp_path):
+    """Noise and latency reach any simulator; a boat that takes no current setting skips the current points."""
+    ctx = RunContext(out=tmp_path, quick=False, options={"plant": "boats:Catamaran", "progress": False,
+                                                         "robustness": {"currents": [0.0, 0.4]}})
+    s = robustness_settings(ctx)
+    assert s["plant"]["usable"] and s["plant"]["current"] is False and s["job"]["plant_spec"] == "boats:Catamaran"
+    assert s["points"] and all(p["current"] == 0.0 for p in s["points"])
+    assert s["dropped_points"] == [{"noise_std": 0.1, "latency_ms": 50.0, "current": 0.4}]
+    assert s["job"]["s_u_ref"] == pytest.approx(2.5 / 2.74 * 2.8526, abs=1e-3)  # the thesis's fraction of its top speed
 
 
 # ------------------------------------------------------------------ the stage on a tiny grid (slow)

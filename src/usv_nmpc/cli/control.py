@@ -183,6 +183,7 @@ def _run_position(args: argparse.Namespace) -> int:
     for n in names:
         models[n], source = find_model(n, args.model_dir, args.horizon, noisy=args.noise_std > 0)
         print(f"{n}: {source}")
+    mission = _fit_map(args.map, mission, model_boat(next(iter(models.values()))))
     degraded = False
     with atomic_directory(out, force=args.force) as stage:
         doc = run_scenario(mission, models, stage, horizon=args.horizon, noise_std=args.noise_std, seed=args.seed,
@@ -214,6 +215,19 @@ def _run_position(args: argparse.Namespace) -> int:
     print(f"wrote {out / (mission.name + '_metrics.json')} and figures {doc['figures']}")
     incomplete = not all(m["status"] == "completed" for m in doc["metrics"].values())
     return EXIT_DEGRADED if (incomplete or degraded) else 0
+
+
+def _fit_map(spec: str, mission, boat):
+    """A thesis map scaled to the boat's recorded capability, a map file checked against it; a map the
+    boat cannot fly is one error line (yaw rate needed against available), before any solver is built."""
+    from ..experiments.stages.position import fit_to_boat
+
+    fitted, check = fit_to_boat(spec, mission, boat.capability)
+    if check is not None and not check.ok:
+        raise UsageError(check.message(boat.name))
+    if check is not None and check.scale != 1.0:
+        print(f"{spec}: scaled by {check.scale:.3g} to {boat.name}: {check.message(boat.name)}")
+    return fitted
 
 
 def register(subparsers) -> None:

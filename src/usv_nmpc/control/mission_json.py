@@ -62,10 +62,15 @@ def _weights(d: dict, where: str) -> dict:
     w = d.get("weights", {})
     if not isinstance(w, dict):
         raise ValueError(f"{where}: field 'weights' must be an object with Q, R, Qf")
-    unknown = sorted(set(w) - {"Q", "R", "Qf"})
+    unknown = sorted(set(w) - {"Q", "R", "Qf", "units"})
     if unknown:
-        raise ValueError(f"{where}: unknown field(s) weights.{unknown}; expected Q, R, Qf")
-    out = {}
+        raise ValueError(f"{where}: unknown field(s) weights.{unknown}; expected Q, R, Qf, units")
+    # Weights written in the file are SI unless it says they are relative to the Heron's ranges ("heron");
+    # no weights: the thesis's, which are.
+    units = w.get("units", "si" if any(w.get(k) is not None for k in ("Q", "R", "Qf")) else "heron")
+    if units not in ("si", "heron"):
+        raise ValueError(f"{where}: field 'weights.units' must be 'si' or 'heron', got {units!r}")
+    out: dict = {"thesis_weights": units == "heron"}
     for name, n in (("Q", 7), ("R", 2), ("Qf", 7)):
         if name in w and w[name] is not None:
             v = w[name]

@@ -36,6 +36,7 @@ class MissionRun:
     timing_ms: dict
     predictions: np.ndarray | None = None  # (N, H+1, 2) predicted (x, y) over the horizon
     message: str = ""
+    weights: dict | None = None  # the Q, R, Qf flown and where they came from (control/weights.py)
 
     def to_csv(self) -> str:
         cols = ["t", "x", "y", "psi", "x_true", "y_true", "psi_true", "u", "v", "r", "u_true", "v_true", "r_true",
@@ -44,6 +45,21 @@ class MissionRun:
         rows = np.column_stack([self.t, self.eta, self.true_eta, self.nu, self.true_nu, self.tau, self.ref,
                                 self.target, self.prep_s * 1e3, self.solve_s * 1e3, self.qp_status])
         return ",".join(cols) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n"
+
+
+def mission_weights(mission, model) -> dict:
+    """The mission's Q, R, Qf as the position NMPC flies them for `model`'s boat: the thesis's kind
+    (mission.thesis_weights) carried into the boat's units, SI ones as they are (weights.weights_record)."""
+    from ..models.boat import model_boat
+    from .weights import BoatUnits, weights_record
+
+    Q, R, Qf = mission.Q, mission.R, mission.Qf
+    if not mission.thesis_weights:
+        return weights_record(Q, R, Q if Qf is None else Qf, "the mission's, given (SI)")
+    units = BoatUnits.of(model_boat(model))
+    Q, R, Qf = units.position_weights(Q, R, Qf)
+    return weights_record(Q, R, Q if Qf is None else Qf,
+                          "the mission's (thesis 4.6 kind), relative to the Heron's ranges, in the boat's units", units)
 
 
 def _truth(true, measured) -> np.ndarray:
@@ -68,7 +84,8 @@ class MissionTask:
     def start(self, controller, ts: float) -> None:
         m, lim = self.mission, self.mission.limits
         self.controller, self.ts, self.H = controller, ts, controller.horizon
-        controller.set_weights(m.Q, m.R, m.Qf)
+        self.weights = mission_weights(m, controller.model)
+        controller.set_weights(self.weights["Q"], self.weights["R"], self.weights["Qf"])
         self.tracker = m.tracker(ts, self.H)
         lo, hi = m.bounds()
         self.lo, self.hi = lo - lim.diverge_margin_m, hi + lim.diverge_margin_m
@@ -155,7 +172,7 @@ class MissionTask:
                           true_nu=np.asarray(rows["true_nu"]), tau=np.asarray(rows["tau"]), ref=np.asarray(rows["ref"]),
                           target=np.asarray(rows["target"]), prep_s=prep, solve_s=solve, qp_status=qp,
                           failures=dict(controller.failures) | stale, timing_ms=timing, predictions=pred,
-                          message=self.message)
+                          message=self.message, weights=self.weights)
 
 
 def run_mission(plant, controller: PositionController, mission, *, record_predictions: bool = True,

@@ -42,6 +42,9 @@ class WaypointMission:
     Qf: tuple[float, ...] | None = None  # None -> Q
     limits: Limits = field(default_factory=Limits)
     name: str = "waypoints"
+    # True: Q, R, Qf are the thesis's kind, relative to the Heron's ranges, flown in the boat's units
+    # (control/weights.py, identical on the Heron); False: SI weights, flown as they are
+    thesis_weights: bool = True
 
     def __post_init__(self):
         wp = np.asarray(self.waypoints, dtype=float)
@@ -78,6 +81,7 @@ class PathMission:
     limits: Limits = field(default_factory=lambda: Limits(time_limit_s=60.0))
     end_tolerance: float = 1e-3  # [m] closest point within this of the end -> completed
     name: str = "path"
+    thesis_weights: bool = True  # as WaypointMission.thesis_weights
 
     def __post_init__(self):
         if self.start is None:
@@ -116,7 +120,8 @@ def _check_common(m) -> None:
 
 def _common_json(m) -> dict:
     return {"start": {"x": m.start[0], "y": m.start[1], "psi_deg": math.degrees(m.start[2])},
-            "weights": {"Q": list(m.Q), "R": list(m.R), "Qf": None if m.Qf is None else list(m.Qf)},
+            "weights": {"Q": list(m.Q), "R": list(m.R), "Qf": None if m.Qf is None else list(m.Qf),
+                        "units": "heron" if m.thesis_weights else "si"},
             "time_limit_s": m.limits.time_limit_s, "stuck_time_s": m.limits.stuck_time_s}
 
 

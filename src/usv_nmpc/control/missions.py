@@ -18,14 +18,16 @@ continuous curve). Missions load from JSON with `load_mission(path)`; the two th
 
     {"type": "waypoints", "name": "mine", "waypoints": [[x, y], ...], "acceptance_radius": 4.0,
      "u_ref": 1.5, "start": {"x": 0, "y": 0, "psi_deg": 90}, "time_limit_s": 150,
-     "weights": {"Q": [7 values], "R": [2 values], "Qf": [7 values]}}
+     "weights": {"Q": [7 values], "R": [2 values], "Qf": [7 values], "units": "si"}}
     {"type": "path", "name": "mine", "u_ref": 2.5, "lookahead": 1.0,
      "segments": [{"type": "line", "from": [x, y], "to": [x, y]},
                   {"type": "arc", "center": [x, y], "radius": 4, "start_deg": -90, "sweep_deg": 180}],
      or "polyline": [[x, y], ...] instead of "segments"}
 
 Every field but the geometry has a default; a wrong field raises a ValueError naming the file
-and the field.
+and the field. Weights given in a file are SI (flown as they are) unless "units" is "heron": then, like
+the thesis's weights a mission gets without any, they are relative to the Heron's ranges and fly in
+the boat's units (control/weights.py).
 
 Where things live: `tracks.py` the geometry, `mission_types.py` the missions and their trackers,
 `mission_json.py` the JSON reader and writer; this module the thesis maps and `get_mission`, and

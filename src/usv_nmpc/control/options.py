@@ -7,7 +7,7 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
-from .weights import check_weights
+from .weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R, BoatUnits, check_weights
 
 NY_X = 7  # position output h_x: x, y, cos psi, sin psi, u, v, r (eq. 3.21)
 
@@ -104,24 +104,69 @@ def _check_cost(opts, n_q: int) -> None:
 
 @dataclass
 class VelocityOcpOptions(AcadosOptions):
-    """Settings of the velocity NMPC; defaults are the thesis's. The weights are compiled in."""
+    """Settings of the velocity NMPC; defaults are the thesis's. The weights are compiled in.
+
+    Q and R left unset are the thesis's relative to the Heron's ranges: `bounded_for(model)` carries
+    them into the units of the model's boat (control/weights.py; on the Heron exactly 1e4 and 0.5).
+    Given ones are SI and used as they are.
+    """
 
     horizon: int = 20  # H: 5, 12, 20 in Table 4.6; 20 for the noisy runs (4.5.3)
-    Q: Sequence[float] = (1e4, 1e4, 1e4)  # (u, v, r) tracking weights, Section 4.5
-    R: Sequence[float] = (0.5, 0.5)  # (F_left, F_right) effort weights, Section 4.5
+    Q: Sequence[float] | None = None  # (u, v, r) tracking weights; None: Section 4.5's 1e4 (Heron units)
+    R: Sequence[float] | None = None  # (F_left, F_right) effort weights; None: Section 4.5's 0.5 (Heron units)
     Qf: Sequence[float] | None = None  # terminal weight; None -> Q (eq. 3.5 leaves it to tuning)
     # Stage costs weigh Ts against the terminal cost, as acados does with the usual tf = H Ts (its
     # Lagrange term is integrated over each time step); 1.0 gives eq. (3.5) literally. The thesis ran
     # acados, so this is what its numbers came from; the position NMPC does the same.
     stage_cost_scale: float = TS
+    # Filled in here, read by bounded_for: which of Q, R are the thesis's (in Heron units), and the
+    # factors they were carried into the boat's units with (None: not yet carried).
+    thesis_weights: tuple[str, ...] = ()
+    weight_units: dict | None = None
+
+    RUN_TIME: ClassVar[tuple[str, ...]] = AcadosOptions.RUN_TIME + ("thesis_weights", "weight_units")
 
     def __post_init__(self):
         super().__post_init__()
+        given = tuple(self.thesis_weights)
+        if self.Q is None:
+            self.Q, given = THESIS_VELOCITY_Q, given + ("Q",)
+        if self.R is None:
+            self.R, given = THESIS_VELOCITY_R, given + ("R",)
+        self.thesis_weights = tuple(dict.fromkeys(given))
         _check_cost(self, 3)
+
+    def bounded_for(self, model) -> "VelocityOcpOptions":
+        """Thrust bounds as AcadosOptions.bounded_for; the thesis's weights in the units of the model's boat."""
+        from ..models.boat import model_boat
+
+        out = super().bounded_for(model)
+        if out.weight_units is not None:
+            return out  # carried already
+        units = BoatUnits.of(model_boat(model)) if model is not None else BoatUnits()
+        Q, R, _ = units.velocity_weights(out.Q, out.R)
+        return replace(out, Q=Q if "Q" in out.thesis_weights else out.Q, R=R if "R" in out.thesis_weights else out.R,
+                       weight_units=units.to_dict())
 
     @property
     def terminal_weight(self) -> tuple[float, ...]:
         return tuple(self.Q if self.Qf is None else self.Qf)
+
+    def weights_record(self) -> dict:
+        """The weights this NMPC runs with, and where they came from (metrics.json "weights")."""
+        from .weights import weights_record
+
+        thesis = [n for n in ("Q", "R") if n in self.thesis_weights]
+        given = [n for n in ("Q", "R") if n not in self.thesis_weights] + (["Qf"] if self.Qf is not None else [])
+        parts = []
+        if thesis:
+            parts.append(f"{', '.join(thesis)}: Section 4.5 relative to the Heron's ranges, in the boat's units")
+        if given:
+            parts.append(f"{', '.join(given)}: given (SI)")
+        out = weights_record(self.Q, self.R, self.terminal_weight, "; ".join(parts))
+        if self.weight_units is not None:
+            out["factors"] = dict(self.weight_units)
+        return out
 
     def solver_key(self) -> dict:
         d = super().solver_key()

@@ -123,15 +123,16 @@ class BoatCapability:
             rates.append(float(np.interp(max(u, 0.0), us, rs)))
         return min(rates)
 
+    def sway_at(self, u: float) -> float:
+        """Sway speed [m/s] (magnitude) of the tightest steady turn at surge speed u, the larger of the two directions."""
+        u = max(float(u), 0.0)
+        return max(float(np.interp(u, *self._curve(turns, sign)[:2]))
+                   for turns, sign in ((self.turns_left, 1.0), (self.turns_right, -1.0)))
+
     def turning_radius_at(self, u: float) -> float:
         """Radius [m] of the tightest steady turn at surge speed u (over ground, sway included), weaker direction."""
-        u = float(u)
         r = self.yaw_rate_at(u)
-        if r <= 0.0:
-            return math.inf
-        v = max(float(np.interp(max(u, 0.0), *self._curve(turns, sign)[:2]))
-                for turns, sign in ((self.turns_left, 1.0), (self.turns_right, -1.0)))
-        return math.hypot(u, v) / r
+        return math.hypot(float(u), self.sway_at(u)) / r if r > 0.0 else math.inf
 
     def at_speed(self, u: float) -> dict:
         """{"u", "yaw_rate", "turning_radius"} at surge speed u (for reports and records)."""

@@ -233,8 +233,14 @@ def describe_plant(plant) -> dict:
     """Class name and settings of a plant, for the sidecar (deterministic: no addresses, no clocks).
 
     `params` is the plant's parameter object (attribute params / config / settings, or to_dict()),
-    `settings` its other public plain attributes (seed, noise, odometry phase, disturbance, ...).
+    `settings` its other public plain attributes (seed, noise, odometry phase, disturbance, ...); a
+    plant in noise or latency wrappers (plant/wrappers.py) is described with them under "wrappers".
     """
+    from ..plant.wrappers import wrappers_of
+
+    wrapped = wrappers_of(plant)
+    if wrapped:
+        return {**describe_plant(plant.inner), "wrappers": wrapped}
     cls = type(plant)
     params: Any = None
     for attr in ("params", "config", "settings"):
@@ -286,10 +292,13 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         raise ValueError(f"noise_std must be >= 0, one value or three (u, v, r), got {noise_std!r}")
     spec = None
     if isinstance(plant, str):
-        from ..plant.factory import make_plant
+        from ..plant.wrappers import disturbed_plant
 
         spec = plant
-        plant = make_plant(spec, plant_args, seed=seed, noise_std=noise_std, **(plant_kwargs or {}))
+        kw = dict(plant_kwargs or {})
+        # noise and latency as the plant does them, or by the wrappers of plant/wrappers.py
+        plant = disturbed_plant(spec, plant_args, seed=seed, noise_std=noise_std, latency=kw.pop("latency", None),
+                                **kw)
     elif plant is None:
         if plant_args:
             raise ValueError("plant_args need a plant spec (plant='...')")

@@ -50,6 +50,16 @@ def plant_settings(ctx: RunContext) -> dict:
 
 def study_boat(data_result: dict):
     """The boat of the study as the models record it (models/boat.py), from the data stage's result."""
+    from dataclasses import replace as _replace
+
+    from ..data.capability import BoatCapability
+
+    rec = _study_boat(data_result)
+    raw = data_result.get("capability")
+    return rec if not raw else _replace(rec, capability=BoatCapability.from_dict(raw))
+
+
+def _study_boat(data_result: dict):
     from ..models.boat import ASSUMED, HERON_LIMITS, HERON_RECORD, BoatRecord
     from ..plant.base import PlantLimits
 

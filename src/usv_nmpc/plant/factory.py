@@ -254,6 +254,36 @@ def available_plants() -> dict[str, str]:
     return out
 
 
+def factory_parameters(spec: str = "builtin") -> set[str] | None:
+    """The settings the factory of `spec` takes by name (for builtin: HeronPlant's and HeronParams'
+    fields), or None when that cannot be told (a factory taking **kwargs, or no signature); resolving
+    the spec raises PlantSpecError as make_plant would."""
+    spec = (spec or "builtin").strip()
+    if spec == "builtin":
+        from .heron import HeronParams, HeronPlant
+
+        return set(inspect.signature(HeronPlant).parameters) | {f.name for f in dataclasses.fields(HeronParams)}
+    if spec.startswith("ws://"):
+        from .rosbridge import RosbridgeConfig
+
+        return {f.name for f in dataclasses.fields(RosbridgeConfig)} - {"host", "port"}
+    if ":" in spec:
+        fn = _load_object(spec, "package.module:factory", spec)
+    else:
+        eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == spec]
+        if not eps:
+            raise PlantSpecError(spec, "not one of the four forms", f"no plant of that name is registered; "
+                                 f"registered: {', '.join(sorted(available_plants()))}")
+        fn = _load_object(spec, f"entry point in {ENTRY_POINT_GROUP} -> {eps[0].value}", eps[0].value)
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+        return None
+    return {n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
 def make_plant(spec: str = "builtin", args: Mapping[str, Any] | Iterable[str] | None = None, **defaults):
     """Build the plant named by `spec` (see the module docstring for the four forms).
 
@@ -290,5 +320,5 @@ def make_plant(spec: str = "builtin", args: Mapping[str, Any] | Iterable[str] | 
     return _call(spec, form, _load_object(spec, f"{form} -> {ep.value}", ep.value), args, defaults)
 
 
-__all__ = ["make_plant", "parse_plant_args", "available_plants", "PlantSpecError", "PlantArgError",
+__all__ = ["make_plant", "factory_parameters", "parse_plant_args", "available_plants", "PlantSpecError", "PlantArgError",
            "ENTRY_POINT_GROUP", "PLANT_HELP", "PLANT_ARG_HELP", "FORMS"]

@@ -1,10 +1,11 @@
 """One job of the robustness study: one grid point and one seed, everything from data to closed loop.
 
 Runs in an engine worker (experiments/engine.py), so its payload is plain data and it reads no
-file: it collects its own data on the built-in Heron at the point's actuation latency, identifies
-every non-network model and trains every network on it (noise augmentation matched to the point's
-sigma), then flies the velocity tasks and the S map on a Heron with the point's measurement noise,
-latency and water current. The current is in the closed loop only (unless the payload says
+file: it collects its own data on the study's boat (the built-in Heron by default) at the point's
+actuation latency, identifies every non-network model and trains every network on it (noise
+augmentation matched to the point's sigma), then flies the velocity tasks and the S map (fitted to
+the boat, control/mission_fit.py) on that boat with the point's measurement noise, latency and water
+current: the Heron's own settings, another boat's own or the wrappers of plant/wrappers.py. The current is in the closed loop only (unless the payload says
 otherwise): the models never saw it, which is the mismatch the study asks about.
 """
 from __future__ import annotations
@@ -34,20 +35,29 @@ def training_variant(noise_std: float, rule: str) -> str:
     return f"input augmentation sigma = {noise_std:g}, clean targets, clean-validation checkpoint"
 
 
-GRID_SET = ("seed", "noise_std", "latency", "disturbance", "initial_eta")  # plant settings the grid owns
+GRID_SET = ("seed", "noise_std", "latency", "disturbance", "initial_eta", "current")  # plant settings the grid owns
 
 
 def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = True, current: bool = True,
-           initial_eta=(0.0, 0.0, 0.0), plant_args: Mapping | None = None):
-    """The built-in plant (with the study's other plant settings) at the point's noise, latency and current."""
+           initial_eta=(0.0, 0.0, 0.0), plant_args: Mapping | None = None, spec: str = "builtin"):
+    """The study's plant (with its other settings) at the point's noise, latency and current: the built-in
+    Heron's own settings, another boat's own or the wrappers' (plant/wrappers.py), in the mission's frame."""
     from ...plant.disturbance import Disturbance
     from ...plant.factory import make_plant
 
     c = float(point["current"]) if current else 0.0
-    dist = Disturbance(current_velocity=current_vector(c, direction_deg)) if c else None
     sigma = float(point["noise_std"]) if noisy else 0.0
-    return make_plant("builtin", dict(plant_args or {}), seed=seed, noise_std=sigma,
-                      latency=float(point["latency_ms"]) / 1000.0, disturbance=dist, initial_eta=initial_eta)
+    latency = float(point["latency_ms"]) / 1000.0
+    if spec == "builtin":
+        dist = Disturbance(current_velocity=current_vector(c, direction_deg)) if c else None
+        return make_plant("builtin", dict(plant_args or {}), seed=seed, noise_std=sigma, latency=latency,
+                          disturbance=dist, initial_eta=initial_eta)
+    from ...plant.frames import MissionFramePlant
+    from ...plant.wrappers import disturbed_plant
+
+    plant = disturbed_plant(spec, dict(plant_args or {}), seed=seed, noise_std=sigma, latency=latency,
+                            current=current_vector(c, direction_deg) if c else None)
+    return MissionFramePlant(plant, initial_eta)
 
 
 def _models(p: Mapping, train, val) -> tuple[dict, dict]:
@@ -76,6 +86,18 @@ def _models(p: Mapping, train, val) -> tuple[dict, dict]:
     return models, training
 
 
+def _fitted_s_map(mission, spec: str, args: Mapping, memo: dict):
+    """The S map scaled to the boat's capability (measured once per job on the bare plant)."""
+    from ...control.mission_fit import fit_mission
+    from ...data.capability import measure_capability
+    from ...plant.factory import make_plant
+
+    if "mission" not in memo:
+        cap = measure_capability(make_plant(spec, dict(args)))
+        memo["mission"], memo["check"] = fit_mission(mission, cap)
+    return memo["mission"]
+
+
 def robustness_job(payload: Mapping[str, Any]) -> dict:
     """The engine's job function (see the module docstring); returns the point's numbers per model."""
     from ...control.mission_run import run_mission
@@ -91,9 +113,10 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     p = payload
     point, seed, H, direction = p["point"], int(p["seed"]), int(p["horizon"]), float(p["current_direction_deg"])
     args = p.get("plant_args") or {}
+    spec = p.get("plant_spec", "builtin")
     t0, c0 = time.perf_counter(), time.process_time()
     data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]),  # noqa: E731
-                                  plant_args=args)
+                                  plant_args=args, spec=spec)
     train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
     val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
     t_data, c_data = time.perf_counter() - t0, time.process_time() - c0
@@ -102,6 +125,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     # the same windows with the point's measurement noise on the inputs: the open loop the controller meets
     open_loop_noisy = noisy_input_mse(models, val, H, float(point["noise_std"]), seed=10_000 + seed)
     fit: dict = {t: {} for t in p["tasks"] if t != S_MAP}
+    s_fit: dict = {}
     s_map: dict = {}
     build_s, loop_s, builds = {}, {}, 0
     runs = len(models) * len(p["tasks"])
@@ -114,14 +138,16 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
                 mission = get_mission(S_MAP)
                 if p.get("s_u_ref") and float(p["s_u_ref"]) != mission.u_ref:
                     mission = replace(mission, u_ref=float(p["s_u_ref"]))
+                if spec != "builtin":  # the S map fitted to the boat, as the position stage does
+                    mission = _fitted_s_map(mission, spec, args, s_fit)
                 ctrl = controller_for(model, H)
                 b, compiled = ctrl.ocp.handle.seconds, ctrl.ocp.handle.built
-                plant = _plant(point, seed, direction, initial_eta=mission.start, plant_args=args)
+                plant = _plant(point, seed, direction, initial_eta=mission.start, plant_args=args, spec=spec)
                 run = run_mission(plant, ctrl, mission, record_predictions=False)
                 s_map[name] = {**path_metrics(mission, run.true_eta[:, :2]), "status": run.status,
                                "completion_s": run.completion_s, "qp_failures": int(sum(run.failures.values()))}
             else:
-                plant = _plant(point, seed, direction, plant_args=args)
+                plant = _plant(point, seed, direction, plant_args=args, spec=spec)
                 _, met = run_velocity_task(model, task, H, seed=seed, duration=float(p["durations_s"][task]),
                                            noise_std=float(point["noise_std"]), plant=plant)
                 b, compiled = met["build_s"], met["solver_built"]
@@ -138,7 +164,8 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
                         "training_cpu": {k: v["fit_cpu_seconds"] for k, v in training.items()},
                         "solver_builds": build_s, "solvers_compiled": builds, "closed_loop": loop_s,
                         "total": time.perf_counter() - t0},
-            "rows": {"train": len(train), "val": len(val)}}
+            "rows": {"train": len(train), "val": len(val)},
+            **({"s_map_fit": s_fit["check"].to_dict()} if s_fit.get("check") is not None else {})}
 
 
 __all__ = ["AUGMENT", "GRID_SET", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "robustness_job",

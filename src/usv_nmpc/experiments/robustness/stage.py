@@ -2,8 +2,9 @@
 
 A grid over measurement noise sigma, actuation latency and a constant water current. At every
 point and seed one engine job (job.py) collects data at the point's latency, identifies
-and trains every registered model on it and flies the noisy velocity tasks and the S map on a Heron
-with the point's noise, latency and current. Jobs are cached one per (point, seed) outside the stage
+and trains every registered model on it and flies the noisy velocity tasks and the S map on the
+study's boat with the point's noise, latency and current (a boat that takes no current setting
+skips the current points). Jobs are cached one per (point, seed) outside the stage
 folder, under settings that do not include the grid, so adding a point or a seed runs only the new
 jobs. Tables and the reading are in tables.py, the figures in figures.py.
 
@@ -35,38 +36,50 @@ def robustness_settings(ctx) -> dict:
     job = job_settings(ctx, cfg)
     base = int(ctx.options.get("seed", 0))
     seeds = [base] if ctx.quick else [base + k for k in range(cfg.seeds)]
-    return {"job": job, "points": [p.as_dict() for p in grid_points(cfg, ctx.quick)], "seeds": seeds,
-            "default_point": default_point(cfg).as_dict(), "full_grid": bool(cfg.full_grid and not ctx.quick),
-            "plant": grid_plant(ctx)}
+    plant = grid_plant(ctx)
+    points = [p.as_dict() for p in grid_points(cfg, ctx.quick)]
+    out = {"job": job, "points": points, "seeds": seeds,
+           "default_point": default_point(cfg).as_dict(), "full_grid": bool(cfg.full_grid and not ctx.quick),
+           "plant": plant}
+    if not plant.get("current", True):  # a plant without a current setting: the current axis is not flown
+        out["points"] = [p for p in points if p["current"] == 0.0]
+        out["dropped_points"] = [p for p in points if p["current"] != 0.0]
+    return out
 
 
 def grid_plant(ctx) -> dict:
-    """The study's plant as the grid uses it: only the built-in one has noise, latency and current to
-    set; its other settings (--plant-arg m=30 ...) are kept, the ones the grid sets are dropped."""
+    """The study's plant as the grid uses it: its other settings (--plant-arg m=30 ...) are kept, the ones
+    the grid sets are dropped. Noise and latency reach any simulator (its own settings, else the wrappers
+    of plant/wrappers.py); a water current only a plant that takes one; a real boat (ws://) is not used."""
+    from ...plant.factory import factory_parameters
     from .job import GRID_SET
 
     spec = str(ctx.options.get("plant", "builtin"))
     args = dict(ctx.options.get("plant_args") or {})
-    if spec != "builtin":
+    if spec.startswith("ws://"):
         return {"spec": spec, "args": {}, "dropped": [], "usable": False}
-    return {"spec": spec, "args": {k: v for k, v in args.items() if k not in GRID_SET},
-            "dropped": sorted(k for k in args if k in GRID_SET), "usable": True}
+    out = {"spec": spec, "args": {k: v for k, v in args.items() if k not in GRID_SET},
+           "dropped": sorted(k for k in args if k in GRID_SET), "usable": True}
+    if spec != "builtin":  # the built-in Heron's entry stays as it was (its cached jobs with it)
+        takes = factory_parameters(spec)
+        out["current"] = takes is None or bool({"disturbance", "current"} & takes)
+    return out
 
 
-def s_map_speed(ctx, plant_args: dict) -> tuple[float, str]:
+def s_map_speed(ctx, plant_args: dict, spec: str = "builtin") -> tuple[float, str]:
     """The S map's u_ref as the position stage chooses it ([missions.s], else the thesis's on the Heron)."""
     from ...control.missions import get_mission
     from ..stages.position import mission_speed
 
-    spec = (ctx.options.get("mission_speeds") or {}).get(S_MAP) or {}
-    heron = not plant_args
+    sp = (ctx.options.get("mission_speeds") or {}).get(S_MAP) or {}
+    heron = spec == "builtin" and not plant_args
     top = None
-    if not spec.get("u_ref") and (spec.get("u_ref_fraction") or not heron):
+    if not sp.get("u_ref") and (sp.get("u_ref_fraction") or not heron):
         from ...data.top_speed import measure_top_speed
         from ...plant.factory import make_plant
 
-        top = measure_top_speed(make_plant("builtin", plant_args))["top_speed"]
-    return mission_speed(get_mission(S_MAP), spec, top, heron)
+        top = measure_top_speed(make_plant(spec, plant_args))["top_speed"]
+    return mission_speed(get_mission(S_MAP), sp, top, heron)
 
 
 def job_settings(ctx, cfg: RobustnessConfig) -> dict:
@@ -82,8 +95,9 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
 
     dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
     plant = grid_plant(ctx)
-    u_ref, how = s_map_speed(ctx, plant["args"]) if plant["usable"] else (None, "")
-    return {"version": __version__, "job_schema": JOB_SCHEMA, "plant_args": plant["args"], "s_u_ref": u_ref,
+    u_ref, how = s_map_speed(ctx, plant["args"], plant["spec"]) if plant["usable"] else (None, "")
+    spec = {} if plant["spec"] == "builtin" else {"plant_spec": plant["spec"]}  # the Heron's job keys as they were
+    return {"version": __version__, "job_schema": JOB_SCHEMA, **spec, "plant_args": plant["args"], "s_u_ref": u_ref,
             "s_u_ref_chosen": how, "identified": identified_models(), "networks": networks(),
             "architectures": selected_architectures(), "epochs": epochs, "horizon": H,
             "tasks": list(cfg.tasks), "durations_s": dur,
@@ -145,8 +159,8 @@ def _run(ctx, folder: Path) -> dict:
 
     s = robustness_settings(ctx)
     if not s["plant"]["usable"]:
-        return {"settings": s, "skipped": f"not run: the grid sets the noise, latency and current of the built-in "
-                                          f"plant; the study's plant '{s['plant']['spec']}' has none to set"}
+        return {"settings": s, "skipped": f"not run on {s['plant']['spec']}: the grid collects data and flies at "
+                                          "every point, which a real boat is not made to do unasked"}
     # The run's one engine (reproduce's [study] engine / ray_address), else local processes.
     res = run_robustness(ctx.out, s, engine=getattr(ctx, "engine", None), workers=ctx.options.get("workers"),
                          progress=ctx.progress)
@@ -160,7 +174,14 @@ def _report(ctx, res: dict) -> str:
 
     if res.get("skipped"):
         return f"## Closed-loop robustness (issue #15)\n\n{res['skipped']} (docs/robustness-notes.md).\n"
-    return format_report(res, f"stages/{ctx.stage_dir('robustness').name}", quick=ctx.quick)
+    text = format_report(res, f"stages/{ctx.stage_dir('robustness').name}", quick=ctx.quick)
+    dropped = res["settings"].get("dropped_points")
+    if dropped:
+        head, sep, rest = text.partition("\n\n")
+        text = (f"{head}{sep}Water-current points not flown ({len(dropped)}): the plant "
+                f"'{res['settings']['plant']['spec']}' takes no current setting (a plugin declares one with "
+                "`current`, plant/wrappers.py).\n\n" + rest)
+    return text
 
 
 def _summary(res: dict) -> str:

@@ -304,44 +304,67 @@ def _summary_sweep(result: dict) -> str:
 
 # ---------------------------------------------------------------- latency study
 def latency_settings(ctx) -> dict:
-    """Latencies, data and epochs of the latency study.
+    """Latencies, data and epochs of the latency study, on the study's boat.
 
     Full: 4 latencies (0, 25, 50, 100 ms), thesis-size data (4.2), H = 20 (~3.5 min on 2 workers).
     Quick: 2 latencies (0, 50 ms), 120 s / 40 s of data, H = 5.
     """
     seed = int(ctx.options.get("seed", 0)) + 100  # excitation draws of their own, same for every latency
     if ctx.quick:
-        return {"quick": True, "latencies": [0.0, 0.05], "train_duration": 120.0, "val_duration": 40.0,
-                "epochs": _scaled(ctx, budget_epochs("latency_quick")), "horizon": 5, "seed": seed,
-                "lr_schedule": LR_SCHEDULE}
-    return {"quick": False, "latencies": list(LATENCIES), "train_duration": 764.1, "val_duration": 180.0,
-            "epochs": _scaled(ctx, budget_epochs("latency")), "horizon": 20, "seed": seed,
-            "lr_schedule": LR_SCHEDULE}
+        out = {"quick": True, "latencies": [0.0, 0.05], "train_duration": 120.0, "val_duration": 40.0,
+               "epochs": _scaled(ctx, budget_epochs("latency_quick")), "horizon": 5, "seed": seed,
+               "lr_schedule": LR_SCHEDULE}
+    else:
+        out = {"quick": False, "latencies": list(LATENCIES), "train_duration": 764.1, "val_duration": 180.0,
+               "epochs": _scaled(ctx, budget_epochs("latency")), "horizon": 20, "seed": seed,
+               "lr_schedule": LR_SCHEDULE}
+    spec, args = str(ctx.options.get("plant", "builtin")), dict(ctx.options.get("plant_args") or {})
+    if spec != "builtin" or args:  # the built-in Heron's settings stay as they were (its cached stage with them)
+        out["plant"] = {"spec": spec, "args": args}
+    return out
+
+
+def _latency_plant(s: dict) -> tuple[str, dict]:
+    p = s.get("plant") or {}
+    return p.get("spec", "builtin"), dict(p.get("args") or {})
 
 
 def _run_latency(ctx, folder: Path) -> dict:
     s = latency_settings(ctx)
+    spec, args = _latency_plant(s)
+    if spec.startswith("ws://"):
+        return {"skipped": f"not run on {spec}: the study collects data at every latency, which a real boat is not "
+                           "made to do unasked (run it on a simulator)"}
     return latency_study(s["latencies"], s["train_duration"], s["val_duration"], s["epochs"], horizon=s["horizon"],
                          seed=s["seed"], models=list(s["epochs"]), workers=ctx.options.get("workers"),
-                         progress=ctx.progress, out_dir=folder, engine=ctx.engine, cache=ctx.job_cache("latency"))
+                         progress=ctx.progress, out_dir=folder, engine=ctx.engine, cache=ctx.job_cache("latency"),
+                         plant_spec=spec, plant_args=args)
 
 
 def _latency_jobs(ctx) -> list[dict]:
     s = latency_settings(ctx)
+    spec, args = _latency_plant(s)
+    if spec.startswith("ws://"):
+        return []
     return latency_jobs(s["latencies"], s["train_duration"], s["val_duration"], s["epochs"], horizon=s["horizon"],
-                        seed=s["seed"], models=list(s["epochs"]))[0]
+                        seed=s["seed"], models=list(s["epochs"]), plant_spec=spec, plant_args=args)[0]
 
 
 def _publish_latency(results: dict, result: dict) -> None:
+    if result.get("skipped"):
+        results["latency_mse"] = {"skipped": result["skipped"]}
+        return
     results["latency_mse"] = {k: result[k] for k in ("latencies_ms", "horizon", "mse")}
 
 
 def _report_latency(ctx, result: dict) -> str:
+    if result.get("skipped"):
+        return f"## Prediction error against actuation latency (not in the thesis)\n\n{result['skipped']}.\n"
     names = latency_order(result["mse"])
     lines = ["## Prediction error against actuation latency (not in the thesis)", "",
              *([] if study_is_on_the_heron(ctx) else [
-                 "Run on the built-in Heron, not on the study's boat: the actuation latency is a setting of "
-                 "the Heron simulator.", ""]),
+                 f"Run on the study's boat; the latency applied by {result.get('latency_applied', 'its own setting')}.",
+                 ""]),
              f"Validation MSE at H = {result['horizon']}; each latency has its own data "
              f"({result['train_duration']:g} s training, {result['val_duration']:g} s validation) and models "
              f"(network epochs {result['epochs']}).", "",
@@ -355,6 +378,8 @@ def _report_latency(ctx, result: dict) -> str:
 
 
 def _summary_latency(result: dict) -> str:
+    if result.get("skipped"):
+        return result["skipped"]
     return "; ".join(f"{label(n)} " + " / ".join(f"{v:.1e}" for v in result["mse"][n])
                      for n in latency_order(result["mse"])) + \
         f" at {' / '.join(f'{L:g}' for L in result['latencies_ms'])} ms"

@@ -73,7 +73,7 @@ def run_metrics(mission: Mission, run) -> dict:
     out = {"status": run.status, "completion_s": run.completion_s, "message": run.message,
            "timing_ms": {k: [float(x) for x in v] if isinstance(v, list) else float(v)
                          for k, v in run.timing_ms.items()}, "failures": run.failures,
-           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0}
+           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0, "weights": run.weights}
     if isinstance(mission, PathMission):
         out.update(path_metrics(mission, run.true_eta[:, :2]))
     else:
@@ -133,6 +133,7 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
     from ...plant.base import plant_limits
     from ...plant.factory import make_plant
     from ...plant.frames import MissionFramePlant
+    from ...plant.wrappers import disturbed_plant
 
     def builtin():
         return make_plant("builtin", plant_args, seed=seed, noise_std=noise_std, initial_eta=mission.start)
@@ -140,7 +141,7 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
     def other():  # a plugin boat starts where its simulator puts it: fly the mission in its frame
         if plant.startswith("ws://"):
             return make_plant(plant, plant_args)
-        return MissionFramePlant(make_plant(plant, plant_args, seed=seed, noise_std=noise_std), mission.start)
+        return MissionFramePlant(disturbed_plant(plant, plant_args, seed=seed, noise_std=noise_std), mission.start)
 
     runs = {}
     for name, model in models.items():
@@ -342,6 +343,30 @@ def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, 
     return float(frac * top_speed), f"{frac:.1%} of the measured top speed {top_speed:.2f} m/s ({how})"
 
 
+THESIS_MAPS = ("star", "s")  # scaled to a boat that turns slower than the Heron (control/mission_fit.py)
+
+
+def study_capability(ctx, boat):
+    """The boat's capability: the data stage's, else the one its models record (None: not measured)."""
+    from ...data.capability import BoatCapability
+
+    raw = ctx.result("data").get("capability")
+    if raw:
+        return BoatCapability.from_dict(raw)
+    return None if boat is None else boat.capability
+
+
+def fit_to_boat(tag: str, mission: Mission, capability):
+    """(mission, check): a thesis map scaled to the boat, a map file only checked (control/mission_fit.py)."""
+    from ...control.mission_fit import check_mission, fit_mission
+
+    if capability is None:
+        return mission, None
+    if tag in THESIS_MAPS:
+        return fit_mission(mission, capability)
+    return mission, check_mission(mission, capability)
+
+
 def _run(ctx, folder: Path) -> dict:
     from dataclasses import replace
 
@@ -355,25 +380,41 @@ def _run(ctx, folder: Path) -> dict:
     top = (ctx.result("data").get("top_speed") or {}).get("top_speed")
     if top is None and boat is not None and boat.velocity_source == "data" and not s["plant"].startswith("ws://"):
         top = float(boat.nu_max[0])  # no thrust limits to go full ahead with: the fastest surge in the training data
-    docs, controllers, speeds = {}, {}, {}
+    cap = study_capability(ctx, boat)
+    docs, controllers, speeds, checks, skipped = {}, {}, {}, {}, {}
     for tag in s["maps"]:
         mission = get_mission(tag)
         u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
         if u_ref != mission.u_ref:
             mission = replace(mission, u_ref=u_ref)
         speeds[tag] = {"u_ref": u_ref, "chosen": how}
+        mission, check = fit_to_boat(tag, mission, cap)
+        if check is not None:
+            checks[tag] = check.to_dict() | {"message": check.message(boat.name if boat else "the boat")}
+            if not check.ok:  # one line saying why, instead of a "stuck" run
+                skipped[tag] = checks[tag]["message"]
+                continue
         docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
                                  seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
                                  timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
                                  hull=None if boat is None else boat.hull)
     pos = summarize(docs)
+    for tag, doc in docs.items():
+        first = next(iter(doc["metrics"].values()), {})
+        if first.get("weights"):
+            pos[tag]["weights"] = first["weights"]  # the boat's, the same for every model
+        if tag in checks:
+            pos[tag]["turn_check"] = checks[tag]
+    for tag, why in skipped.items():
+        pos[tag] = {"skipped": why, "turn_check": checks[tag]}
     if s["peers"]["enabled"] and "star" in docs:
         _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
     return {"position": pos, "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
             "boat": None if boat is None else boat.name, "boat_is_heron": heron,
-            "boat_limits": None if boat is None else boat.describe()}
+            "boat_limits": None if boat is None else boat.describe(),
+            "capability": None if cap is None else cap.to_dict()}
 
 
 def get_star(s: dict, top, heron: bool) -> Mission:
@@ -439,7 +480,9 @@ def _report(ctx, res: dict) -> str:
              f"circles of radius 4 m, 10 m lead-out, u_ref = {speed('s', 2.5)}, 1 m look-ahead. Stage costs weigh "
              "Ts against the terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
              f"{_timing_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
-             format_tables(res["position"], thesis=thesis)]
+             *_fit_lines(res["position"]),
+             format_tables({t: b for t, b in res["position"].items() if not (isinstance(b, dict) and "skipped" in b)},
+                           thesis=thesis)]
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
             if f.endswith(".png"):
@@ -447,6 +490,28 @@ def _report(ctx, res: dict) -> str:
             else:
                 parts.append(f"Animation: `stages/{folder}/{f}`\n")
     return "\n".join(parts)
+
+
+def _fit_lines(pos: dict) -> list[str]:
+    """Per map: its tightest turn against the boat's capability, how it was scaled, the weights flown."""
+    from .velocity import weights_line
+
+    out = []
+    for tag, block in pos.items():
+        if not isinstance(block, dict):
+            continue
+        chk = block.get("turn_check")
+        if block.get("skipped"):
+            out += [f"Map '{tag}' not flown: {block['skipped']}.", ""]
+            continue
+        if chk:
+            scaled = (f" Scaled by {chk['scale']:.3g} to this boat (waypoints or track, acceptance radius and time "
+                      "limit, about the start)." if chk["scale"] != 1.0 else "")
+            out += [f"{chk['message']} (control/mission_fit.py).{scaled}", ""]
+        w = block.get("weights")
+        if w:
+            out.append(f"Map '{tag}' " + weights_line(w)[0].lower() + weights_line(w)[1:])
+    return out
 
 
 def stages() -> list:

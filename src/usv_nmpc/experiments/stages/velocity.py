@@ -27,6 +27,7 @@ from ...control import references as refs
 from ...control.controller import RtiController
 from ...control.loop import ClosedLoopLog, run_closed_loop
 from ...control.options import VelocityOcpOptions
+from ...control.weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R
 from ...models.metrics import fit_percent
 from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
@@ -83,8 +84,8 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
     """
     from ...models.boat import check_same_boat, model_boat
     from ...plant.base import plant_limits
-    from ...plant.factory import make_plant
     from ...plant.heron import HeronPlant
+    from ...plant.wrappers import disturbed_plant
 
     task = get_task(task) if isinstance(task, str) else task
     duration = task.duration if duration is None else float(duration)
@@ -92,7 +93,7 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
     boat = model_boat(model)
     if plant is None:
         plant = (HeronPlant(seed=seed, noise_std=sigma) if plant_spec == "builtin" and not plant_args
-                 else make_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
+                 else disturbed_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
     check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))  # before any build
     if controller is None:
         opts = options or VelocityOcpOptions(horizon=horizon)
@@ -107,7 +108,8 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
                "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built,
                "boat": boat.name, "boat_is_heron": boat.is_heron, "boat_limits": boat.describe(),
                "reference_scale": [float(x) for x in scale],
-               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max]}
+               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max],
+               "weights": controller.options.weights_record()}
     return log, metrics
 
 
@@ -164,6 +166,7 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
         res.setdefault("boat_limits", met["boat_limits"])
         res.setdefault("thrust_bounds", {})[name] = met["thrust_bounds"]
         res.setdefault("reference_scale", met["reference_scale"])
+        res.setdefault("weights", met["weights"])
         run_dir = out / f"{task}_H{H}" / name
         write_run(run_dir, log, met)
         groups.setdefault((task, H), {})[name] = log
@@ -214,7 +217,7 @@ def velocity_settings(ctx) -> dict:
     horizons = study_horizons(ctx)
     dur = {k: (QUICK_DURATION_S if ctx.quick else t.duration) for k, t in TASKS.items()}
     return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
-            "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R,
+            "seed": int(ctx.options.get("seed", 0)), "Q": THESIS_VELOCITY_Q, "R": THESIS_VELOCITY_R,
             "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
             "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx)}
 
@@ -239,8 +242,20 @@ def _report_velocity(ctx, res: dict) -> str:
 
     rel = f"stages/{ctx.stage_dir('velocity').name}"
     figs = "\n".join(figure_md(f"{rel}/{f}") for f in res.get("figures", []))
-    return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + format_velocity_tables(res)
-            + "\n" + figs)
+    return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + weights_line(res.get("weights"))
+            + format_velocity_tables(res) + "\n" + figs)
+
+
+def weights_line(w: dict | None) -> str:
+    """The report's line on the weights a stage flew with ("" for results from before they were recorded)."""
+    if not w:
+        return ""
+    f = w.get("factors") or {}
+    fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)  # noqa: E731
+    scaled = f and not all(k == 1.0 for k in f.get("velocity", []) + f.get("thrust", []))
+    how = (f" (factors from the Heron's ranges: velocities {fmt(f['velocity'])}, thrusts {fmt(f['thrust'])}; "
+           "each weight divided by its factor squared)" if scaled else "")
+    return f"Weights: Q = ({fmt(w['Q'])}), R = ({fmt(w['R'])}), Q_f = ({fmt(w['Qf'])}); {w['source']}{how}.\n\n"
 
 
 def _summary_velocity(res: dict) -> str:
@@ -256,6 +271,7 @@ def stages() -> list:
     return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
                   settings=velocity_settings, requires=(*identified_models(), "neural"),
                   publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
-                      "timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds", "reference_scale")
+                      "timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds", "reference_scale",
+                      "weights")
                       if k in res}),
                   report=_report_velocity, summary=_summary_velocity, weight=100.0)]
