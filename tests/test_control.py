@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -229,6 +230,53 @@ def test_options_reject_bad_weights():
         VelocityOcpOptions(Q=(1.0, 2.0))
     with pytest.raises(ValueError, match="horizon"):
         VelocityOcpOptions(horizon=0)
+
+
+def _boat_model(limits):
+    """A Fossen model recorded as identified on a boat with these limits."""
+    from usv_nmpc.models.boat import BoatRecord
+
+    m = FossenModel.thesis()
+    m.boat = BoatRecord(limits.name, (limits.F_left, limits.F_right), (limits.u, limits.v, limits.r), limits=limits)
+    return m
+
+
+def test_weights_on_the_heron_are_the_thesis_bit_for_bit():
+    from usv_nmpc.control.mission_run import mission_weights
+    from usv_nmpc.control.missions import S_Q, S_R, STAR_Q, STAR_R, get_mission
+    from usv_nmpc.plant import HERON_LIMITS
+
+    for model in (FossenModel.thesis(), _boat_model(HERON_LIMITS)):  # no boat record, and the Heron's
+        o = VelocityOcpOptions(horizon=H).bounded_for(model)
+        assert (o.Q, o.R, o.terminal_weight) == ((1e4, 1e4, 1e4), (0.5, 0.5), (1e4, 1e4, 1e4))
+        thesis = VelocityOcpOptions(horizon=H, Q=(1e4, 1e4, 1e4), R=(0.5, 0.5)).bounded_for(model)
+        assert o.solver_key() == thesis.solver_key()  # the same compiled solver as before
+        for tag, Q, R in (("star", STAR_Q, STAR_R), ("s", S_Q, S_R)):
+            w = mission_weights(get_mission(tag), model)
+            assert (w["Q"], w["R"], w["Qf"]) == (list(Q), list(R), list(Q))
+
+
+def test_weights_scale_to_another_boats_ranges_and_given_weights_stay_si():
+    from usv_nmpc.control.mission_run import mission_weights
+    from usv_nmpc.control.missions import STAR_Q, STAR_R, get_mission
+    from usv_nmpc.plant import PlantLimits
+
+    lim = PlantLimits(name="Big", F_left=(-59.64, 100.8), F_right=(-59.64, 100.8), u=(-1.78, 2.68),
+                      v=(-1.48, 1.49), r=(-0.376, 0.376))
+    model = _boat_model(lim)
+    k_r = refs.boat_scale(model.boat.nu_min, model.boat.nu_max)[2]
+    o = VelocityOcpOptions(horizon=H).bounded_for(model)
+    assert o.Q[2] == pytest.approx(1e4 / k_r ** 2) and k_r == pytest.approx(0.25, abs=0.001)
+    assert o.R == pytest.approx((0.5 / 9, 0.5 / 9))  # 3 x the Heron's thrust both ways
+    assert o.weights_record()["factors"]["thrust"] == pytest.approx([3.0, 3.0])
+    given = VelocityOcpOptions(horizon=H, Q=(1.0, 2.0, 3.0), Qf=(4.0, 5.0, 6.0)).bounded_for(model)
+    assert (given.Q, given.terminal_weight) == ((1.0, 2.0, 3.0), (4.0, 5.0, 6.0))  # SI, as given
+    assert given.R == o.R and "Q, Qf: given (SI)" in given.weights_record()["source"]
+    w = mission_weights(get_mission("star"), model)
+    assert w["Q"][:4] == list(STAR_Q[:4]) and w["Q"][6] == pytest.approx(STAR_Q[6] / k_r ** 2)  # x, y, heading kept
+    assert w["R"] == pytest.approx([r / 9 for r in STAR_R])
+    si = mission_weights(replace(get_mission("star"), thesis_weights=False), model)
+    assert si["Q"] == list(STAR_Q) and si["R"] == list(STAR_R)
 
 
 def test_cli_velocity_writes_metrics_log_and_figure(fossen_controller, tmp_path):

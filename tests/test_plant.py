@@ -331,3 +331,69 @@ def test_wave_drift_is_seeded_and_moves_the_boat():
     )
     with pytest.raises(ValueError, match="wave"):
         Disturbance(wave_force_std=-1.0)
+
+
+# ----------------------------------------------------------------------------- noise and latency for any plant
+class _Recorder:
+    """A plant that applies nothing: it records the thrust each step receives (u = F_left, v = F_right)."""
+
+    ts = 0.1
+
+    def reset(self):
+        from usv_nmpc.plant import Observation
+
+        self.k = 0
+        z = np.zeros(3)
+        return Observation(0.0, z, z, z, z)
+
+    def step(self, tau):
+        from usv_nmpc.plant import Observation
+
+        self.k += 1
+        nu = np.array([tau[0], tau[1], 0.0])
+        return Observation(round(self.k * self.ts, 9), nu, np.zeros(3), nu.copy(), np.zeros(3))
+
+
+def test_latency_wrapper_delays_whole_steps_and_blends_a_fraction_of_one():
+    from usv_nmpc.plant import ActuationLatency
+
+    cmds = [(float(k), -float(k)) for k in range(1, 7)]
+    for latency, expect in ((0.0, [1, 2, 3, 4, 5, 6]), (0.2, [0, 0, 1, 2, 3, 4]),
+                            (0.05, [0.5, 1.5, 2.5, 3.5, 4.5, 5.5]), (0.125, [0, 0.75, 1.75, 2.75, 3.75, 4.75])):
+        p = ActuationLatency(_Recorder(), latency)
+        p.reset()
+        got = [p.step(c).nu[0] for c in cmds]
+        np.testing.assert_allclose(got, expect, atol=1e-12, err_msg=f"latency {latency}")
+        p.reset()  # nothing commanded before t = 0 again
+        assert p.step((9.0, 9.0)).nu[0] == (9.0 if latency == 0.0 else (4.5 if latency == 0.05 else 0.0))
+
+
+def test_noise_wrapper_is_seeded_and_leaves_the_truth():
+    from usv_nmpc.plant import MeasurementNoise
+
+    p = MeasurementNoise(_Recorder(), (0.1, 0.2, 0.3), seed=4)
+    runs = []
+    for _ in range(2):
+        p.reset()
+        runs.append(np.array([p.step((1.0, 2.0)).nu for _ in range(400)]))
+    np.testing.assert_array_equal(runs[0], runs[1])  # same seed, same numbers after every reset
+    np.testing.assert_allclose(runs[0].std(axis=0), [0.1, 0.2, 0.3], rtol=0.12)
+    obs = p.step((1.0, 2.0))
+    assert obs.true_nu.tolist() == [1.0, 2.0, 0.0]
+    assert not np.array_equal(MeasurementNoise(_Recorder(), 0.1, seed=5).reset().nu, p.reset().nu)
+
+
+def test_the_heron_keeps_its_own_latency_and_noise_other_plants_get_the_wrappers():
+    from usv_nmpc.data.collect import collect_dataset
+    from usv_nmpc.plant import disturbed_plant
+    from usv_nmpc.plant.wrappers import wrappers_of
+
+    heron = disturbed_plant("builtin", seed=3, noise_std=0.1, latency=0.025)
+    assert isinstance(heron, HeronPlant) and heron.latency == 0.025  # exact: switched inside its integrator
+    spec = collect_dataset(20.0, 3, noise_std=0.1, plant="builtin", plant_kwargs={"latency": 0.025}, progress=False)
+    native = collect_dataset(20.0, 3, noise_std=0.1, plant_kwargs={"latency": 0.025}, progress=False)
+    assert spec.content_hash() == native.content_hash()
+    boat = disturbed_plant("boats:Catamaran", seed=3, noise_std=0.1, latency=0.05)
+    assert [w["wrapper"] for w in wrappers_of(boat)] == ["ActuationLatency"] and boat.inner.noise_std == 0.1
+    with pytest.raises(ValueError, match="takes no water current"):
+        disturbed_plant("boats:Catamaran", current=(0.2, 0.0))

@@ -251,6 +251,24 @@ def test_mission_json_round_trip(tmp_path):
             assert np.allclose(back.waypoints, m.waypoints)
 
 
+def test_mission_weights_in_a_file_are_si_unless_it_says_heron(tmp_path):
+    """Weights a file gives fly as given; the thesis's (no weights, or "units": "heron") fly in the boat's units."""
+    base = {"type": "waypoints", "waypoints": [[0, 0], [10, 0]]}
+    cases = ((base, True), ({**base, "weights": {"Q": [1] * 7}}, False),
+             ({**base, "weights": {"Q": [1] * 7, "units": "heron"}}, True))
+    for d, heron in cases:
+        f = tmp_path / "m.json"
+        f.write_text(json.dumps(d))
+        m = load_mission(f)
+        assert m.thesis_weights is heron
+        save_mission(m, f)  # written with its units, read back the same
+        assert load_mission(f).thesis_weights is heron and json.loads(f.read_text())["weights"]["units"] == \
+            ("heron" if heron else "si")
+    f.write_text(json.dumps({**base, "weights": {"units": "newtons"}}))
+    with pytest.raises(ValueError, match=r"m.json: field 'weights.units' must be 'si' or 'heron', got 'newtons'"):
+        load_mission(f)
+
+
 @pytest.mark.parametrize("patch, field", [
     ({"acceptance_radius": -1}, "acceptance_radius"),
     ({"waypoints": [[0, 0], [1]]}, "waypoints[1]"),
