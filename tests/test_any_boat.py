@@ -117,7 +117,7 @@ def catamaran_model(tmp_path_factory):
 
 def test_the_test_boat_tracks_the_scaled_yaw_and_surge_tasks(catamaran_model):
     """Thesis weights in the boat's units: Q / k^2, R / 9 (3 x the thrust). With the thesis's SI weights the
-    thrust penalty dominates and the yaw task tracks at 26 % (docs/your-boat.md)."""
+    thrust penalty dominates and the yaw task tracks at 27 % (docs/your-boat.md)."""
     from usv_nmpc.control.controller import RtiController
     from usv_nmpc.control.options import VelocityOcpOptions
     from usv_nmpc.experiments.stages.velocity import run_velocity_task

@@ -79,8 +79,11 @@ def _collect_from_bag(args, out: Path) -> int:
     from ..data.bags import BagConfig, read_bag
     from ..data.collect import write_collected
 
+    from ..data.capability import capability_from_data
+
     cfg = BagConfig(odom_topic=args.odom_topic, pose_topic=args.pose_topic, cmd_topic=args.cmd_topic)
     ds = read_bag(args.from_bag, cfg)
+    ds.meta["capability"] = capability_from_data(ds).to_dict()  # a recorded boat: what the record shows
     write_collected(out, ds, force=args.force)
     src = ds.meta["commands"]["topic"]
     print(f"wrote {out}: {len(ds)} rows, {len(ds) * TS:.1f} s from {args.from_bag} "
