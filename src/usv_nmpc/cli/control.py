@@ -87,11 +87,13 @@ def _add_velocity(sub) -> None:
                    help="velocity measurement noise std (default: task's)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="plant seed (noise)")
     p.add_argument("--Q", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
-                   help="tracking weights (default 1e4 1e4 1e4, Section 4.5)")
+                   help="tracking weights in SI (default: Section 4.5's 1e4 relative to the Heron's ranges, in the "
+                        "boat's units; 1e4 1e4 1e4 on the Heron)")
     p.add_argument("--R", type=nonneg_float, nargs=2, default=None, metavar=("R1", "R2"),
-                   help="thrust weights (default 0.5 0.5, Section 4.5)")
+                   help="thrust weights in SI (default: Section 4.5's 0.5 relative to the Heron's thrusts, in the "
+                        "boat's units; 0.5 0.5 on the Heron)")
     p.add_argument("--Qf", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
-                   help="terminal weights (default Q)")
+                   help="terminal weights in SI (default Q)")
     _add_run_options(p, "the boat to control")
     p.set_defaults(func=_run_velocity)
 
