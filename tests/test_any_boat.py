@@ -136,7 +136,8 @@ def test_the_test_boat_tracks_the_scaled_yaw_and_surge_tasks(catamaran_model):
 
 
 def test_the_test_boat_flies_the_star_and_s_maps_fitted_to_it(catamaran_model):
-    from usv_nmpc.experiments.stages.position import controller_for, fit_to_boat, fly, mission_speed
+    from usv_nmpc.experiments.stages.position import controller_for, fly, mission_speed
+    from usv_nmpc.experiments.stages.position_fit import fit_to_boat
 
     model, _ = catamaran_model
     cap = model.boat.capability

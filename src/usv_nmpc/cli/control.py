@@ -222,7 +222,7 @@ def _run_position(args: argparse.Namespace) -> int:
 def _fit_map(spec: str, mission, boat):
     """A thesis map scaled to the boat's recorded capability, a map file checked against it; a map the
     boat cannot fly is one error line (yaw rate needed against available), before any solver is built."""
-    from ..experiments.stages.position import fit_to_boat
+    from ..experiments.stages.position_fit import fit_to_boat
 
     fitted, check = fit_to_boat(spec, mission, boat.capability)
     if check is not None and not check.ok:

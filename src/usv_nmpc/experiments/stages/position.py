@@ -31,6 +31,7 @@ from ...models.metrics import format_fit
 from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
+from .position_fit import fit_lines, fit_to_boat, study_capability
 from ..peers.timing import peer_setting
 from ..study_models import identified_models, in_study_order, network_dirs
 
@@ -343,30 +344,6 @@ def mission_speed(mission: Mission, spec: dict | None, top_speed: float | None, 
     return float(frac * top_speed), f"{frac:.1%} of the measured top speed {top_speed:.2f} m/s ({how})"
 
 
-THESIS_MAPS = ("star", "s")  # scaled to a boat that turns slower than the Heron (control/mission_fit.py)
-
-
-def study_capability(ctx, boat):
-    """The boat's capability: the data stage's, else the one its models record (None: not measured)."""
-    from ...data.capability import BoatCapability
-
-    raw = ctx.result("data").get("capability")
-    if raw:
-        return BoatCapability.from_dict(raw)
-    return None if boat is None else boat.capability
-
-
-def fit_to_boat(tag: str, mission: Mission, capability):
-    """(mission, check): a thesis map scaled to the boat, a map file only checked (control/mission_fit.py)."""
-    from ...control.mission_fit import check_mission, fit_mission
-
-    if capability is None:
-        return mission, None
-    if tag in THESIS_MAPS:
-        return fit_mission(mission, capability)
-    return mission, check_mission(mission, capability)
-
-
 def _run(ctx, folder: Path) -> dict:
     from dataclasses import replace
 
@@ -480,7 +457,7 @@ def _report(ctx, res: dict) -> str:
              f"circles of radius 4 m, 10 m lead-out, u_ref = {speed('s', 2.5)}, 1 m look-ahead. Stage costs weigh "
              "Ts against the terminal cost (acados's time scaling with tf = H Ts). Time per update: the updates of "
              f"{_timing_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
-             *_fit_lines(res["position"]),
+             *fit_lines(res["position"]),
              format_tables({t: b for t, b in res["position"].items() if not (isinstance(b, dict) and "skipped" in b)},
                            thesis=thesis)]
     for tag, figs in res.get("figures", {}).items():
@@ -490,28 +467,6 @@ def _report(ctx, res: dict) -> str:
             else:
                 parts.append(f"Animation: `stages/{folder}/{f}`\n")
     return "\n".join(parts)
-
-
-def _fit_lines(pos: dict) -> list[str]:
-    """Per map: its tightest turn against the boat's capability, how it was scaled, the weights flown."""
-    from .velocity import weights_line
-
-    out = []
-    for tag, block in pos.items():
-        if not isinstance(block, dict):
-            continue
-        chk = block.get("turn_check")
-        if block.get("skipped"):
-            out += [f"Map '{tag}' not flown: {block['skipped']}.", ""]
-            continue
-        if chk:
-            scaled = (f" Scaled by {chk['scale']:.3g} to this boat (waypoints or track, acceptance radius and time "
-                      "limit, about the start)." if chk["scale"] != 1.0 else "")
-            out += [f"{chk['message']} (control/mission_fit.py).{scaled}", ""]
-        w = block.get("weights")
-        if w:
-            out.append(f"Map '{tag}' " + weights_line(w)[0].lower() + weights_line(w)[1:])
-    return out
 
 
 def stages() -> list:
