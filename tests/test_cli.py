@@ -346,7 +346,7 @@ def _fake_velocity_run(stale: int, fallbacks: int, median_ms: float, n: int = 10
 ])
 def test_a_degraded_run_says_so_is_marked_and_exits_3(tmp_path, monkeypatch, capsys, stale, fallbacks,
                                                       argv_extra, code):
-    import usv_nmpc.experiments.velocity as velocity
+    import usv_nmpc.experiments.stages.velocity as velocity
 
     monkeypatch.setattr(velocity, "run_velocity_task", _fake_velocity_run(stale, fallbacks, 20.0))
     monkeypatch.setattr(velocity, "plot_velocity", lambda *a, **k: b"")
@@ -367,7 +367,7 @@ def test_a_degraded_run_says_so_is_marked_and_exits_3(tmp_path, monkeypatch, cap
 
 
 def test_a_horizon_slower_than_ts_gets_a_warning_with_the_measured_time(tmp_path, monkeypatch, capsys):
-    import usv_nmpc.experiments.velocity as velocity
+    import usv_nmpc.experiments.stages.velocity as velocity
 
     monkeypatch.setattr(velocity, "run_velocity_task", _fake_velocity_run(0, 0, 1100.0))
     monkeypatch.setattr(velocity, "plot_velocity", lambda *a, **k: b"")
@@ -446,10 +446,13 @@ def test_a_killed_studys_partial_is_removed_by_the_next_run(tmp_path):
 def test_serve_sim_on_a_host_it_cannot_bind_is_one_clear_line(tmp_path):
     pytest.importorskip("twisted")
     pytest.importorskip("autobahn")
-    proc = _cli("serve-sim", "--host", "192.0.2.1", "--port", "0", "--max-duration", "1", cwd=tmp_path, timeout=60)
+    from loopback import not_on_this_machine
+
+    host = not_on_this_machine()  # a documentation address no interface here holds: the bind must fail
+    proc = _cli("serve-sim", "--host", host, "--port", "0", "--max-duration", "1", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("usv-nmpc: error: serve-sim: cannot listen on host '192.0.2.1'")
+    assert len(lines) == 1 and lines[0].startswith(f"usv-nmpc: error: serve-sim: cannot listen on host '{host}'")
 
 
 # ---- a failed study stage (reproduce, study robustness): one line, exit 1, what is kept --------

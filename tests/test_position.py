@@ -17,7 +17,7 @@ from usv_nmpc.control.missions import (Limits, PathMission, WaypointMission, loa
                                        star_mission)
 from usv_nmpc.control.tracks import Arc, Line, Track
 from doubles import untrained_seq2seq
-from usv_nmpc.experiments.position import path_metrics, run_metrics
+from usv_nmpc.experiments.stages.position import path_metrics, run_metrics
 from usv_nmpc.plant.base import Observation
 
 
@@ -255,6 +255,24 @@ def test_mission_json_round_trip(tmp_path):
             assert np.allclose(back.waypoints, m.waypoints)
 
 
+def test_mission_weights_in_a_file_are_si_unless_it_says_heron(tmp_path):
+    """Weights a file gives fly as given; the thesis's (no weights, or "units": "heron") fly in the boat's units."""
+    base = {"type": "waypoints", "waypoints": [[0, 0], [10, 0]]}
+    cases = ((base, True), ({**base, "weights": {"Q": [1] * 7}}, False),
+             ({**base, "weights": {"Q": [1] * 7, "units": "heron"}}, True))
+    for d, heron in cases:
+        f = tmp_path / "m.json"
+        f.write_text(json.dumps(d))
+        m = load_mission(f)
+        assert m.thesis_weights is heron
+        save_mission(m, f)  # written with its units, read back the same
+        assert load_mission(f).thesis_weights is heron and json.loads(f.read_text())["weights"]["units"] == \
+            ("heron" if heron else "si")
+    f.write_text(json.dumps({**base, "weights": {"units": "newtons"}}))
+    with pytest.raises(ValueError, match=r"m.json: field 'weights.units' must be 'si' or 'heron', got 'newtons'"):
+        load_mission(f)
+
+
 @pytest.mark.parametrize("patch, field", [
     ({"acceptance_radius": -1}, "acceptance_radius"),
     ({"waypoints": [[0, 0], [1]]}, "waypoints[1]"),
@@ -308,7 +326,7 @@ def test_fossen_completes_a_three_waypoint_mission(controller):
 
 def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, controller):
     """fly(timing_flights=3): the seeded plant repeats the flight, the time per update pools every flight."""
-    from usv_nmpc.experiments.position import fly
+    from usv_nmpc.experiments.stages.position import fly
 
     mission = WaypointMission(waypoints=((8.0, 0.0),), acceptance_radius=2.0, u_ref=1.5, start=(0.0, 0.0, 0.0),
                               limits=Limits(time_limit_s=30.0), name="one")
@@ -402,7 +420,7 @@ def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):
     """Table 4.10's "x plain acados": the plain-acados position OCP flown beside ours on the star map,
     interleaved; the same first thrust (same OCP), the cold first update left out, recursive models only."""
     from doubles import random_msmlp
-    from usv_nmpc.experiments.peer_timing import position_vs_plain
+    from usv_nmpc.experiments.peers.timing import position_vs_plain
 
     peer = position_vs_plain(fossen, controller, star_mission(), n_updates=8)
     assert peer["first_thrust_diff"] <= 1e-6 and peer["first_thrust_ok"]

@@ -87,18 +87,20 @@ def _add_velocity(sub) -> None:
                    help="velocity measurement noise std (default: task's)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="plant seed (noise)")
     p.add_argument("--Q", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
-                   help="tracking weights (default 1e4 1e4 1e4, Section 4.5)")
+                   help="tracking weights in SI (default: Section 4.5's 1e4 relative to the Heron's ranges, in the "
+                        "boat's units; 1e4 1e4 1e4 on the Heron)")
     p.add_argument("--R", type=nonneg_float, nargs=2, default=None, metavar=("R1", "R2"),
-                   help="thrust weights (default 0.5 0.5, Section 4.5)")
+                   help="thrust weights in SI (default: Section 4.5's 0.5 relative to the Heron's thrusts, in the "
+                        "boat's units; 0.5 0.5 on the Heron)")
     p.add_argument("--Qf", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
-                   help="terminal weights (default Q)")
+                   help="terminal weights in SI (default Q)")
     _add_run_options(p, "the boat to control")
     p.set_defaults(func=_run_velocity)
 
 
 def _run_velocity(args: argparse.Namespace) -> int:
     from ..control.options import VelocityOcpOptions
-    from ..experiments.velocity import get_task, plot_velocity, run_velocity_task, write_run
+    from ..experiments.stages.velocity import get_task, plot_velocity, run_velocity_task, write_run
     from ..plant.factory import make_plant
 
     out = _check_run(args)
@@ -173,7 +175,7 @@ def _add_position(sub) -> None:
 
 def _run_position(args: argparse.Namespace) -> int:
     from ..control.missions import get_mission
-    from ..experiments.position import run_scenario
+    from ..experiments.stages.position import run_scenario
     from ..models.boat import model_boat
 
     out = _check_run(args)
@@ -183,6 +185,7 @@ def _run_position(args: argparse.Namespace) -> int:
     for n in names:
         models[n], source = find_model(n, args.model_dir, args.horizon, noisy=args.noise_std > 0)
         print(f"{n}: {source}")
+    mission = _fit_map(args.map, mission, model_boat(next(iter(models.values()))))
     degraded = False
     with atomic_directory(out, force=args.force) as stage:
         doc = run_scenario(mission, models, stage, horizon=args.horizon, noise_std=args.noise_std, seed=args.seed,
@@ -214,6 +217,19 @@ def _run_position(args: argparse.Namespace) -> int:
     print(f"wrote {out / (mission.name + '_metrics.json')} and figures {doc['figures']}")
     incomplete = not all(m["status"] == "completed" for m in doc["metrics"].values())
     return EXIT_DEGRADED if (incomplete or degraded) else 0
+
+
+def _fit_map(spec: str, mission, boat):
+    """A thesis map scaled to the boat's recorded capability, a map file checked against it; a map the
+    boat cannot fly is one error line (yaw rate needed against available), before any solver is built."""
+    from ..experiments.stages.position_fit import fit_to_boat
+
+    fitted, check = fit_to_boat(spec, mission, boat.capability)
+    if check is not None and not check.ok:
+        raise UsageError(check.message(boat.name))
+    if check is not None and check.scale != 1.0:
+        print(f"{spec}: scaled by {check.scale:.3g} to {boat.name}: {check.message(boat.name)}")
+    return fitted
 
 
 def register(subparsers) -> None:

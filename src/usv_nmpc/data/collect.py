@@ -233,8 +233,14 @@ def describe_plant(plant) -> dict:
     """Class name and settings of a plant, for the sidecar (deterministic: no addresses, no clocks).
 
     `params` is the plant's parameter object (attribute params / config / settings, or to_dict()),
-    `settings` its other public plain attributes (seed, noise, odometry phase, disturbance, ...).
+    `settings` its other public plain attributes (seed, noise, odometry phase, disturbance, ...); a
+    plant in noise or latency wrappers (plant/wrappers.py) is described with them under "wrappers".
     """
+    from ..plant.wrappers import wrappers_of
+
+    wrapped = wrappers_of(plant)
+    if wrapped:
+        return {**describe_plant(plant.inner), "wrappers": wrapped}
     cls = type(plant)
     params: Any = None
     for attr in ("params", "config", "settings"):
@@ -263,7 +269,8 @@ def describe_plant(plant) -> dict:
 def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
                     plant_factory: Callable[..., Any] | None = None, plant_kwargs: dict | None = None,
                     excitation: ExcitationConfig | None = None, progress: bool = True,
-                    plant: Any = None, plant_args: Mapping[str, Any] | None = None) -> Dataset:
+                    plant: Any = None, plant_args: Mapping[str, Any] | None = None,
+                    capability: bool = False) -> Dataset:
     """Excite a plant for `duration` s (round(duration / Ts) rows) and return the synchronized Dataset.
 
     The plant is, in this order: `plant` (a spec for `make_plant` such as "builtin", "ws://...",
@@ -273,6 +280,8 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
     declared thrust bounds (`ExcitationConfig.for_limits`); a plant without limits gets the
     default (Heron) ranges and a warning. meta records everything needed to remake the file
     (and nothing that differs between two identical runs), including meta["plant_limits"].
+    capability: also record the boat's capability (meta["capability"], data/capability.py): step tests
+    on the plant afterwards, or, behind ws:// (a real boat is not driven full ahead), the record's envelope.
     """
     from .. import __version__
 
@@ -283,10 +292,13 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         raise ValueError(f"noise_std must be >= 0, one value or three (u, v, r), got {noise_std!r}")
     spec = None
     if isinstance(plant, str):
-        from ..plant.factory import make_plant
+        from ..plant.wrappers import disturbed_plant
 
         spec = plant
-        plant = make_plant(spec, plant_args, seed=seed, noise_std=noise_std, **(plant_kwargs or {}))
+        kw = dict(plant_kwargs or {})
+        # noise and latency as the plant does them, or by the wrappers of plant/wrappers.py
+        plant = disturbed_plant(spec, plant_args, seed=seed, noise_std=noise_std, latency=kw.pop("latency", None),
+                                **kw)
     elif plant is None:
         if plant_args:
             raise ValueError("plant_args need a plant spec (plant='...')")
@@ -336,6 +348,12 @@ def collect_dataset(duration: float, seed: int, *, noise_std: float = 0.0,
         ds.meta["plant_spec"] = spec
         ds.meta["plant_args"] = _jsonable(dict(plant_args or {}))
     ds.meta["raw"]["odometry_true"] = None if raw.odom_true is None else int(len(raw.odom_true))
+    if capability:
+        from .capability import capability_from_data, measure_capability
+
+        remote = spec is not None and spec.startswith("ws://")
+        cap = capability_from_data(ds) if remote or limits is None else measure_capability(plant)
+        ds.meta["capability"] = cap.to_dict()
     return ds
 
 
