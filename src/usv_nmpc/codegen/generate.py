@@ -12,6 +12,7 @@ from typing import Callable
 import os
 
 from . import acados_patches, dynamics, rti_step, stage_io
+from .output_condensing import OutputCondensing
 from .sources import X0Source
 
 CODEGEN = 6  # bump when the generated code changes in a way the other key parts do not show
@@ -43,6 +44,8 @@ class SolverCode:
     stage_io: dimensions of the custom_update stage I/O, or None.
     rti_step: our SQP_RTI step in place of acados's (codegen/rti_step.py; it lives in the stage
         I/O's custom-update file, so it needs stage_io).
+    condensing: the RTI step condensed on the cost outputs instead (codegen/output_condensing.py;
+        it falls back to rti_step's, so it needs rti_step).
     """
 
     jacobian: object | None = None
@@ -52,6 +55,7 @@ class SolverCode:
     cond_alg: int | None = None
     stage_io: StageDims | None = None
     rti_step: bool = False
+    condensing: OutputCondensing | None = None
 
     def __post_init__(self):
         if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
@@ -60,6 +64,8 @@ class SolverCode:
             raise ValueError("the compiled x0 map comes with a C step: give step_source too")
         if self.rti_step and self.stage_io is None:
             raise ValueError("the RTI step is compiled into the stage I/O's custom update: give stage_io too")
+        if self.condensing is not None and not self.rti_step:
+            raise ValueError("the condensed RTI step falls back to our RTI step: give rti_step too")
 
     def cache_key(self) -> dict:
         """What these additions change in the compiled solver (sources by their text)."""
@@ -69,6 +75,8 @@ class SolverCode:
                "stage_io": stage_io.CODEGEN if self.stage_io is not None else 0}
         if self.rti_step:
             key["rti_step"] = rti_step.CODEGEN
+        if self.condensing is not None:
+            key["output_condensing"] = sha256_json(self.condensing.key())[:20]
         if self.step_source is not None:
             key["c_fun_jac"] = sha256_json({"src": self.step_source("f")})[:20]  # a fixed name: the code itself
         if self.x0 is not None:
@@ -106,6 +114,7 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
         if code.stage_io is not None:
             d = code.stage_io
             stage_io.write_sources(ocp.code_export_directory, ocp.model.name,
-                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step)
+                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step,
+                                   condensing=code.condensing)
 
     return hook

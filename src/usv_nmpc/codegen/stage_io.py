@@ -22,11 +22,12 @@ import os
 
 import numpy as np
 
+from . import output_condensing as _cond
 from . import rti_step as _rti
 
 SOURCE = "usv_nmpc_stage_io.c"
 HEADER = "usv_nmpc_stage_io.h"
-CODEGEN = 3  # bump when the C below changes (part of the solver cache keys)
+CODEGEN = 4  # bump when the C below changes (part of the solver cache keys)
 
 SET_X0_GUESS = 1  # x_0 of the iterate = x0
 SHIFT = 2  # x_i <- x_{i+1} (i = 1..H-1), x_H kept: the previous solution shifted by one
@@ -44,22 +45,34 @@ def enable(ocp) -> None:
     so.custom_update_copy = False  # we write them into the export directory ourselves
 
 
-def write_sources(code_dir: str, name: str, dims: dict, rti_step: bool = False) -> None:
+def write_sources(code_dir: str, name: str, dims: dict, rti_step: bool = False, condensing=None) -> None:
     """Write the C files into the code export directory (after generation, before `make`);
-    rti_step: also our SQP_RTI step (codegen/rti_step.py), installed by the init function."""
-    header, source = c_sources(name, **dims, rti_step=rti_step)
+    rti_step: also our SQP_RTI step (codegen/rti_step.py), installed by the init function;
+    condensing: an OutputCondensing, our step condensed on the cost outputs in its place
+    (codegen/output_condensing.py; it needs rti_step, its fallback)."""
+    header, source = c_sources(name, **dims, rti_step=rti_step, condensing=condensing)
     for fname, text in ((HEADER, header), (SOURCE, source)):
         with open(os.path.join(code_dir, fname), "w") as fh:
             fh.write(text)
 
 
-def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int, rti_step: bool = False) -> tuple[str, str]:
+def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int, rti_step: bool = False,
+              condensing=None) -> tuple[str, str]:
     """(header, source) of the custom update for solver `name` with these dimensions (and, with
-    rti_step, the RTI step of codegen/rti_step.py put in place by the init function)."""
+    rti_step, the RTI step of codegen/rti_step.py put in place by the init function; with
+    condensing, the step of codegen/output_condensing.py in its place when the solver fits it)."""
     if not 0 < ny_x <= ny:
         raise ValueError(f"stage I/O: need 0 < ny_x <= ny, got ny_x={ny_x}, ny={ny}")
+    if condensing is not None and not rti_step:
+        raise ValueError("stage I/O: the condensed step falls back to our RTI step: give rti_step=True too")
     cap = f"{name}_solver_capsule"
     step_inc, step_c, step_init = (_rti.INCLUDES, _rti.STEP, _rti.INSTALL) if rti_step else ("", "", "")
+    step_end, kind = "", "config->evaluate == &usv_rti_step" if rti_step else "0"
+    if condensing is not None:
+        step_inc += _cond.INCLUDES
+        step_c += _cond.step_source(condensing)
+        step_init += _cond.INSTALL
+        step_end, kind = _cond.TERMINATE, _cond.KIND + kind
     header = f"""#ifndef USV_NMPC_STAGE_IO_{name}
 #define USV_NMPC_STAGE_IO_{name}
 #include "acados_solver_{name}.h"
@@ -86,7 +99,11 @@ int custom_update_init_function({cap}* capsule)
     (void) capsule;
 {step_init}    return 0;
 }}
-int custom_update_terminate_function({cap}* capsule) {{ (void) capsule; return 0; }}
+int custom_update_terminate_function({cap}* capsule)
+{{
+    (void) capsule;
+{step_end}    return 0;
+}}
 
 int custom_update_function({cap}* capsule, double* data, int data_len)
 {{
@@ -103,8 +120,9 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
         data[0] = 0;
         return 0;
     }}
-    if (op == 4 && data_len == 2) {{  /* which RTI step the solver runs: 1 ours (codegen/rti_step.py), 0 acados's */
-        data[1] = {"config->evaluate == &usv_rti_step" if rti_step else "0"};
+    if (op == 4 && data_len == 2) {{  /* which RTI step the solver runs: 2 condensed on the outputs
+                                        (codegen/output_condensing.py), 1 ours (codegen/rti_step.py), 0 acados's */
+        data[1] = {kind};
         data[0] = 0;
         return 0;
     }}
@@ -199,10 +217,15 @@ class StageIO:
         return int(buf[1]), buf[2:2 + self.H * self.nu].reshape(self.H, self.nu).copy()
 
     def runs_our_rti_step(self) -> bool:
-        """Whether the solver's SQP_RTI step is codegen/rti_step.py's (put in place at its creation)."""
+        """Whether the solver's SQP_RTI step is one of ours (put in place at its creation)."""
+        return self.step_kind() > 0
+
+    def step_kind(self) -> int:
+        """The SQP_RTI step the solver runs: 2 condensed on the outputs (codegen/output_condensing.py),
+        1 codegen/rti_step.py's, 0 acados's."""
         b = np.array([4.0, 0.0])
         self._call(b, "step")
-        return bool(b[1])
+        return int(b[1])
 
     def plan(self) -> np.ndarray:
         """(H, nu) inputs of the last solution."""

@@ -41,6 +41,10 @@ class AcadosOptions:
     # recursive OCPs with the stage I/O: acados's SQP_RTI step without the temporary QP it re-creates
     # (and zeroes) twice per call (codegen/rti_step.py; same calls, same numbers); False: acados's own
     c_rti_step: bool = True
+    # recursive OCPs with a linear output cost and our RTI step: condense on the cost outputs in that
+    # step, the QP in the inputs by HPIPM's dense IPM (codegen/output_condensing.py; the same QP, to
+    # rounding and the QP tolerance); False: HPIPM's full condensing (hpipm_cond_alg)
+    output_condensing: bool = True
 
     # fields that do not change the compiled code (the wrapper; the stage I/O is in the codegen key)
     RUN_TIME: ClassVar[tuple[str, ...]] = ("use_cython", "c_stage_io")

@@ -130,11 +130,13 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     recursive = pm.structure == "recursive"
     options = (condensing.resolve(options, int(pm.x.shape[0]), 2, H) if recursive
                else condensing.resolve(options, 1, 2 * H, 1))  # one stage: nothing to choose
+    lin = pm.linear if recursive else None  # (Vx, Vu, Vx_e): outputs linear in the state
+    plan = condensing.output_plan(options, pm.x, pm.x_next, lin[0], lin[2], H) if lin is not None else None
     code = SolverCode(jacobian=pm.jac_xu, step_source=step,
                       x0=model_x0_source(transition, options, step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg,
                       stage_io=stage_dims(options, H, int(pm.x.shape[0]), NY, NY_X) if recursive else None,
-                      rti_step=rti_step_for(options, recursive))
+                      rti_step=rti_step_for(options, recursive), condensing=plan)
     key = solver_key("position", transition, options, model_hash, code, n_inner=pm.n_inner)
     # placeholders: the weights are set at run time (`set_weights`) and are not part of the key
     Q = np.ones(NY_X) if options.Q is None else np.asarray(options.Q)

@@ -109,7 +109,9 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     step = sources.model_step_source(tr.hooks) if gn else None
     code = SolverCode(jacobian=tr.hooks.jacobian, step_source=step, x0=model_x0_source(tr, options, step is not None),
                       gauss_newton=gn, cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3),
-                      rti_step=rti_step_for(options, True))
+                      rti_step=rti_step_for(options, True),
+                      condensing=condensing.output_plan(options, x, tr.x_next, None if Vnu is None else np.vstack(
+                          [Vnu, np.zeros((2, nx))]), Vnu, H, sqp))  # outputs [nu; tau]: Vx, Vx_e
     key = solver_key("velocity", tr, options, model_hash, code, sqp, nx=nx,
                      cost="LINEAR_LS" if Vnu is not None else "NONLINEAR_LS")
 
