@@ -376,22 +376,114 @@ def test_options_reject_bad_condensing_settings():
         VelocityOcpOptions(hpipm_mode="FAST")
 
 
-def test_our_rti_step_is_in_place_and_gives_acados_own_thrusts(fossen, fossen_controller):
+def test_our_rti_step_is_in_place_and_gives_acados_own_thrusts(fossen):
     """codegen/rti_step.py replaces acados's SQP_RTI step (one workspace cast, no temporary QP):
     a solver without it is another build and flies the same closed loop to the last bit."""
+    ours = RtiController(fossen, VelocityOcpOptions(horizon=H, output_condensing=False))
     theirs = RtiController(fossen, VelocityOcpOptions(horizon=H, c_rti_step=False))
-    assert fossen_controller.ocp.io.runs_our_rti_step() and not theirs.ocp.io.runs_our_rti_step()
-    assert fossen_controller.ocp.handle.meta["key_obj"] != theirs.ocp.handle.meta["key_obj"]
+    assert ours.ocp.io.step_kind() == 1 and theirs.ocp.io.step_kind() == 0
+    assert ours.ocp.handle.meta["key_obj"] != theirs.ocp.handle.meta["key_obj"]
     ref = refs.yaw_task(3.0)
-    for c in (fossen_controller, theirs):
-        c.reset()
     nu = np.array([0.2, 0.0, 0.0])
     for k in range(20):
         w = ref.window(0.1 * k, H)
-        tau_ours, tau_theirs = fossen_controller(nu, w), theirs(nu, w)
+        tau_ours, tau_theirs = ours(nu, w), theirs(nu, w)
         np.testing.assert_array_equal(tau_ours, tau_theirs)
-        np.testing.assert_array_equal(fossen_controller.ocp.states(), theirs.ocp.states())
-        nu = fossen_controller.ocp.states()[1]
+        np.testing.assert_array_equal(ours.ocp.states(), theirs.ocp.states())
+        nu = ours.ocp.states()[1]
+
+
+def _apply_plan(ops, G, A):
+    """G A^T by a propagation plan of codegen/output_condensing.py, in NumPy."""
+    out = np.zeros((G.shape[0], A.shape[0]))
+    for o in ops:
+        if o.kind == "gemm":
+            out[:, o.r0:o.r0 + o.R] += G[:, o.j0:o.j0 + o.L] @ A[o.r0:o.r0 + o.R, o.j0:o.j0 + o.L].T
+        else:
+            t = np.arange(o.L)
+            out[:, o.r0 + t] += A[o.r0 + t, o.j0 + t] * G[:, o.j0 + t]
+    return out
+
+
+def test_output_condensing_plan_reproduces_the_dense_propagation():
+    """The BLASFEO calls planned from the sparsity of d x_next / d x compute exactly G A^T, touching
+    every structural nonzero once; the Seq2Seq's structure (zero nu columns, diagonal c blocks)
+    halves the multiply-adds; the last stage's calls give the terminal cost's states."""
+    from usv_nmpc.codegen.output_condensing import OutputCondensing, propagation_plan, restrict
+    from usv_nmpc.control.condensing import state_pattern
+
+    rng = np.random.default_rng(0)
+    m = random_seq2seq()
+    tr = m.transition(H)
+    P = state_pattern(tr.x_next, tr.x)
+    nx = P.shape[0]
+    patterns = [P, np.ones((4, 4), bool), np.eye(6, dtype=bool), rng.random((12, 12)) < 0.3,
+                np.kron(np.eye(3, dtype=bool), np.ones((2, 2), bool)), np.zeros((3, 3), bool)]
+    for pat in patterns:
+        A = np.where(pat, rng.normal(size=pat.shape), 0.0)
+        G = rng.normal(size=(7, pat.shape[1]))
+        ops = propagation_plan(pat)
+        np.testing.assert_allclose(_apply_plan(ops, G, A), G @ A.T, rtol=0, atol=1e-12)
+        keep = frozenset(range(0, pat.shape[0], 2))
+        sub = _apply_plan(restrict(ops, keep), G, A)
+        cols = sorted(keep)
+        np.testing.assert_allclose(sub[:, cols], (G @ A.T)[:, cols], rtol=0, atol=1e-12)
+    Vx = np.zeros((5, nx))
+    Vx[:3, :3] = np.eye(3)
+    plan = OutputCondensing.build(20, P, 2, Vx, Vx[:3])
+    assert plan.out_states == ((0, 3),) and plan.out_states_e == ((0, 3),)
+    cost = plan.madds()
+    assert cost["per_row"] == int(P.sum()) < cost["dense_per_row"] / 1.9  # 2304 of 4489 for hidden 32
+    assert cost["total"] < 0.6 * cost["hpipm_propagation"]
+
+
+def test_output_condensed_step_gives_the_qp_solution_of_hpipms_condensing(solver_cache):
+    """The recursive OCP's RTI step condensed on the cost outputs (the default) solves the QP of
+    acados's full condensing: from the same measurements, the same thrusts, plans and predicted
+    states (to rounding and the QP's tolerance; here 1e-9 N)."""
+    Hs = 8
+    m = untrained_seq2seq(seed=3)
+    cond = RtiController(m, VelocityOcpOptions(horizon=Hs))
+    hpipm = RtiController(m, VelocityOcpOptions(horizon=Hs, output_condensing=False))
+    assert cond.ocp.io.step_kind() == 2 and hpipm.ocp.io.step_kind() == 1
+    assert "output_condensing" in cond.ocp.handle.meta["key_obj"]
+    ref = refs.yaw_task(4.0)
+    nu = np.array([0.3, 0.0, 0.0])
+    for k in range(25):
+        w = ref.window(0.1 * k, Hs) * (0.05 if k % 5 == 4 else 1.0)  # interior solutions now and then
+        tau_c, tau_h = cond(nu, w), hpipm(nu, w)
+        assert cond.statuses[-1] == 0 and hpipm.statuses[-1] == 0
+        np.testing.assert_allclose(tau_c, tau_h, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(cond.plan, hpipm.plan, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(cond.ocp.states(), hpipm.ocp.states(), rtol=0, atol=1e-9)
+        for stage in (0, Hs // 2, Hs - 1):  # the dynamics multipliers too
+            pi_c, pi_h = cond.ocp.solver.get(stage, "pi"), hpipm.ocp.solver.get(stage, "pi")
+            np.testing.assert_allclose(pi_c, pi_h, rtol=1e-7, atol=1e-9 * max(1.0, np.abs(pi_h).max()))
+        nu = cond.ocp.states()[1, :3]
+
+
+def test_one_call_update_is_the_step_by_step_update(monkeypatch):
+    """x0 (the compiled encoder), references, warm start and the clipped plan in one C call give the
+    thrusts of the step-by-step path to the last bit, including after a fallback."""
+    Hs = 6
+    m = untrained_seq2seq(seed=3)
+    one = RtiController(m, VelocityOcpOptions(horizon=Hs))
+    steps = RtiController(m, VelocityOcpOptions(horizon=Hs))
+    monkeypatch.setattr(steps, "_one_call", lambda ref: None)
+    calls = []
+    real = one.ocp.update
+    monkeypatch.setattr(one.ocp, "update", lambda *a, **k: calls.append(1) or real(*a, **k))
+    ref = refs.yaw_task(4.0)
+    nu = np.array([0.3, 0.0, 0.0])
+    for k in range(20):
+        w = ref.window(0.1 * k, Hs)
+        if k == 8:  # a bad measurement: both keep the plan, the next update warm-starts from Python
+            np.testing.assert_array_equal(one(np.full(3, np.nan), w), steps(np.full(3, np.nan), w))
+            continue
+        np.testing.assert_array_equal(one(nu, w), steps(nu, w))
+        np.testing.assert_array_equal(one.ocp.states(), steps.ocp.states())
+        nu = one.ocp.states()[1, :3]
+    assert len(calls) == 18  # every update but the bad measurement and the one after it
 
 
 def test_condensing_rule_keeps_the_thesis_horizons_and_switches_long_ones():

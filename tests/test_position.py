@@ -172,8 +172,9 @@ def test_models_without_a_c_step_keep_the_mx_path(fossen):
 
 
 def test_c_position_solver_gives_the_mx_closed_loop():
-    """Seq2Seq position NMPC with the C stage function, C encoder and N3-nx2 condensing gives the thrusts
-    of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's own condensing."""
+    """Seq2Seq position NMPC with the C stage function, C encoder and the step condensed on the outputs
+    gives the thrusts of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's
+    own condensing."""
     from usv_nmpc.codegen.x0 import CInitialState
     from usv_nmpc.control.missions import STAR_Q, STAR_R
     from usv_nmpc.control.options import PositionOcpOptions
@@ -189,6 +190,7 @@ def test_c_position_solver_gives_the_mx_closed_loop():
     assert key_fast.get("c_fun_jac") and key_fast.get("c_initial_state") and "c_fun_jac" not in key_plain
     assert isinstance(fast.ocp.compiled_x0, CInitialState) and plain.ocp.compiled_x0 is None
     assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
+    assert fast.ocp.io.step_kind() == 2  # the RTI step condensed on the outputs (codegen/output_condensing.py)
     fast.reset()
     plain.reset()
     ref = np.tile([6.0, 3.0, math.cos(0.8), math.sin(0.8), 1.0, 0.0, 0.0], (H + 1, 1))

@@ -115,6 +115,7 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
             d = code.stage_io
             stage_io.write_sources(ocp.code_export_directory, ocp.model.name,
                                    dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step,
-                                   condensing=code.condensing)
+                                   condensing=code.condensing, x0_map=None if code.x0 is None else (
+                                       x0_symbol(ocp.model.name), code.x0.vel_history, code.x0.thrust_history))
 
     return hook

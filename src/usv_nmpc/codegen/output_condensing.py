@@ -156,15 +156,22 @@ class OutputCondensing:
         return restrict(self.ops, keep)
 
     def madds(self) -> dict:
-        """Multiply-adds of one update's propagation (the dominant part) against HPIPM's dense one."""
+        """Multiply-adds of one update by part, and HPIPM's Gamma propagation for the same OCP (N3-nx2:
+        the dense nx x nx A on every column)."""
         per_row = sum(o.madds for o in self.ops)
         last = sum(o.madds for o in self.last_ops)
-        rows = [self.nu * k for k in range(self.N)]  # sensitivity rows propagated from stage k to k + 1
-        ours = sum(r * per_row for r in rows[:-1]) + rows[-1] * last
-        free = self.N * (self.nu + self.nx) * self.nx  # the free response and the expansion: dense gemv
-        dense = sum((r + 1) * self.nx * self.nx for r in rows)
-        return {"per_row": per_row, "dense_per_row": self.nx * self.nx, "propagation": ours,
-                "free_response": free, "dense_propagation": dense}
+        N, nu, nx = self.N, self.nu, self.nx
+        rows = [nu * k + 1 for k in range(N)]  # input sensitivities and the free response, stage k -> k + 1
+        prop = sum(r * per_row for r in rows[:-1]) + rows[-1] * last
+        n_out = sum(n for _, n in self.out_states)
+        hess = 0
+        for k in range(N + 1):
+            m, ny = nu * k + (nu if k < N else 0), self.ny if k < N else self.ny_e
+            hess += nu * k * n_out * ny + m * ny * ny + m * (m + 1) // 2 * ny + m * ny  # E, F, E F^T, g
+        expand = N * (per_row + nu * nx)  # dx by the dynamics; pi by the adjoint: the same again
+        return {"per_row": per_row, "dense_per_row": nx * nx, "propagation": prop, "hessian": hess,
+                "expansion": 2 * expand, "total": prop + hess + 2 * expand,
+                "hpipm_propagation": sum((nu * k + 1) * nx * nx for k in range(1, N))}
 
     def key(self) -> dict:
         """What the compiled step depends on: its C (the plan written out) and the codegen version."""
@@ -189,6 +196,32 @@ def _ops_c(ops: tuple[Op, ...], nu: int, nx: int, zero=None) -> str:
             lines.append(f"    blasfeo_ddiaex({o.L}, 1.0, BAbt, {nu + o.j0}, {o.r0}, dg, 0);")
             lines.append(f"    blasfeo_dgemm_nd(m, {o.L}, 1.0, G, 0, {o.j0}, dg, 0, {beta}, Gn, 0, {o.r0}, Gn, 0, {o.r0});")
     return "\n".join(lines)
+
+
+def _av_c(ops: tuple[Op, ...], nu: int) -> str:
+    """C body: z[zi + r] += sum_j A[r, j] v[vi + j] by the plan."""
+    out = []
+    for o in ops:
+        if o.kind == "gemm":
+            out.append(f"    blasfeo_dgemv_t({o.L}, {o.R}, 1.0, BAbt, {nu + o.j0}, {o.r0}, v, vi + {o.j0}, 1.0, z, zi + {o.r0}, "
+                       f"z, zi + {o.r0});")
+        else:
+            out.append(f"    for (int t = 0; t < {o.L}; t++) BLASFEO_DVECEL(z, zi + {o.r0} + t) += "
+                       f"BLASFEO_DMATEL(BAbt, {nu + o.j0} + t, {o.r0} + t) * BLASFEO_DVECEL(v, vi + {o.j0} + t);")
+    return "\n".join(out) or "    (void) BAbt; (void) v; (void) vi; (void) z; (void) zi;"
+
+
+def _atv_c(ops: tuple[Op, ...], nu: int) -> str:
+    """C body: w[wi + j] += sum_r A[r, j] p[r] by the plan."""
+    out = []
+    for o in ops:
+        if o.kind == "gemm":
+            out.append(f"    blasfeo_dgemv_n({o.L}, {o.R}, 1.0, BAbt, {nu + o.j0}, {o.r0}, p, {o.r0}, 1.0, w, wi + {o.j0}, "
+                       f"w, wi + {o.j0});")
+        else:
+            out.append(f"    for (int t = 0; t < {o.L}; t++) BLASFEO_DVECEL(w, wi + {o.j0} + t) += "
+                       f"BLASFEO_DMATEL(BAbt, {nu + o.j0} + t, {o.r0} + t) * BLASFEO_DVECEL(p, {o.r0} + t);")
+    return "\n".join(out) or "    (void) BAbt; (void) p; (void) w; (void) wi;"
 
 
 def _outputs_c(runs, row0: int, ny: int) -> str:
@@ -228,9 +261,9 @@ typedef struct
 {
     void *config;  /* the solver instance (its nlp_config) this workspace belongs to */
     void *raw;
-    struct blasfeo_dmat G[2];  /* (UC_NV x UC_NX) sensitivities of the states to the inputs, ping-pong */
+    struct blasfeo_dmat G[2];  /* ((UC_NV + 1) x UC_NX) sensitivities of the states to the inputs and, in the row
+                                  after them, the free response of the states (inputs at the iterate); ping-pong */
     struct blasfeo_dmat E, F, Ws;  /* output sensitivities (UC_NV + UC_NU rows), weighted; the weight */
-    struct blasfeo_dvec s[2];  /* [0 (UC_NU); free response of the states] */
     struct blasfeo_dvec dg, uxs, f, phi, w;  /* a diagonal; [u; x]; output residual; weighted; gradient */
     struct d_dense_qp_dim dim;
     struct d_dense_qp qp;
@@ -265,6 +298,18 @@ static void usv_cond_propagate_last(int m, struct blasfeo_dmat *G, struct blasfe
 {
     if (m <= 0) return;
 @PROPAGATE_LAST@
+}
+
+/* z[zi:] += A v[vi:] (A^T = the x rows of BAbt), the structure of A written out */
+static void usv_cond_Av(struct blasfeo_dmat *BAbt, struct blasfeo_dvec *v, int vi, struct blasfeo_dvec *z, int zi)
+{
+@AV@
+}
+
+/* w[wi:] += A^T p */
+static void usv_cond_Atv(struct blasfeo_dmat *BAbt, struct blasfeo_dvec *p, struct blasfeo_dvec *w, int wi)
+{
+@ATV@
 }
 
 /* E[0:m, :] = G[0:m, read states] Cyt[read states, :]: the stage outputs' sensitivities */
@@ -332,10 +377,10 @@ static int usv_cond_create(ocp_nlp_config *config, ocp_nlp_dims *dims, ocp_nlp_i
     d_dense_qp_dim_create(&dim, dim_mem);
     d_dense_qp_dim_set_all(UC_NV, 0, nbd, 0, 0, 0, &dim);
 
-    size_t sz = 64 + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV, UC_NX))
+    size_t sz = 64 + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV + 1, UC_NX))
         + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, UC_NY > UC_NYE ? UC_NY : UC_NYE))
         + usv_cond_align(blasfeo_memsize_dmat(UC_NY > UC_NYE ? UC_NY : UC_NYE, UC_NY > UC_NYE ? UC_NY : UC_NYE))
-        + 7 * usv_cond_align(blasfeo_memsize_dvec(UC_NU + UC_NX))
+        + 5 * usv_cond_align(blasfeo_memsize_dvec(UC_NU + UC_NX))
         + usv_cond_align(d_dense_qp_dim_memsize()) + usv_cond_align(d_dense_qp_memsize(&dim))
         + usv_cond_align(d_dense_qp_sol_memsize(&dim)) + usv_cond_align(d_dense_qp_ipm_ws_memsize(&dim, arg))
         + usv_cond_align(2 * (size_t) (nbd + 1) * sizeof(int));
@@ -344,12 +389,16 @@ static int usv_cond_create(ocp_nlp_config *config, ocp_nlp_dims *dims, ocp_nlp_i
     if (!uc || !raw) { free(uc); free(raw); return 1; }
     char *c = (char *) (((size_t) raw + 63) / 64 * 64);
     int nye = UC_NY > UC_NYE ? UC_NY : UC_NYE;
-    for (i = 0; i < 2; i++) { blasfeo_create_dmat(UC_NV, UC_NX, &uc->G[i], c); c += usv_cond_align(blasfeo_memsize_dmat(UC_NV, UC_NX)); }
+    for (i = 0; i < 2; i++)
+    {
+        blasfeo_create_dmat(UC_NV + 1, UC_NX, &uc->G[i], c);
+        c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + 1, UC_NX));
+    }
     blasfeo_create_dmat(UC_NV + UC_NU, nye, &uc->E, c); c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, nye));
     blasfeo_create_dmat(UC_NV + UC_NU, nye, &uc->F, c); c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, nye));
     blasfeo_create_dmat(nye, nye, &uc->Ws, c); c += usv_cond_align(blasfeo_memsize_dmat(nye, nye));
-    struct blasfeo_dvec *vecs[7] = {&uc->s[0], &uc->s[1], &uc->dg, &uc->uxs, &uc->f, &uc->phi, &uc->w};
-    for (i = 0; i < 7; i++)
+    struct blasfeo_dvec *vecs[5] = {&uc->dg, &uc->uxs, &uc->f, &uc->phi, &uc->w};
+    for (i = 0; i < 5; i++)
     {
         blasfeo_create_dvec(UC_NU + UC_NX, vecs[i], c);
         blasfeo_dvecse(UC_NU + UC_NX, 0.0, vecs[i], 0);
@@ -436,8 +485,8 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     acados_timer *timer0 = &tm0.t, *timer1 = &tm1.t;
     mem->time_tot = 0.0;
     acados_tic(timer0);
-    work->nlp_work = ocp_nlp_workspace_assign(config, dims, nlp_opts, nlp_mem,
-                                              (char *) work + sizeof(ocp_nlp_sqp_rti_workspace));
+    /* no workspace cast: what this step calls of acados's (the fixed-step line search, the variable
+       update) does not read it (FIXED_STEP is checked at creation) */
     ocp_nlp_workspace *nlp_work = work->nlp_work;
     usv_rti_iter = 0;
     nlp_mem->sqp_iter = &usv_rti_iter;
@@ -467,23 +516,26 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     blasfeo_dgese(UC_NV + 1, UC_NV, 0.0, qp->Hv, 0, 0);
     blasfeo_dvecse(UC_NV, 0.0, qp->gz, 0);
     int cur = 0;
-    for (i = 0; i < nb0; i++)  /* s_0 = x0 - x_0 of the iterate */
+    blasfeo_dgese(1, UC_NX, 0.0, &uc->G[0], 0, 0);
+    for (i = 0; i < nb0; i++)  /* the free response at stage 0: x0 - x_0 of the iterate */
         if (b0->idxb[i] >= UC_NU)
-            BLASFEO_DVECEL(&uc->s[0], b0->idxb[i]) = BLASFEO_DVECEL(&b0->d, i) - BLASFEO_DVECEL(ux, b0->idxb[i]);
+            BLASFEO_DMATEL(&uc->G[0], 0, b0->idxb[i] - UC_NU) = BLASFEO_DVECEL(&b0->d, i) - BLASFEO_DVECEL(ux, b0->idxb[i]);
     for (k = 0; k <= N; k++)
     {
         ocp_nlp_cost_ls_model *cm = nlp_in->cost[k];
         int nu = k < N ? UC_NU : 0, ny = k < N ? UC_NY : UC_NYE, m = k * UC_NU, mE = m + nu;
+        struct blasfeo_dmat *G = &uc->G[cur];
         if (k < N)
         {
-            usv_cond_outputs(m, &uc->G[cur], &cm->Cyt, &uc->E);
+            usv_cond_outputs(m, G, &cm->Cyt, &uc->E);
             blasfeo_dgecp(UC_NU, UC_NY, &cm->Cyt, 0, 0, &uc->E, m, 0);  /* d y_k / d u_k */
         }
         else
-            usv_cond_outputs_e(m, &uc->G[cur], &cm->Cyt, &uc->E);
-        /* the outputs' residual along the free response: Cyt^T ([u; x] + [0; s]) - yref */
-        blasfeo_dveccp(nu + UC_NX, ux + k, 0, &uc->uxs, 0);
-        blasfeo_daxpy(UC_NX, 1.0, &uc->s[cur], UC_NU, &uc->uxs, nu, &uc->uxs, nu);
+            usv_cond_outputs_e(m, G, &cm->Cyt, &uc->E);
+        /* the outputs' residual along the free response (row m of G): Cyt^T ([u; x] + [0; s]) - yref */
+        blasfeo_drowex(UC_NX, 1.0, G, m, 0, &uc->uxs, nu);
+        blasfeo_daxpy(UC_NX, 1.0, ux + k, nu, &uc->uxs, nu, &uc->uxs, nu);
+        blasfeo_dveccp(nu, ux + k, 0, &uc->uxs, 0);
         blasfeo_dgemv_t(nu + UC_NX, ny, 1.0, &cm->Cyt, 0, 0, &uc->uxs, 0, -1.0, &cm->y_ref, 0, &uc->f, 0);
         usv_cond_weight(ny, cm, &uc->Ws);
         blasfeo_dgemm_nn(mE, ny, ny, 1.0, &uc->E, 0, 0, &uc->Ws, 0, 0, 0.0, &uc->F, 0, 0, &uc->F, 0, 0);
@@ -491,15 +543,16 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
         blasfeo_dsyrk_ln(mE, ny, 1.0, &uc->E, 0, 0, &uc->F, 0, 0, 1.0, qp->Hv, 0, 0, qp->Hv, 0, 0);
         blasfeo_dgemv_n(mE, ny, 1.0, &uc->E, 0, 0, &uc->phi, 0, 1.0, qp->gz, 0, qp->gz, 0);
         if (k == N) break;
-        /* to stage k + 1: G <- G A^T, the new rows B^T, s <- A s + b */
+        /* to stage k + 1: [G; s] <- [G; s] A^T, the free response (+ b) moves down past the new rows B^T */
         int nxt = 1 - cur;
+        struct blasfeo_dmat *Gn = &uc->G[nxt];
         if (k < N - 1)
-            usv_cond_propagate(m, &uc->G[cur], &uc->G[nxt], qp_in->BAbt + k, &uc->dg);
+            usv_cond_propagate(m + 1, G, Gn, qp_in->BAbt + k, &uc->dg);
         else
-            usv_cond_propagate_last(m, &uc->G[cur], &uc->G[nxt], qp_in->BAbt + k, &uc->dg);
-        blasfeo_dgecp(UC_NU, UC_NX, qp_in->BAbt + k, 0, 0, &uc->G[nxt], m, 0);
-        blasfeo_dgemv_t(UC_NU + UC_NX, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, &uc->s[cur], 0, 1.0, qp_in->b + k, 0,
-                        &uc->s[nxt], UC_NU);
+            usv_cond_propagate_last(m + 1, G, Gn, qp_in->BAbt + k, &uc->dg);
+        blasfeo_dgecp(1, UC_NX, Gn, m, 0, Gn, m + UC_NU, 0);
+        blasfeo_drowad(UC_NX, 1.0, qp_in->b + k, 0, Gn, m + UC_NU, 0);
+        blasfeo_dgecp(UC_NU, UC_NX, qp_in->BAbt + k, 0, 0, Gn, m, 0);
         cur = nxt;
     }
     /* the input bounds, relative to the iterate (HPIPM stores -ub) */
@@ -538,9 +591,14 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     for (i = 0; i < nb0; i++)  /* dx_0 = x0 - x_0 */
         if (b0->idxb[i] >= UC_NU)
             BLASFEO_DVECEL(qp_out->ux, b0->idxb[i]) = BLASFEO_DVECEL(&b0->d, i) - BLASFEO_DVECEL(ux, b0->idxb[i]);
-    for (k = 0; k < N; k++)
-        blasfeo_dgemv_t(UC_NU + UC_NX, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, qp_out->ux + k, 0, 1.0, qp_in->b + k, 0,
-                        qp_out->ux + k + 1, k + 1 < N ? UC_NU : 0);
+    for (k = 0; k < N; k++)  /* dx_k+1 = b + B du_k + A dx_k */
+    {
+        struct blasfeo_dvec *z = qp_out->ux + k + 1;
+        int zi = k + 1 < N ? UC_NU : 0;
+        blasfeo_dgemv_t(UC_NU, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, qp_out->ux + k, 0, 1.0, qp_in->b + k, 0, z, zi);
+        usv_cond_Av(qp_in->BAbt + k, qp_out->ux + k, UC_NU, z, zi);
+    }
+    /* pi by the adjoint recursion */
     for (k = N; k >= 0; k--)
     {
         ocp_nlp_cost_ls_model *cm = nlp_in->cost[k];
@@ -552,8 +610,10 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
         blasfeo_dgemv_n(ny, ny, 1.0, &uc->Ws, 0, 0, &uc->f, 0, 0.0, &uc->phi, 0, &uc->phi, 0);
         blasfeo_dgemv_n(nu + UC_NX, ny, 1.0, &cm->Cyt, 0, 0, &uc->phi, 0, 0.0, &uc->w, 0, &uc->w, 0);
         if (k < N)
-            blasfeo_dgemv_n(UC_NU + UC_NX, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, qp_out->pi + k, 0, 1.0, &uc->w, 0,
-                            &uc->w, 0);
+        {
+            blasfeo_dgemv_n(UC_NU, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, qp_out->pi + k, 0, 1.0, &uc->w, 0, &uc->w, 0);
+            usv_cond_Atv(qp_in->BAbt + k, qp_out->pi + k, &uc->w, UC_NU);
+        }
         if (k > 0)
             blasfeo_dveccp(UC_NX, &uc->w, nu, qp_out->pi + k - 1, 0);
     }
@@ -618,6 +678,7 @@ def step_source(plan: OutputCondensing) -> str:
             "@NYE@": str(plan.ny_e),
             "@PROPAGATE@": _ops_c(plan.ops, plan.nu, plan.nx),
             "@PROPAGATE_LAST@": _ops_c(plan.last_ops, plan.nu, plan.nx, plan.out_states_e),
+            "@AV@": _av_c(plan.ops, plan.nu), "@ATV@": _atv_c(plan.ops, plan.nu),
             "@OUTPUTS@": _outputs_c(plan.out_states, plan.nu, plan.ny),
             "@OUTPUTS_E@": _outputs_c(plan.out_states_e, 0, plan.ny_e),
             "@READ_CHECK@": "\n".join(read)}

@@ -8,13 +8,18 @@ ours takes one flat buffer and does all of it with acados's C setters:
 
     prepare  [0, flags, x0 (nx), ref (H+1, ny_x), u_guess (H, nu)?, x_traj (H+1, nx)?]
     solve    [3, the same]  prepare, the RTI step, then [0, status, plan (H, nu), ...] in place
-    step     [4, out]             out = 1 if the solver runs our RTI step (codegen/rti_step.py)
+    update   [5, flags, x0 prefix, nu_hist (n_vel, 3), tau_hist (n_thr, 2), ref (H+1, ny_x)]  the whole
+             update: x0 = [prefix; the model's compiled x0 map of the histories] (without a map: the
+             prefix is x0 and there are no histories), `solve`, the plan clipped to the input box
+    step     [4, out]             out = 2 / 1 if the solver runs our condensed / our RTI step, 0 acados's
     plan     [1, out (H, nu)]         the solution's inputs, written in place
     states   [2, out (H+1, nx)]       the solution's states, written in place
 
 Stage i's output reference is [ref_i, 0 (ny - ny_x)] (zero input reference), the terminal one
-ref_H. The shift of the warm start (x_i <- x_{i+1}, x_H kept) runs on the solver's own iterate,
-so the state trajectory never crosses into Python. A buffer of the wrong length sets data[0] = -1.
+ref_H. The shift of the warm start (x_i <- x_{i+1}, x_H kept; with U_SHIFT the inputs too,
+u_i <- u_{i+1} clipped to the input box, u_{H-1} kept: the previous plan as the controller clips
+it) runs on the solver's own iterate, so neither trajectory crosses into Python. A buffer of the
+wrong length sets data[0] = -1.
 """
 from __future__ import annotations
 
@@ -27,14 +32,15 @@ from . import rti_step as _rti
 
 SOURCE = "usv_nmpc_stage_io.c"
 HEADER = "usv_nmpc_stage_io.h"
-CODEGEN = 4  # bump when the C below changes (part of the solver cache keys)
+CODEGEN = 5  # bump when the C below changes (part of the solver cache keys)
 
 SET_X0_GUESS = 1  # x_0 of the iterate = x0
 SHIFT = 2  # x_i <- x_{i+1} (i = 1..H-1), x_H kept: the previous solution shifted by one
 TRAJ = 4  # x_traj (H+1, nx) follows in the buffer
 U_GUESS = 8  # u_guess (H, nu) follows in the buffer
+U_SHIFT = 16  # u_i <- clip(u_{i+1}) (i < H-1), u_{H-1} <- clip(u_{H-1}): the previous plan shifted by one
 
-_OP_PREPARE, _OP_PLAN, _OP_STATES, _OP_SOLVE = 0.0, 1.0, 2.0, 3.0
+_OP_PREPARE, _OP_PLAN, _OP_STATES, _OP_SOLVE, _OP_UPDATE = 0.0, 1.0, 2.0, 3.0, 5.0
 
 
 def enable(ocp) -> None:
@@ -45,19 +51,20 @@ def enable(ocp) -> None:
     so.custom_update_copy = False  # we write them into the export directory ourselves
 
 
-def write_sources(code_dir: str, name: str, dims: dict, rti_step: bool = False, condensing=None) -> None:
+def write_sources(code_dir: str, name: str, dims: dict, rti_step: bool = False, condensing=None, x0_map=None) -> None:
     """Write the C files into the code export directory (after generation, before `make`);
     rti_step: also our SQP_RTI step (codegen/rti_step.py), installed by the init function;
     condensing: an OutputCondensing, our step condensed on the cost outputs in its place
-    (codegen/output_condensing.py; it needs rti_step, its fallback)."""
-    header, source = c_sources(name, **dims, rti_step=rti_step, condensing=condensing)
+    (codegen/output_condensing.py; it needs rti_step, its fallback); x0_map: (symbol, n_vel, n_thr)
+    of the model's compiled x0 map in the solver library, for the update op."""
+    header, source = c_sources(name, **dims, rti_step=rti_step, condensing=condensing, x0_map=x0_map)
     for fname, text in ((HEADER, header), (SOURCE, source)):
         with open(os.path.join(code_dir, fname), "w") as fh:
             fh.write(text)
 
 
 def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int, rti_step: bool = False,
-              condensing=None) -> tuple[str, str]:
+              condensing=None, x0_map: tuple[str, int, int] | None = None) -> tuple[str, str]:
     """(header, source) of the custom update for solver `name` with these dimensions (and, with
     rti_step, the RTI step of codegen/rti_step.py put in place by the init function; with
     condensing, the step of codegen/output_condensing.py in its place when the solver fits it)."""
@@ -73,6 +80,13 @@ def c_sources(name: str, N: int, nx: int, nu: int, ny: int, ny_x: int, rti_step:
         step_c += _cond.step_source(condensing)
         step_init += _cond.INSTALL
         step_end, kind = _cond.TERMINATE, _cond.KIND + kind
+    if x0_map is not None:
+        sym, n_vel, n_thr = x0_map
+        x0_decl = f"int {sym}(const double* nu_hist, const double* tau_hist, double* x0);\n"
+        n_hist = 3 * int(n_vel) + 2 * int(n_thr)
+        x0_call = f"{sym}(hist, hist + {3 * int(n_vel)}, x0buf + n_pre)"
+    else:
+        x0_decl, n_hist, x0_call = "", 0, "0"
     header = f"""#ifndef USV_NMPC_STAGE_IO_{name}
 #define USV_NMPC_STAGE_IO_{name}
 #include "acados_solver_{name}.h"
@@ -93,7 +107,8 @@ USV_NMPC_LOCAL int custom_update_terminate_function({cap}* capsule);
 #define NU_ {nu}
 #define NY_ {ny}
 #define NYX_ {ny_x}
-
+#define NHIST_ {n_hist}  /* histories of the update op (0: no compiled x0 map, x0 is given) */
+{x0_decl}
 int custom_update_init_function({cap}* capsule)
 {{
     (void) capsule;
@@ -126,12 +141,33 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
         data[0] = 0;
         return 0;
     }}
-    if ((op != 0 && op != 3) || data_len < 2) {{ data[0] = -1; return 1; }}
+    if ((op != 0 && op != 3 && op != 5) || data_len < 2) {{ data[0] = -1; return 1; }}
     int flags = (int) data[1];
-    int expected = 2 + NX_ + (N_ + 1) * NYX_ + ((flags & {U_GUESS}) ? N_ * NU_ : 0)
-                   + ((flags & {TRAJ}) ? (N_ + 1) * NX_ : 0);
-    if (data_len != expected) {{ data[0] = -1; return 1; }}
-    double *x0 = data + 2, *ref = x0 + NX_, *next = ref + (N_ + 1) * NYX_;
+    double x0buf[NX_], *x0, *ref, *next;
+    if (op == 5) {{
+        int n_pre = data_len - 2 - NHIST_ - (N_ + 1) * NYX_;
+        if (n_pre < 0 || n_pre > NX_ || (NHIST_ == 0 && n_pre != NX_) || (flags & ({U_GUESS} | {TRAJ}))) {{
+            data[0] = -1; return 1;
+        }}
+        double *hist = data + 2 + n_pre;
+        memcpy(x0buf, data + 2, n_pre * sizeof(double));
+        if (NHIST_ > 0 && {x0_call}) {{ data[0] = -1; return 1; }}
+        x0 = x0buf;
+        ref = hist + NHIST_;
+        next = ref + (N_ + 1) * NYX_;
+    }} else {{
+        int expected = 2 + NX_ + (N_ + 1) * NYX_ + ((flags & {U_GUESS}) ? N_ * NU_ : 0)
+                       + ((flags & {TRAJ}) ? (N_ + 1) * NX_ : 0);
+        if (data_len != expected) {{ data[0] = -1; return 1; }}
+        x0 = data + 2;
+        ref = x0 + NX_;
+        next = ref + (N_ + 1) * NYX_;
+    }}
+    double lo[NU_], hi[NU_];  /* the input box (stage 0's, as every stage's) for U_SHIFT and the update's plan */
+    if ((flags & {U_SHIFT}) || op == 5) {{
+        ocp_nlp_constraints_model_get(config, dims, in, 0, "lbu", lo);
+        ocp_nlp_constraints_model_get(config, dims, in, 0, "ubu", hi);
+    }}
     ocp_nlp_constraints_model_set(config, dims, in, 0, "lbx", x0);
     ocp_nlp_constraints_model_set(config, dims, in, 0, "ubx", x0);
     double yref[NY_];
@@ -141,6 +177,14 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
         ocp_nlp_cost_model_set(config, dims, in, i, "yref", yref);
     }}
     ocp_nlp_cost_model_set(config, dims, in, N_, "yref", ref + N_ * NYX_);
+    if (flags & {U_SHIFT}) {{
+        double ub[NU_];
+        for (i = 0; i < N_; i++) {{
+            ocp_nlp_out_get(config, dims, out, i + 1 < N_ ? i + 1 : i, "u", ub);
+            for (int j = 0; j < NU_; j++) ub[j] = ub[j] < lo[j] ? lo[j] : (ub[j] > hi[j] ? hi[j] : ub[j]);
+            ocp_nlp_out_set(config, dims, out, i, "u", ub);
+        }}
+    }}
     if (flags & {U_GUESS}) {{
         for (i = 0; i < N_; i++)
             ocp_nlp_out_set(config, dims, out, i, "u", next + i * NU_);
@@ -159,10 +203,15 @@ int custom_update_function({cap}* capsule, double* data, int data_len)
     }}
     if (flags & {SET_X0_GUESS})
         ocp_nlp_out_set(config, dims, out, 0, "x", x0);
-    if (op == 3) {{  /* and the RTI step, the plan written over the (consumed) inputs */
+    if (op == 3 || op == 5) {{  /* and the RTI step, the plan written over the (consumed) inputs */
         data[1] = (double) {name}_acados_solve(capsule);
         for (i = 0; i < N_; i++)
             ocp_nlp_out_get(config, dims, out, i, "u", data + 2 + i * NU_);
+        if (op == 5)  /* clipped to the box (a NaN stays NaN) */
+            for (i = 0; i < N_ * NU_; i++) {{
+                double v = data[2 + i];
+                data[2 + i] = v < lo[i % NU_] ? lo[i % NU_] : (v > hi[i % NU_] ? hi[i % NU_] : v);
+            }}
     }}
     data[0] = 0;
     return 0;
@@ -178,6 +227,7 @@ class StageIO:
         self.solver, self.H, self.nx, self.nu, self.ny_x = solver, horizon, nx, nu, ny_x
         self._plan = np.empty(1 + horizon * nu)
         self._states = np.empty(1 + (horizon + 1) * nx)
+        self._ubuf: dict[int, np.ndarray] = {}
 
     def _call(self, buf: np.ndarray, what: str) -> None:
         self.solver.custom_update(buf)  # C writes into buf: it must stay float64 and contiguous
@@ -214,6 +264,26 @@ class StageIO:
         """`prepare` with these arguments and the RTI step in the same C call: (status, plan (H, nu))."""
         buf = self._buffer(_OP_SOLVE, x0, ref, u_guess, shift, x_traj, x0_guess)
         self._call(buf, "solve")
+        return int(buf[1]), buf[2:2 + self.H * self.nu].reshape(self.H, self.nu).copy()
+
+    def update(self, x0_part, ref, nu_hist=None, tau_hist=None, warm: bool = False) -> tuple[int, np.ndarray]:
+        """The update in one C call: x0 = [x0_part; the compiled x0 map of (nu_hist, tau_hist)] (or
+        x0_part = x0 with no map), references ref (H+1, ny_x), with `warm` the last solution shifted
+        (states, and inputs clipped to the box) and x_0 = x0, the RTI step; (status, plan (H, nu)
+        clipped to the box)."""
+        x0_part, ref = np.ravel(x0_part), np.ravel(ref)
+        hist = () if nu_hist is None else (np.ravel(nu_hist), np.ravel(tau_hist))
+        n = 2 + x0_part.size + sum(h.size for h in hist) + ref.size
+        buf = self._ubuf.get(n)
+        if buf is None:
+            buf = self._ubuf[n] = np.empty(n)
+        buf[0] = _OP_UPDATE
+        buf[1] = (SHIFT | SET_X0_GUESS | U_SHIFT) if warm else 0
+        i = 2
+        for part in (x0_part, *hist, ref):
+            buf[i:i + part.size] = part
+            i += part.size
+        self._call(buf, "update")
         return int(buf[1]), buf[2:2 + self.H * self.nu].reshape(self.H, self.nu).copy()
 
     def runs_our_rti_step(self) -> bool:

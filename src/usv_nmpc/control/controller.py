@@ -11,6 +11,8 @@ from ..models.base import Predictor, Transition
 from .options import VelocityOcpOptions
 from .velocity_ocp import VelocityOcp, build_velocity_ocp
 
+_EMPTY = np.zeros(0)
+
 
 @dataclass
 class UpdateTiming:
@@ -50,7 +52,10 @@ class RtiController:
     C), else Transition.initial_state(nu_hist, tau_hist); the reference window; the warm start =
     previous solution shifted by one; one SQP_RTI step. A QP failure (status != 0) or a non-finite
     solution never reaches the thrusters: the shifted previous plan is applied instead (zero thrust
-    if there is none) and the event is counted.
+    if there is none) and the event is counted. A recursive OCP with the one-call stage I/O does x0
+    (its compiled map), references, warm start, the step and the clipped plan in one C call
+    (codegen/stage_io.py, op "update") whenever the solver holds the last plan it computed; after
+    a fallback the warm start is the fallback plan, set from Python.
     """
 
     def __init__(self, model: Predictor, options: VelocityOcpOptions | None = None, sqp: bool = False,
@@ -67,6 +72,7 @@ class RtiController:
         self.model_x0 = self.ocp.compiled_x0 or self.transition.initial_state
         self._init_state = self.model_x0
         self._ok_status = (0, 2) if sqp else (0,)  # a full SQP may stop at its iteration limit (2) usefully
+        self._box = self.options.thrust_box()
         self.reset()
 
     ref_width = 3  # columns of the reference window (position NMPC: 7, control/position_controller.py)
@@ -86,6 +92,7 @@ class RtiController:
         self._plan: np.ndarray | None = None
         self._last_tau = np.zeros(2)
         self.failures = {"qp_status": 0, "non_finite": 0, "bad_measurement": 0}
+        self._solved = False  # the last plan is the solver's own (its iterate is what a warm start shifts)
         self.timing = UpdateTiming()
         self.statuses: list[int] = []
 
@@ -101,8 +108,30 @@ class RtiController:
 
     def _push(self, tau: np.ndarray) -> None:
         if self.n_thr:
-            self._tau_hist = np.vstack([self._tau_hist[1:], tau[None, :]])
+            self._tau_hist[:-1] = self._tau_hist[1:]
+            self._tau_hist[-1] = tau
         self._last_tau = tau
+
+    def _x0_prefix(self) -> np.ndarray | None:
+        """What goes before the compiled x0 map's output in the OCP state (the position NMPC: the
+        pose), or None when the update cannot take the one-call path (see `_one_call`)."""
+        return _EMPTY
+
+    def _one_call(self, ref: np.ndarray) -> tuple[int, np.ndarray] | None:
+        """(status, plan) of the update in one C call, or None when it does not apply (no stage I/O,
+        or the warm start is not the solver's own last plan)."""
+        ocp = self.ocp
+        if ocp.io is None or (self._plan is not None and not self._solved):
+            return None
+        prefix = self._x0_prefix()
+        if prefix is None:
+            return None
+        warm = self._plan is not None
+        if ocp.compiled_x0 is not None:
+            return ocp.update(prefix, ref, self._nu_hist, self._tau_hist, warm=warm)
+        # no compiled map: x0 (the OCP's whole initial state) from Python
+        return ocp.update(np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel(), ref,
+                          warm=warm)
 
     def __call__(self, nu_measured, ref_window) -> np.ndarray:
         """One update: returns (F_left, F_right) [N] to hold for the next Ts."""
@@ -117,6 +146,7 @@ class RtiController:
             self.failures["bad_measurement"] += 1
             plan = self._fallback()
             self._plan = plan
+            self._solved = False
             self.timing.prep.append(time.perf_counter() - t0)
             self.timing.solve.append(0.0)
             self.timing.cpu.append(time.thread_time() - c0)
@@ -126,21 +156,28 @@ class RtiController:
         if self._nu_hist is None:  # start: pad with the first measurement (and zero thrust)
             self._nu_hist = np.tile(nu, (self.n_vel, 1))
         else:
-            self._nu_hist = np.vstack([self._nu_hist[1:], nu[None, :]])
-        x0 = np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel()
-        guess = None if self._plan is None else np.vstack([self._plan[1:], self._plan[-1:]])
-        self.ocp.prepare(x0, ref, guess)
+            self._nu_hist[:-1] = self._nu_hist[1:]
+            self._nu_hist[-1] = nu
         t1 = time.perf_counter()
-        status, plan = self.ocp.solve()
+        done = self._one_call(ref)
+        if done is None:
+            x0 = np.asarray(self._init_state(self._nu_hist, self._tau_hist), dtype=float).ravel()
+            guess = None if self._plan is None else np.vstack([self._plan[1:], self._plan[-1:]])
+            self.ocp.prepare(x0, ref, guess)
+            t1 = time.perf_counter()
+            status, plan = self.ocp.solve()
+        else:
+            status, plan = done  # clipped to the box in C
         t2 = time.perf_counter()
         self.statuses.append(status)
-        if status not in self._ok_status or not np.all(np.isfinite(plan)):
+        self._solved = status in self._ok_status and bool(np.all(np.isfinite(plan)))
+        if not self._solved:
             self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
             plan = self._fallback()
             self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
             self.ocp.forget_states()
-        lo, hi = self.options.thrust_box()
-        plan = np.clip(plan, lo, hi)  # QP bounds hold up to solver tolerance; the plant checks them exactly
+        if done is None or not self._solved:
+            plan = np.clip(plan, *self._box)  # QP bounds hold up to solver tolerance; the plant checks them exactly
         self._plan = plan
         tau = plan[0].copy()
         self._push(tau)

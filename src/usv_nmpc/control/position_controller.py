@@ -38,6 +38,14 @@ class PositionController(RtiController):
             raise ValueError("the position NMPC runs SQP_RTI only")
         return build_position_ocp(self.transition, self.options, self.model.artifact_hash())
 
+    def _x0_prefix(self) -> np.ndarray | None:
+        # without an iterate to shift, the warm start is a rollout of the model (PositionOcp.prepare)
+        if not self.ocp._iterate:
+            return None
+        self._x0_args = (self._pose.copy(), self._nu_hist.copy(), self._tau_hist.copy())  # for `predicted`
+        self.ocp._x0 = None
+        return self.ocp.pose_state(self._pose)
+
     def set_weights(self, Q, R, Qf=None) -> None:
         self.ocp.set_weights(Q, R, Qf)
 
@@ -66,6 +74,12 @@ class PositionController(RtiController):
 
     def predicted(self) -> np.ndarray | None:
         """(H+1, 6) predicted (x, y, psi, u, v, r) of the current plan from the last x0 (for figures)."""
-        if self._plan is None or self.ocp._x0 is None:
+        if self._plan is None:
             return None
-        return self.ocp.predicted(self.ocp._x0, self._plan)
+        x0 = self.ocp._x0
+        if x0 is None:  # the last update ran in one C call: x0 from the same pose and histories
+            if getattr(self, "_x0_args", None) is None:
+                return None
+            pose, nu_hist, tau_hist = self._x0_args
+            x0 = np.concatenate([self.ocp.pose_state(pose), np.asarray(self.model_x0(nu_hist, tau_hist), float).ravel()])
+        return self.ocp.predicted(x0, self._plan)

@@ -166,6 +166,15 @@ class CompiledOcp:
             self._x_guess = xg
         return status, plan
 
+    def update(self, x0_part, ref, nu_hist=None, tau_hist=None, warm: bool = False) -> tuple[int, np.ndarray]:
+        """prepare + solve in one C call (needs `io`): x0 = [x0_part; the compiled x0 map of the
+        histories] (or x0_part alone without a map), with `warm` the last solution shifted by one
+        (its inputs clipped to the box); returns (status, plan (H, 2) clipped to the box)."""
+        self._pending = None
+        status, plan = self.io.update(x0_part, ref, nu_hist, tau_hist, warm=warm and self._iterate)
+        self._iterate = True
+        return status, plan
+
     def states(self) -> np.ndarray | None:
         """Recursive only: the state trajectory of the last solve (H+1, nx); call it before the next prepare."""
         if self.io is not None:
