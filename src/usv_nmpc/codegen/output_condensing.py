@@ -35,6 +35,7 @@ import numpy as np
 CODEGEN = 1  # bump when the C below changes (part of the solver cache keys)
 
 GAP_ROWS = 3  # zero rows bridged inside one dense block (cheaper than another BLASFEO call)
+HESSIAN_GROUP = 8  # stages per rank-update of the condensed Hessian (one pass over it per group, not per stage)
 
 
 @dataclass(frozen=True)
@@ -164,10 +165,14 @@ class OutputCondensing:
         rows = [nu * k + 1 for k in range(N)]  # input sensitivities and the free response, stage k -> k + 1
         prop = sum(r * per_row for r in rows[:-1]) + rows[-1] * last
         n_out = sum(n for _, n in self.out_states)
-        hess = 0
+        hess, g, cols = 0, min(HESSIAN_GROUP, N + 1), 0
         for k in range(N + 1):
             m, ny = nu * k + (nu if k < N else 0), self.ny if k < N else self.ny_e
-            hess += nu * k * n_out * ny + m * ny * ny + m * (m + 1) // 2 * ny + m * ny  # E, F, E F^T, g
+            hess += nu * k * n_out * ny + m * ny * ny  # E (the read states' rows of G), F = E W
+            cols += ny
+            if (k + 1) % g == 0 or k == N:  # one rank-(g ny) update of the Hessian and the gradient
+                hess += m * (m + 1) // 2 * cols + m * cols
+                cols = 0
         expand = N * (per_row + nu * nx)  # dx by the dynamics; pi by the adjoint: the same again
         return {"per_row": per_row, "dense_per_row": nx * nx, "propagation": prop, "hessian": hess,
                 "expansion": 2 * expand, "total": prop + hess + 2 * expand,
@@ -224,12 +229,17 @@ def _atv_c(ops: tuple[Op, ...], nu: int) -> str:
     return "\n".join(out) or "    (void) BAbt; (void) p; (void) w; (void) wi;"
 
 
+def _rows_c(runs, row0: int, stmt: str) -> str:
+    """C loops running `stmt` over the rows row0 + i of the states i in `runs`."""
+    return "\n".join(f"            for (r = {row0 + s}; r < {row0 + s + n}; r++) {stmt.format(row='r')}" for s, n in runs)
+
+
 def _outputs_c(runs, row0: int, ny: int) -> str:
-    """C body: E[0:m, 0:ny] = G[0:m, states] Cyt[row0 + states, :]."""
+    """C body: E[0:m, c0:c0+ny] = G[0:m, states] Cyt[row0 + states, :]."""
     if not runs:
-        return f"    blasfeo_dgese(m, {ny}, 0.0, E, 0, 0);"
+        return f"    blasfeo_dgese(m, {ny}, 0.0, E, 0, c0);"
     return "\n".join(f"    blasfeo_dgemm_nn(m, {ny}, {n}, 1.0, G, 0, {s}, Cyt, {row0 + s}, 0, {'0.0' if i == 0 else '1.0'}, "
-                     f"E, 0, 0, E, 0, 0);" for i, (s, n) in enumerate(runs))
+                     f"E, 0, c0, E, 0, c0);" for i, (s, n) in enumerate(runs))
 
 
 INCLUDES = """#include <stdlib.h>
@@ -253,7 +263,10 @@ _STEP = r"""
 #define UC_NY @NY@
 #define UC_NYE @NYE@
 #define UC_NV (UC_N * UC_NU)
+#define UC_NYM (UC_NY > UC_NYE ? UC_NY : UC_NYE)
+#define UC_G @G@  /* stages whose outputs go into one rank-(UC_G ny) update of the condensed Hessian */
 #define UC_MAX 16  /* solver instances of this library in one process */
+#define UC_NVEC (UC_NU + UC_NX > UC_G * UC_NYM ? UC_NU + UC_NX : UC_G * UC_NYM)
 
 void ocp_nlp_reg_noreg_regularize_hessian(void *config, ocp_nlp_reg_dims *dims, void *opts, void *memory);
 
@@ -263,8 +276,9 @@ typedef struct
     void *raw;
     struct blasfeo_dmat G[2];  /* ((UC_NV + 1) x UC_NX) sensitivities of the states to the inputs and, in the row
                                   after them, the free response of the states (inputs at the iterate); ping-pong */
-    struct blasfeo_dmat E, F, Ws;  /* output sensitivities (UC_NV + UC_NU rows), weighted; the weight */
-    struct blasfeo_dvec dg, uxs, f, phi, w;  /* a diagonal; [u; x]; output residual; weighted; gradient */
+    struct blasfeo_dmat E, F, Ws;  /* output sensitivities of UC_G stages side by side (UC_NV + UC_NU rows,
+                                      UC_G UC_NYM columns), weighted; the weight */
+    struct blasfeo_dvec dg, uxs, f, phi, w;  /* a diagonal; [u; x]; output residual; weighted (UC_G stages); gradient */
     struct d_dense_qp_dim dim;
     struct d_dense_qp qp;
     struct d_dense_qp_sol sol;
@@ -312,17 +326,59 @@ static void usv_cond_Atv(struct blasfeo_dmat *BAbt, struct blasfeo_dvec *p, stru
 @ATV@
 }
 
-/* E[0:m, :] = G[0:m, read states] Cyt[read states, :]: the stage outputs' sensitivities */
-static void usv_cond_outputs(int m, struct blasfeo_dmat *G, struct blasfeo_dmat *Cyt, struct blasfeo_dmat *E)
+/* E[0:m, c0:] = G[0:m, read states] Cyt[read states, :]: the stage outputs' sensitivities */
+static void usv_cond_outputs(int m, struct blasfeo_dmat *G, struct blasfeo_dmat *Cyt, struct blasfeo_dmat *E, int c0)
 {
     if (m <= 0) return;
 @OUTPUTS@
 }
 
-static void usv_cond_outputs_e(int m, struct blasfeo_dmat *G, struct blasfeo_dmat *Cyt, struct blasfeo_dmat *E)
+static void usv_cond_outputs_e(int m, struct blasfeo_dmat *G, struct blasfeo_dmat *Cyt, struct blasfeo_dmat *E, int c0)
 {
     if (m <= 0) return;
 @OUTPUTS_E@
+}
+
+/* f = Cyt^T v - yref over the rows the outputs read (the inputs', the states' at nu + i) */
+static void usv_cond_residual(int k, struct blasfeo_dmat *Cyt, struct blasfeo_dvec *v, struct blasfeo_dvec *yref,
+                              struct blasfeo_dvec *f)
+{
+    int r, j;
+    if (k < UC_N)
+        for (j = 0; j < UC_NY; j++)
+        {
+            double a = -BLASFEO_DVECEL(yref, j);
+            for (r = 0; r < UC_NU; r++) a += BLASFEO_DMATEL(Cyt, r, j) * BLASFEO_DVECEL(v, r);
+@RES_STAGE@
+            BLASFEO_DVECEL(f, j) = a;
+        }
+    else
+        for (j = 0; j < UC_NYE; j++)
+        {
+            double a = -BLASFEO_DVECEL(yref, j);
+@RES_TERM@
+            BLASFEO_DVECEL(f, j) = a;
+        }
+}
+
+/* w = Cyt phi (zero on the rows the outputs do not read) */
+static void usv_cond_gradient(int k, struct blasfeo_dmat *Cyt, struct blasfeo_dvec *phi, struct blasfeo_dvec *w)
+{
+    int r, j;
+    blasfeo_dvecse(UC_NU + UC_NX, 0.0, w, 0);
+    if (k < UC_N)
+        for (j = 0; j < UC_NY; j++)
+        {
+            double p = BLASFEO_DVECEL(phi, j);
+            for (r = 0; r < UC_NU; r++) BLASFEO_DVECEL(w, r) += BLASFEO_DMATEL(Cyt, r, j) * p;
+@GRAD_STAGE@
+        }
+    else
+        for (j = 0; j < UC_NYE; j++)
+        {
+            double p = BLASFEO_DVECEL(phi, j);
+@GRAD_TERM@
+        }
 }
 
 static size_t usv_cond_align(size_t n) { return (n + 63) / 64 * 64; }
@@ -378,9 +434,9 @@ static int usv_cond_create(ocp_nlp_config *config, ocp_nlp_dims *dims, ocp_nlp_i
     d_dense_qp_dim_set_all(UC_NV, 0, nbd, 0, 0, 0, &dim);
 
     size_t sz = 64 + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV + 1, UC_NX))
-        + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, UC_NY > UC_NYE ? UC_NY : UC_NYE))
-        + usv_cond_align(blasfeo_memsize_dmat(UC_NY > UC_NYE ? UC_NY : UC_NYE, UC_NY > UC_NYE ? UC_NY : UC_NYE))
-        + 5 * usv_cond_align(blasfeo_memsize_dvec(UC_NU + UC_NX))
+        + 2 * usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, UC_G * UC_NYM))
+        + usv_cond_align(blasfeo_memsize_dmat(UC_NYM, UC_NYM))
+        + 5 * usv_cond_align(blasfeo_memsize_dvec(UC_NVEC))
         + usv_cond_align(d_dense_qp_dim_memsize()) + usv_cond_align(d_dense_qp_memsize(&dim))
         + usv_cond_align(d_dense_qp_sol_memsize(&dim)) + usv_cond_align(d_dense_qp_ipm_ws_memsize(&dim, arg))
         + usv_cond_align(2 * (size_t) (nbd + 1) * sizeof(int));
@@ -388,21 +444,23 @@ static int usv_cond_create(ocp_nlp_config *config, ocp_nlp_dims *dims, ocp_nlp_i
     void *raw = calloc(1, sz);
     if (!uc || !raw) { free(uc); free(raw); return 1; }
     char *c = (char *) (((size_t) raw + 63) / 64 * 64);
-    int nye = UC_NY > UC_NYE ? UC_NY : UC_NYE;
+    int nye = UC_NYM;
     for (i = 0; i < 2; i++)
     {
         blasfeo_create_dmat(UC_NV + 1, UC_NX, &uc->G[i], c);
         c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + 1, UC_NX));
     }
-    blasfeo_create_dmat(UC_NV + UC_NU, nye, &uc->E, c); c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, nye));
-    blasfeo_create_dmat(UC_NV + UC_NU, nye, &uc->F, c); c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, nye));
+    blasfeo_create_dmat(UC_NV + UC_NU, UC_G * nye, &uc->E, c);
+    c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, UC_G * nye));
+    blasfeo_create_dmat(UC_NV + UC_NU, UC_G * nye, &uc->F, c);
+    c += usv_cond_align(blasfeo_memsize_dmat(UC_NV + UC_NU, UC_G * nye));
     blasfeo_create_dmat(nye, nye, &uc->Ws, c); c += usv_cond_align(blasfeo_memsize_dmat(nye, nye));
     struct blasfeo_dvec *vecs[5] = {&uc->dg, &uc->uxs, &uc->f, &uc->phi, &uc->w};
     for (i = 0; i < 5; i++)
     {
-        blasfeo_create_dvec(UC_NU + UC_NX, vecs[i], c);
-        blasfeo_dvecse(UC_NU + UC_NX, 0.0, vecs[i], 0);
-        c += usv_cond_align(blasfeo_memsize_dvec(UC_NU + UC_NX));
+        blasfeo_create_dvec(UC_NVEC, vecs[i], c);
+        blasfeo_dvecse(UC_NVEC, 0.0, vecs[i], 0);
+        c += usv_cond_align(blasfeo_memsize_dvec(UC_NVEC));
     }
     d_dense_qp_dim_create(&uc->dim, c); c += usv_cond_align(d_dense_qp_dim_memsize());
     d_dense_qp_dim_set_all(UC_NV, 0, nbd, 0, 0, 0, &uc->dim);
@@ -515,7 +573,7 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     struct d_dense_qp *qp = &uc->qp;
     blasfeo_dgese(UC_NV + 1, UC_NV, 0.0, qp->Hv, 0, 0);
     blasfeo_dvecse(UC_NV, 0.0, qp->gz, 0);
-    int cur = 0;
+    int cur = 0, g = 0, c0 = 0;  /* stages in the current group, their output columns */
     blasfeo_dgese(1, UC_NX, 0.0, &uc->G[0], 0, 0);
     for (i = 0; i < nb0; i++)  /* the free response at stage 0: x0 - x_0 of the iterate */
         if (b0->idxb[i] >= UC_NU)
@@ -525,23 +583,36 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
         ocp_nlp_cost_ls_model *cm = nlp_in->cost[k];
         int nu = k < N ? UC_NU : 0, ny = k < N ? UC_NY : UC_NYE, m = k * UC_NU, mE = m + nu;
         struct blasfeo_dmat *G = &uc->G[cur];
+        /* the outputs' sensitivities (rows: inputs so far; below: zero up to the group's last stage) */
         if (k < N)
         {
-            usv_cond_outputs(m, G, &cm->Cyt, &uc->E);
-            blasfeo_dgecp(UC_NU, UC_NY, &cm->Cyt, 0, 0, &uc->E, m, 0);  /* d y_k / d u_k */
+            usv_cond_outputs(m, G, &cm->Cyt, &uc->E, c0);
+            blasfeo_dgecp(UC_NU, UC_NY, &cm->Cyt, 0, 0, &uc->E, m, c0);  /* d y_k / d u_k */
         }
         else
-            usv_cond_outputs_e(m, G, &cm->Cyt, &uc->E);
+            usv_cond_outputs_e(m, G, &cm->Cyt, &uc->E, c0);
+        int mcap = mE + (UC_G - 1 - g) * UC_NU;
+        if (mcap > UC_NV) mcap = UC_NV;
         /* the outputs' residual along the free response (row m of G): Cyt^T ([u; x] + [0; s]) - yref */
         blasfeo_drowex(UC_NX, 1.0, G, m, 0, &uc->uxs, nu);
         blasfeo_daxpy(UC_NX, 1.0, ux + k, nu, &uc->uxs, nu, &uc->uxs, nu);
         blasfeo_dveccp(nu, ux + k, 0, &uc->uxs, 0);
-        blasfeo_dgemv_t(nu + UC_NX, ny, 1.0, &cm->Cyt, 0, 0, &uc->uxs, 0, -1.0, &cm->y_ref, 0, &uc->f, 0);
+        usv_cond_residual(k, &cm->Cyt, &uc->uxs, &cm->y_ref, &uc->f);
         usv_cond_weight(ny, cm, &uc->Ws);
-        blasfeo_dgemm_nn(mE, ny, ny, 1.0, &uc->E, 0, 0, &uc->Ws, 0, 0, 0.0, &uc->F, 0, 0, &uc->F, 0, 0);
-        blasfeo_dgemv_n(ny, ny, 1.0, &uc->Ws, 0, 0, &uc->f, 0, 0.0, &uc->phi, 0, &uc->phi, 0);
-        blasfeo_dsyrk_ln(mE, ny, 1.0, &uc->E, 0, 0, &uc->F, 0, 0, 1.0, qp->Hv, 0, 0, qp->Hv, 0, 0);
-        blasfeo_dgemv_n(mE, ny, 1.0, &uc->E, 0, 0, &uc->phi, 0, 1.0, qp->gz, 0, qp->gz, 0);
+        blasfeo_dgemm_nn(mE, ny, ny, 1.0, &uc->E, 0, c0, &uc->Ws, 0, 0, 0.0, &uc->F, 0, c0, &uc->F, 0, c0);
+        if (mcap > mE)
+        {
+            blasfeo_dgese(mcap - mE, ny, 0.0, &uc->E, mE, c0);
+            blasfeo_dgese(mcap - mE, ny, 0.0, &uc->F, mE, c0);
+        }
+        blasfeo_dgemv_n(ny, ny, 1.0, &uc->Ws, 0, 0, &uc->f, 0, 0.0, &uc->phi, c0, &uc->phi, c0);
+        c0 += ny;
+        if (++g == UC_G || k == N)  /* Hv += E F^T, gz += E phi over the group's stages */
+        {
+            blasfeo_dsyrk_ln(mE, c0, 1.0, &uc->E, 0, 0, &uc->F, 0, 0, 1.0, qp->Hv, 0, 0, qp->Hv, 0, 0);
+            blasfeo_dgemv_n(mE, c0, 1.0, &uc->E, 0, 0, &uc->phi, 0, 1.0, qp->gz, 0, qp->gz, 0);
+            g = c0 = 0;
+        }
         if (k == N) break;
         /* to stage k + 1: [G; s] <- [G; s] A^T, the free response (+ b) moves down past the new rows B^T */
         int nxt = 1 - cur;
@@ -569,7 +640,7 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
 
     /* the dense QP: HPIPM's IPM with acados's arguments (acados's dense_qp_hpipm does the same) */
     ocp_qp_xcond_solver_config *qp_solver = config->qp_solver;
-    if (!opts->warm_start_first_qp)
+    if (!opts->warm_start_first_qp && uc->arg->warm_start != 0)  /* what acados sets each call, if not set */
     {
         int tmp_int = 0;
         qp_solver->opts_set(qp_solver, nlp_opts->qp_solver_opts, "warm_start", &tmp_int);
@@ -605,10 +676,10 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
         int nu = k < N ? UC_NU : 0, ny = k < N ? UC_NY : UC_NYE;
         /* w = d cost_k / d [u; x] at the QP solution, + [B^T; A^T] pi_k */
         blasfeo_daxpy(nu + UC_NX, 1.0, qp_out->ux + k, 0, ux + k, 0, &uc->uxs, 0);
-        blasfeo_dgemv_t(nu + UC_NX, ny, 1.0, &cm->Cyt, 0, 0, &uc->uxs, 0, -1.0, &cm->y_ref, 0, &uc->f, 0);
+        usv_cond_residual(k, &cm->Cyt, &uc->uxs, &cm->y_ref, &uc->f);
         usv_cond_weight(ny, cm, &uc->Ws);
         blasfeo_dgemv_n(ny, ny, 1.0, &uc->Ws, 0, 0, &uc->f, 0, 0.0, &uc->phi, 0, &uc->phi, 0);
-        blasfeo_dgemv_n(nu + UC_NX, ny, 1.0, &cm->Cyt, 0, 0, &uc->phi, 0, 0.0, &uc->w, 0, &uc->w, 0);
+        usv_cond_gradient(k, &cm->Cyt, &uc->phi, &uc->w);
         if (k < N)
         {
             blasfeo_dgemv_n(UC_NU, UC_NX, 1.0, qp_in->BAbt + k, 0, 0, qp_out->pi + k, 0, 1.0, &uc->w, 0, &uc->w, 0);
@@ -674,14 +745,18 @@ def step_source(plan: OutputCondensing) -> str:
     """The C of the condensed step for this plan (after codegen/rti_step.py's STEP in the file)."""
     read = [f"            if (k < N ? ({' || '.join(f'(i >= {s} && i < {s + n})' for s, n in plan.out_states) or '0'})"
             f" : ({' || '.join(f'(i >= {s} && i < {s + n})' for s, n in plan.out_states_e) or '0'})) read = 1;"]
-    subs = {"@N@": str(plan.N), "@NX@": str(plan.nx), "@NU@": str(plan.nu), "@NY@": str(plan.ny),
+    subs = {"@G@": str(min(HESSIAN_GROUP, plan.N + 1)), "@N@": str(plan.N), "@NX@": str(plan.nx), "@NU@": str(plan.nu), "@NY@": str(plan.ny),
             "@NYE@": str(plan.ny_e),
             "@PROPAGATE@": _ops_c(plan.ops, plan.nu, plan.nx),
             "@PROPAGATE_LAST@": _ops_c(plan.last_ops, plan.nu, plan.nx, plan.out_states_e),
             "@AV@": _av_c(plan.ops, plan.nu), "@ATV@": _atv_c(plan.ops, plan.nu),
             "@OUTPUTS@": _outputs_c(plan.out_states, plan.nu, plan.ny),
             "@OUTPUTS_E@": _outputs_c(plan.out_states_e, 0, plan.ny_e),
-            "@READ_CHECK@": "\n".join(read)}
+            "@READ_CHECK@": "\n".join(read),
+            "@RES_STAGE@": _rows_c(plan.out_states, plan.nu, "a += BLASFEO_DMATEL(Cyt, {row}, j) * BLASFEO_DVECEL(v, {row});"),
+            "@RES_TERM@": _rows_c(plan.out_states_e, 0, "a += BLASFEO_DMATEL(Cyt, {row}, j) * BLASFEO_DVECEL(v, {row});"),
+            "@GRAD_STAGE@": _rows_c(plan.out_states, plan.nu, "BLASFEO_DVECEL(w, {row}) += BLASFEO_DMATEL(Cyt, {row}, j) * p;"),
+            "@GRAD_TERM@": _rows_c(plan.out_states_e, 0, "BLASFEO_DVECEL(w, {row}) += BLASFEO_DMATEL(Cyt, {row}, j) * p;")}
     src = _STEP
     for k, v in subs.items():
         src = src.replace(k, v)

@@ -2,6 +2,7 @@
 around one predictor and a compiled OCP (velocity here; the position NMPC subclasses it)."""
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -141,7 +142,7 @@ class RtiController:
         if ref.shape != (self.horizon + 1, self.ref_width):
             raise ValueError(f"reference window must be (H+1, {self.ref_width}) = ({self.horizon + 1}, "
                              f"{self.ref_width}), got {ref.shape}")
-        if not np.all(np.isfinite(nu)):
+        if not math.isfinite(nu.sum()):
             # no usable measurement: keep the plan, never feed NaN to the solver
             self.failures["bad_measurement"] += 1
             plan = self._fallback()
@@ -170,7 +171,7 @@ class RtiController:
             status, plan = done  # clipped to the box in C
         t2 = time.perf_counter()
         self.statuses.append(status)
-        self._solved = status in self._ok_status and bool(np.all(np.isfinite(plan)))
+        self._solved = status in self._ok_status and math.isfinite(plan.sum())  # a NaN or inf anywhere
         if not self._solved:
             self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
             plan = self._fallback()
