@@ -111,31 +111,37 @@ def test_other_options_get_another_solver(fossen, fossen_controller):
     assert VelocityOcpOptions(horizon=H, use_cython=False).solver_key() == key_a
 
 
+def _solver_returns(monkeypatch, c, status, plan):
+    """The controller's OCP answers (status, plan) on every path of an update (step by step, one call)."""
+    monkeypatch.setattr(c.ocp, "solve", lambda: (status, plan.copy()))
+    monkeypatch.setattr(c.ocp, "update", lambda *a, **k: (status, plan.copy()))
+
+
 def test_qp_failure_never_reaches_the_plant_and_is_counted(fossen, fossen_controller, monkeypatch):
     c = fossen_controller
     c.reset()
     w = refs.constant(u=1.0).window(0.0, H)
     c(np.zeros(3), w)
     good_plan = c.plan
-    real_solve = c.ocp.solve
-    monkeypatch.setattr(c.ocp, "solve", lambda: (4, np.full((H, 2), np.nan)))  # ACADOS_QP_FAILURE
+    _solver_returns(monkeypatch, c, 4, np.full((H, 2), np.nan))  # ACADOS_QP_FAILURE
     tau = c(np.array([0.1, 0.0, 0.0]), w)
     np.testing.assert_allclose(tau, good_plan[1])  # the shifted previous plan
     assert c.failures["qp_status"] == 1
-    monkeypatch.setattr(c.ocp, "solve", lambda: (0, np.full((H, 2), np.inf)))  # "success" but not finite
+    _solver_returns(monkeypatch, c, 0, np.full((H, 2), np.inf))  # "success" but not finite
     tau = c(np.array([0.1, 0.0, 0.0]), w)
     assert np.all(np.isfinite(tau)) and c.failures["non_finite"] == 1
-    monkeypatch.setattr(c.ocp, "solve", real_solve)
+    monkeypatch.undo()
     tau = c(np.array([np.nan, 0.0, 0.0]), w)  # a broken measurement is not fed to the solver
     assert np.all(np.isfinite(tau)) and c.failures["bad_measurement"] == 1
     tau = c(np.array([0.2, 0.0, 0.0]), w)  # and the loop goes on normally
     assert np.all(np.isfinite(tau)) and c.failure_count == 3
+    assert c.statuses[-1] == 0
 
 
 def test_failure_with_no_previous_plan_applies_zero_thrust(fossen_controller, monkeypatch):
     c = fossen_controller
     c.reset()
-    monkeypatch.setattr(c.ocp, "solve", lambda: (3, np.full((H, 2), np.nan)))
+    _solver_returns(monkeypatch, c, 3, np.full((H, 2), np.nan))
     tau = c(np.zeros(3), refs.constant(u=1.0).window(0.0, H))
     np.testing.assert_array_equal(tau, [0.0, 0.0])
     assert c.failures["qp_status"] == 1

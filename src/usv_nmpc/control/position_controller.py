@@ -1,8 +1,6 @@
 """The position NMPC: the velocity NMPC's RTI update (control/controller.py) around the position OCP."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..models.base import Transition
@@ -49,9 +47,10 @@ class PositionController(RtiController):
     def set_weights(self, Q, R, Qf=None) -> None:
         self.ocp.set_weights(Q, R, Qf)
 
-    def reset(self) -> None:
-        super().reset()
-        self.cpu_s: list[float] = []  # CPU time of each update [s]: on a shared machine wall time includes waiting
+    @property
+    def cpu_s(self) -> list[float]:
+        """CPU time of each update [s] (on a shared machine wall time includes waiting): RtiController's."""
+        return self.timing.cpu
 
     def cpu_summary_ms(self, skip: int = 1) -> dict:
         c = np.asarray(self.cpu_s[skip:] or self.cpu_s) * 1e3
@@ -67,10 +66,7 @@ class PositionController(RtiController):
             nu = np.full(3, np.nan)  # no usable pose: RtiController's bad-measurement path keeps the plan
         else:
             self._pose = eta
-        c0 = time.thread_time()
-        tau = super().__call__(nu, ref_window)
-        self.cpu_s.append(time.thread_time() - c0)
-        return tau
+        return super().__call__(nu, ref_window)
 
     def predicted(self) -> np.ndarray | None:
         """(H+1, 6) predicted (x, y, psi, u, v, r) of the current plan from the last x0 (for figures)."""
