@@ -1,0 +1,261 @@
+"""Velocity-control experiments of thesis 4.5 on the built-in Heron: tasks, runs, the study, the pipeline stage.
+
+Figures are in velocity_figures.py, Tables 4.6-4.8 in velocity_tables.py.
+
+Tasks (references in control/references.py):
+- "yaw" (4.5.1) and "surge" (4.5.2): two halves with different biases, noiseless, H in {5, 12, 20};
+- "noisy-surge" and "noisy-yaw" (4.5.3): sigma = config.NOISE_STD on the measured (u, v, r), H = 20,
+  the noise-trained networks (the identified models fly as they are).
+Run length: the thesis does not state it. Its figures show several periods of the 0.3 Hz / 0.2 Hz
+sinusoids in each half; we use 40 s for the two-half tasks (20 s = 6 periods per half) and 30 s for
+the noisy ones (6 periods).
+Fit: eq. (4.8) between the reference and the TRUE (noise-free) response; window t >= 2 s for surge
+(Table 4.7), the whole run for yaw rate (Table 4.8); the noiseless tasks use the same windows.
+Timing: per update, preparation and solve separately, wall clock and thread CPU (Table 4.6, from the
+noiseless yaw runs), and beside it plain acados timed in the same process (experiments/peers/timing.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ...config import HORIZONS, NOISE_STD, TS
+from ...control import references as refs
+from ...control.controller import RtiController
+from ...control.loop import ClosedLoopLog, run_closed_loop
+from ...control.options import VelocityOcpOptions
+from ...models.metrics import fit_percent
+from ...models.registry import label
+from ...utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from ...utils.progress import progress_bar
+from ..peers.timing import peer_setting
+from ..study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
+from .velocity_figures import plot_velocity
+from .velocity_tables import format_velocity_tables
+
+
+@dataclass(frozen=True)
+class VelocityTask:
+    name: str
+    reference: Callable[[float], refs.Reference]
+    duration: float  # [s], our choice (module docstring)
+    noise_std: float  # on measured (u, v, r)
+    axis: int  # 0 surge, 2 yaw rate: the commanded component scored by the fit
+    fit_from: float  # [s] start of the fit window (Tables 4.7/4.8)
+
+
+TASKS = {
+    "yaw": VelocityTask("yaw", refs.yaw_task, 40.0, 0.0, 2, 0.0),
+    "surge": VelocityTask("surge", refs.surge_task, 40.0, 0.0, 0, 2.0),
+    "noisy-surge": VelocityTask("noisy-surge", refs.noisy_surge_task, 30.0, NOISE_STD, 0, 2.0),
+    "noisy-yaw": VelocityTask("noisy-yaw", refs.noisy_yaw_task, 30.0, NOISE_STD, 2, 0.0),
+}
+
+
+def get_task(name: str) -> VelocityTask:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown velocity task {name!r}; choose one of {sorted(TASKS)}") from None
+
+
+def task_fit(log: ClosedLoopLog, task: VelocityTask) -> float:
+    """Eq. (4.8) on the true response; on a boat that reports no ground truth, on the measured one."""
+    m = log.t >= task.fit_from - 1e-9
+    y = log.true_nu[m, task.axis]
+    if not np.all(np.isfinite(y)):
+        y = log.nu[m, task.axis]
+    return float(fit_percent(log.ref[m, task.axis], y))
+
+
+def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: int = 0,
+                      options: VelocityOcpOptions | None = None, duration: float | None = None,
+                      noise_std: float | None = None, plant=None, controller: RtiController | None = None,
+                      progress: bool = False, plant_spec: str = "builtin", plant_args=None) -> tuple[ClosedLoopLog, dict]:
+    """One closed-loop run; returns (log, metrics).
+
+    The plant: `plant` if given, else a fresh one from `plant_spec` (the built-in Heron by default).
+    The task's reference is scaled to the velocity ranges of the model's boat (`references.boat_scale`,
+    1 on the Heron), the thrust bounds are that boat's, and a plant declaring other limits is refused.
+    """
+    from ...models.boat import check_same_boat, model_boat
+    from ...plant.base import plant_limits
+    from ...plant.factory import make_plant
+    from ...plant.heron import HeronPlant
+
+    task = get_task(task) if isinstance(task, str) else task
+    duration = task.duration if duration is None else float(duration)
+    sigma = task.noise_std if noise_std is None else float(noise_std)
+    boat = model_boat(model)
+    if plant is None:
+        plant = (HeronPlant(seed=seed, noise_std=sigma) if plant_spec == "builtin" and not plant_args
+                 else make_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
+    check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))  # before any build
+    if controller is None:
+        opts = options or VelocityOcpOptions(horizon=horizon)
+        controller = RtiController(model, opts)
+    scale = refs.boat_scale(boat.nu_min, boat.nu_max)
+    log = run_closed_loop(plant, controller, refs.scaled(task.reference(duration), scale), duration,
+                          progress=progress)
+    metrics = {"task": task.name, "model": getattr(model, "name", "model"), "horizon": controller.horizon,
+               "duration_s": duration, "noise_std": sigma, "seed": seed, "fit": task_fit(log, task),
+               "fit_window_from_s": task.fit_from, "fit_axis": "uvr"[task.axis],
+               "timing_ms": log.timing_ms, "qp_failures": sum(log.failures.values()), "failures": log.failures,
+               "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built,
+               "boat": boat.name, "boat_is_heron": boat.is_heron, "boat_limits": boat.describe(),
+               "reference_scale": [float(x) for x in scale],
+               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max]}
+    return log, metrics
+
+
+def write_run(out_dir: Path, log: ClosedLoopLog, metrics: dict, figure: bytes | None = None) -> None:
+    out_dir = Path(out_dir)
+    atomic_write_text(out_dir / "log.csv", log.to_csv())
+    atomic_write_json(out_dir / "metrics.json", metrics)
+    if figure is not None:
+        atomic_write_bytes(out_dir / "figure.png", figure)
+
+
+# ------------------------------------------------------------------------------------ study
+def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool = True, *, seed: int = 0,
+                       horizons=HORIZONS, duration: dict | None = None, noisy_horizon: int = 20,
+                       plant_spec: str = "builtin", plant_args=None, tasks=None, noise_std: float | None = None,
+                       peers: dict | None = None) -> dict:
+    """All of 4.5: yaw and surge at each H with `models[H][name]`, noisy tasks at H = 20 with `noisy_models`.
+
+    models: {H (int or str): {name: Predictor}}; noisy_models: {name: Predictor} (H = 20). Models run
+    in the study's order (`study_models`), any other name after them.
+    Writes per-run log CSVs, figures and velocity.json under out_dir; returns the summary dict
+    {"timing_ms", "fit", "noisy_fit", "qp_failures", "figures", "durations_s"}.
+    peers: {"enabled", "updates"} (peers.timing.peer_setting): after each yaw run, time plain acados beside
+    ours (timing_ms[H][name]["peer"]); None or disabled: not timed.
+    """
+    out = Path(out_dir)
+    dur = {k: t.duration for k, t in TASKS.items()} | dict(duration or {})
+    res = {"timing_ms": {}, "fit": {"yaw": {}, "surge": {}}, "noisy_fit": {"surge": {}, "yaw": {}},
+           "qp_failures": {}, "build_s": {}, "figures": [], "durations_s": dur}
+    jobs = []
+    tasks = list(TASKS) if tasks is None else list(tasks)  # the study file's [tasks] velocity
+    for H in horizons:
+        hm = models.get(H, models.get(str(H), {}))
+        for task in ("yaw", "surge"):
+            if task not in tasks:
+                continue
+            for name in in_study_order(hm):
+                jobs.append((task, H, name, hm[name]))
+    for task in ("noisy-surge", "noisy-yaw"):
+        if task not in tasks:
+            continue
+        for name in in_study_order(noisy_models):
+            jobs.append((task, noisy_horizon, name, noisy_models[name]))
+    bar = progress_bar(total=len(jobs), desc="velocity NMPC runs", unit="run", enabled=progress, leave=True)
+    groups: dict[tuple[str, int], dict[str, ClosedLoopLog]] = {}
+    for task, H, name, model in jobs:
+        bar.set_postfix_str(f"{task} H={H} {name}")
+        sigma = noise_std if noise_std is not None and TASKS[task].noise_std > 0 else None
+        log, met = run_velocity_task(model, task, H, seed=seed, duration=dur[task], noise_std=sigma,
+                                     plant_spec=plant_spec,
+                                     plant_args=plant_args)
+        res.setdefault("boat", met["boat"])
+        res.setdefault("boat_is_heron", met["boat_is_heron"])
+        res.setdefault("boat_limits", met["boat_limits"])
+        res.setdefault("thrust_bounds", {})[name] = met["thrust_bounds"]
+        res.setdefault("reference_scale", met["reference_scale"])
+        run_dir = out / f"{task}_H{H}" / name
+        write_run(run_dir, log, met)
+        groups.setdefault((task, H), {})[name] = log
+        h = str(H)
+        res["qp_failures"].setdefault(task, {}).setdefault(h, {})[name] = met["qp_failures"]
+        res["build_s"].setdefault(h, {})[name] = met["build_s"]
+        if task == "yaw":
+            t = met["timing_ms"]
+            res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in (
+                "mean", "median", "max", "prep_mean", "solve_mean", "prep_max", "solve_max", "cpu_mean", "cpu_median")
+                if k in t}
+            if peers and peers.get("enabled", True):
+                bar.set_postfix_str(f"yaw H={H} {name} vs plain acados")
+                res["timing_ms"][h][name]["peer"] = _peer_run(model, H, peers, seed, plant_spec, plant_args)
+        if task in ("yaw", "surge"):
+            res["fit"][task].setdefault(h, {})[name] = met["fit"]
+        else:
+            res["noisy_fit"][task.split("-")[1]][name] = met["fit"]
+        bar.update(1)
+    bar.close()
+    for (task, H), logs in groups.items():
+        noisy = task.startswith("noisy")
+        png = plot_velocity(logs, f"{task} tracking, H = {H} ({H * TS:.1f} s)", noisy=noisy)
+        rel = f"fig_{task}_H{H}.png"
+        atomic_write_bytes(out / rel, png)
+        res["figures"].append(rel)
+    atomic_write_json(out / "velocity.json", res)
+    return res
+
+
+def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args) -> dict:
+    """Ours and plain acados on the noiseless yaw task, interleaved (peers.timing.velocity_vs_plain)."""
+    from ...models.boat import model_boat
+    from ..peers.timing import PEER_UPDATES, velocity_vs_plain
+
+    if plant_spec != "builtin" or plant_args or not model_boat(model).is_heron:
+        return {"skipped": "plain acados is timed on the built-in Heron only"}
+    n = int(peers.get("updates") or PEER_UPDATES)
+    reference = TASKS["yaw"].reference(n * TS)
+    return velocity_vs_plain(model, RtiController(model, VelocityOcpOptions(horizon=H)), reference, n, seed)
+
+
+# ------------------------------------------------------------------------------------ pipeline stage
+QUICK_DURATION_S = 12.0  # --quick: a few reference periods per task, enough to exercise every path
+
+
+def velocity_settings(ctx) -> dict:
+    horizons = study_horizons(ctx)
+    dur = {k: (QUICK_DURATION_S if ctx.quick else t.duration) for k, t in TASKS.items()}
+    return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
+            "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R,
+            "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
+            "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx)}
+
+
+def _run_velocity(ctx, folder: Path) -> dict:
+    s = velocity_settings(ctx)
+    fixed = load_identified(ctx)
+    nets, noisy = load_networks(ctx), load_networks(ctx, noisy=True)
+    models = {H: dict(fixed) | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
+              for H in s["horizons"]}
+    # The thesis does not retrain the physics model on noisy data (4.5.3): it flies the noisy tasks as is.
+    noisy_models = dict(fixed) | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
+                                  if str(s["noisy_horizon"]) in hs}
+    return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
+                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"],
+                              plant_spec=ctx.options.get("plant", "builtin"), plant_args=ctx.options.get("plant_args"),
+                              tasks=s["tasks"], noise_std=s["noise_std"], peers=s["peers"])
+
+
+def _report_velocity(ctx, res: dict) -> str:
+    from ..report.captions import figure_md
+
+    rel = f"stages/{ctx.stage_dir('velocity').name}"
+    figs = "\n".join(figure_md(f"{rel}/{f}") for f in res.get("figures", []))
+    return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + format_velocity_tables(res)
+            + "\n" + figs)
+
+
+def _summary_velocity(res: dict) -> str:
+    parts = [f"noisy {task} fit " + ", ".join(f"{label(m)} {res['noisy_fit'][task][m]:.1f} %"
+                                                for m in in_study_order(res["noisy_fit"][task]))
+             for task in ("surge", "yaw") if res["noisy_fit"].get(task)]
+    return "; ".join(parts)
+
+
+def stages() -> list:
+    from ..pipeline import Stage
+
+    return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
+                  settings=velocity_settings, requires=(*identified_models(), "neural"),
+                  publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
+                      "timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds", "reference_scale")
+                      if k in res}),
+                  report=_report_velocity, summary=_summary_velocity, weight=100.0)]
