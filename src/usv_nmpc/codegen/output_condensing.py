@@ -270,6 +270,16 @@ _STEP = r"""
 
 void ocp_nlp_reg_noreg_regularize_hessian(void *config, ocp_nlp_reg_dims *dims, void *opts, void *memory);
 
+/* a cheap clock to split the interleaved linearization from the condensing (the time-stamp counter:
+   no system call; elsewhere the model calls count as condensing) */
+#if defined(__x86_64__) || defined(__i386__)
+#define UC_CLOCK_T unsigned long long
+#define UC_CLOCK() __builtin_ia32_rdtsc()
+#else
+#define UC_CLOCK_T unsigned long long
+#define UC_CLOCK() 0ULL
+#endif
+
 typedef struct
 {
     void *config;  /* the solver instance (its nlp_config) this workspace belongs to */
@@ -552,24 +562,12 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     ocp_qp_out *qp_out = nlp_mem->qp_out;
     struct blasfeo_dvec *ux = nlp_out->ux;
 
-    /* linearization: each stage's model function (acados's interface), into acados's QP memory */
+    /* linearization and condensing, stage by stage (the stage's A, B are condensed while in cache):
+       each stage's model function through acados's interface, into acados's QP memory; the time
+       of the model calls is told apart by the cycle counter where there is one */
     acados_tic(timer1);
     ext_fun_arg_t tin[2] = {BLASFEO_DVEC_ARGS, BLASFEO_DVEC_ARGS}, tout[2] = {BLASFEO_DVEC_ARGS, BLASFEO_DMAT_ARGS};
-    for (k = 0; k < N; k++)
-    {
-        struct blasfeo_dvec_args x_in = {ux + k, UC_NU}, u_in = {ux + k, 0}, f_out = {qp_in->b + k, 0};
-        struct blasfeo_dmat_args j_out = {qp_in->BAbt + k, 0, 0};
-        void *fin[2] = {&x_in, &u_in}, *fout[2] = {&f_out, &j_out};
-        ocp_nlp_dynamics_disc_model *dm = nlp_in->dynamics[k];
-        dm->disc_dyn_fun_jac->evaluate(dm->disc_dyn_fun_jac, tin, fin, tout, fout);
-        /* b = f(x_k, u_k) - x_k+1 */
-        blasfeo_daxpy(UC_NX, -1.0, ux + k + 1, k + 1 < N ? UC_NU : 0, qp_in->b + k, 0, qp_in->b + k, 0);
-    }
-    mem->time_lin = acados_toc(timer1);
-    mem->time_reg = 0.0;
-
-    /* condensing on the outputs: Hv (lower) and gz accumulated stage by stage */
-    acados_tic(timer1);
+    UC_CLOCK_T t_dyn = 0, t_start = UC_CLOCK();
     struct d_dense_qp *qp = &uc->qp;
     blasfeo_dgese(UC_NV + 1, UC_NV, 0.0, qp->Hv, 0, 0);
     blasfeo_dvecse(UC_NV, 0.0, qp->gz, 0);
@@ -614,6 +612,17 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
             g = c0 = 0;
         }
         if (k == N) break;
+        /* the model at stage k: x_k+1 = f(x_k, u_k) and [B^T; A^T]; b = f(x_k, u_k) - x_k+1 */
+        UC_CLOCK_T t0 = UC_CLOCK();
+        {
+            struct blasfeo_dvec_args x_in = {ux + k, UC_NU}, u_in = {ux + k, 0}, f_out = {qp_in->b + k, 0};
+            struct blasfeo_dmat_args j_out = {qp_in->BAbt + k, 0, 0};
+            void *fin[2] = {&x_in, &u_in}, *fout[2] = {&f_out, &j_out};
+            ocp_nlp_dynamics_disc_model *dm = nlp_in->dynamics[k];
+            dm->disc_dyn_fun_jac->evaluate(dm->disc_dyn_fun_jac, tin, fin, tout, fout);
+            blasfeo_daxpy(UC_NX, -1.0, ux + k + 1, k + 1 < N ? UC_NU : 0, qp_in->b + k, 0, qp_in->b + k, 0);
+        }
+        t_dyn += UC_CLOCK() - t0;
         /* to stage k + 1: [G; s] <- [G; s] A^T, the free response (+ b) moves down past the new rows B^T */
         int nxt = 1 - cur;
         struct blasfeo_dmat *Gn = &uc->G[nxt];
@@ -636,7 +645,11 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
         BLASFEO_DVECEL(qp->d, jj) = BLASFEO_DVECEL(&bm->d, i) - u;
         BLASFEO_DVECEL(qp->d, uc->nbd + jj) = -(BLASFEO_DVECEL(&bm->d, uc->nb[k] + i) - u);
     }
-    double t_cond = acados_toc(timer1);
+    double t_both = acados_toc(timer1);
+    UC_CLOCK_T t_all = UC_CLOCK() - t_start;
+    mem->time_lin = t_all > 0 ? t_both * (double) t_dyn / (double) t_all : 0.0;
+    mem->time_reg = 0.0;
+    double t_cond = t_both - mem->time_lin;
 
     /* the dense QP: HPIPM's IPM with acados's arguments (acados's dense_qp_hpipm does the same) */
     ocp_qp_xcond_solver_config *qp_solver = config->qp_solver;
