@@ -1,11 +1,13 @@
-"""What issue #14.2's measures give: usv-nmpc with and without its own SQP_RTI step, and plain acados,
-interleaved update by update in one process (bench_peers.py's loop and statistics).
+"""What the speed measures give: usv-nmpc as shipped (the RTI step condensed on the cost outputs),
+with HPIPM's full condensing in our RTI step instead, with acados's own SQP_RTI step, and plain
+acados, interleaved update by update in one process (bench_peers.py's loop and statistics).
 
     .venv/bin/python benchmarks/bench_measures.py [--horizon 20] [--updates 400] [--model seq2seq]
 
 Prints per controller the thread-CPU and wall medians, the ratio plain acados / this, and the
-acados split; the first thrusts of the closed loops must agree bit for bit between the two
-usv-nmpc variants (our RTI step makes the same calls as acados's, in the same order).
+acados split. The closed-loop thrusts of the two HPIPM-condensing variants must agree bit for bit
+(our RTI step makes the same calls as acados's, in the same order); the output-condensed one is
+the same QP solved from another condensing, and its largest thrust difference is printed.
 """
 from __future__ import annotations
 
@@ -40,12 +42,16 @@ def main(argv=None) -> int:
     model, source = stand_in(args.model, H)
     ours = UsvNmpc(model, H)
     ours.label = "usv-nmpc"
+    hpipm = UsvNmpc(model, H)
+    hpipm.controller = RtiController(model, VelocityOcpOptions(horizon=H, output_condensing=False))
+    hpipm.label = "usv-nmpc, HPIPM condensing"
     theirs = UsvNmpc(model, H)
-    theirs.controller = RtiController(model, VelocityOcpOptions(horizon=H, c_rti_step=False))
+    theirs.controller = RtiController(model, VelocityOcpOptions(horizon=H, output_condensing=False,
+                                                                c_rti_step=False))
     theirs.label = "usv-nmpc, acados's RTI step"
     plain = PlainAcados(model, H, dict(ours.options), TS)
     plain.label = "plain acados"
-    peers = [ours, theirs, plain]
+    peers = [ours, hpipm, theirs, plain]
     load0 = os.getloadavg()
     rec = bp.run_interleaved(peers, yaw_task(args.updates * TS), args.updates, H, 0)
     rows = [bp.summarize(r) for r in rec]
@@ -59,9 +65,13 @@ def main(argv=None) -> int:
               f"{r['median_ms']:8.3f} {rows[-1]['median_ms'] / r['median_ms']:9.2f}x {s['time_lin']:6.3f} "
               f"{s['time_qp_xcond']:6.3f} {s['time_qp_solver_call']:6.3f} {s['acados_rest']:6.3f} "
               f"{s['outside_acados']:7.3f}")
-    same = np.array_equal(np.array(rec[0]["tau"]), np.array(rec[1]["tau"]))
-    print(f"closed-loop thrusts of the two usv-nmpc variants {'identical' if same else 'DIFFER'}; "
-          f"ratios are the claim (CPU: preemptions left out), not the absolute ms")
+    same = np.array_equal(np.array(rec[1]["tau"]), np.array(rec[2]["tau"]))
+    d = np.abs(np.array(rec[0]["tau"]) - np.array(rec[1]["tau"])).max(axis=1)
+    first = int(np.argmax(d > 1e-9)) if np.any(d > 1e-9) else None
+    print(f"closed-loop thrusts of the two HPIPM-condensing variants {'identical' if same else 'DIFFER'}; "
+          f"output condensing against HPIPM's: max |dF| {d.max():.1e} N"
+          + (f" (first above 1e-9 N at update {first}: the closed loops part, both are the same QP)" if first is not None
+             else "") + "; ratios are the claim (CPU: preemptions left out), not the absolute ms")
     return 0 if same else 1
 
 
