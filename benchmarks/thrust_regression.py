@@ -7,8 +7,8 @@
 `record` flies every case (velocity NMPC on the noiseless yaw task, position NMPC on the star map,
 each from a fresh built-in Heron) for --updates updates and stores the applied thrusts; run it
 with the code before a change (--src points at that checkout's src/). `compare` flies the same
-cases with this checkout's code and prints the max |difference| per case; exit status 1 if any
-exceeds --tol [N]. The models are saved folders (`models`), so both runs fly the same weights.
+cases with this checkout's code and prints the max |difference| per case (with fewer --updates
+than recorded, over the first ones); exit status 1 if any exceeds --tol [N]. The models are saved folders (`models`), so both runs fly the same weights.
 """
 from __future__ import annotations
 
@@ -51,8 +51,9 @@ def _load(folder: Path, name: str, H: int):
     return load_predictor(folder / (f"{name}-H{H}" if name == "msmlp" else f"{name}-H0"))
 
 
-def fly(kind: str, model, H: int, n: int) -> np.ndarray:
-    """The applied thrusts (n, 2) of n closed-loop updates from a fresh noiseless Heron."""
+def fly(kind: str, model, H: int, n: int, task_n: int | None = None) -> np.ndarray:
+    """The applied thrusts (n, 2) of the first n closed-loop updates from a fresh noiseless Heron, of
+    the task laid out for task_n updates (default n: the yaw task's schedule depends on its length)."""
     from usv_nmpc.config import TS
     from usv_nmpc.plant.heron import HeronPlant
 
@@ -63,7 +64,7 @@ def fly(kind: str, model, H: int, n: int) -> np.ndarray:
         from usv_nmpc.control.references import yaw_task
 
         c = RtiController(model, VelocityOcpOptions(horizon=H))
-        ref = yaw_task(n * TS + 5)
+        ref = yaw_task((n if task_n is None else task_n) * TS + 5)
         plant = HeronPlant(seed=0)
         obs = plant.reset()
         t0 = float(obs.t)
@@ -113,14 +114,15 @@ def main(argv=None) -> int:
     for kind, name, H in cases:
         label = f"{kind}-{name}-{H}"
         t0 = time.perf_counter()
-        tau = fly(kind, _load(args.models, name, H), H, args.updates)
+        task_n = len(ref[label]) if label in ref else None  # the recorded run's task, maybe fewer updates
+        tau = fly(kind, _load(args.models, name, H), H, min(args.updates, task_n or args.updates), task_n)
         got[label] = tau
         line = f"{label:24s} {time.perf_counter() - t0:6.1f} s"
         if args.action == "compare":
             if label not in ref:
                 line += "  (not recorded)"
             else:
-                d = float(np.max(np.abs(tau - ref[label])))
+                d = float(np.max(np.abs(tau - ref[label][:len(tau)])))  # fewer --updates: the first ones
                 worst = max(worst, d)
                 line += f"  max |dF| = {d:.2e} N{'' if d <= args.tol else '  EXCEEDS ' + format(args.tol, 'g')}"
         print(line, flush=True)

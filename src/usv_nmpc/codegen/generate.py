@@ -12,9 +12,10 @@ from typing import Callable
 import os
 
 from . import acados_patches, dynamics, rti_step, stage_io
+from .output_condensing import OutputCondensing
 from .sources import X0Source
 
-CODEGEN = 9  # bump when the generated code changes in a way the other key parts do not show
+CODEGEN = 10  # bump when the generated code changes in a way the other key parts do not show
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,8 @@ class SolverCode:
     external_cost: (model name) -> {file name: C} of an EXTERNAL cost (codegen/multistep.py), else
         acados's generation.
     weights_as_data: no model number is compiled in (the solver serves every model of its architecture).
+    condensing: the RTI step condensed on the cost outputs instead (codegen/output_condensing.py;
+        it falls back to rti_step's, so it needs rti_step).
     """
 
     jacobian: object | None = None
@@ -61,6 +64,7 @@ class SolverCode:
     weight_symbol: object | None = None
     external_cost: Callable[[str], dict] | None = None
     weights_as_data: bool = False
+    condensing: OutputCondensing | None = None
 
     def __post_init__(self):
         if not self.gauss_newton and (self.step_source is not None or self.x0 is not None):
@@ -69,6 +73,8 @@ class SolverCode:
             raise ValueError("the compiled x0 map comes with a C step: give step_source too")
         if self.rti_step and self.stage_io is None:
             raise ValueError("the RTI step is compiled into the stage I/O's custom update: give stage_io too")
+        if self.condensing is not None and not self.rti_step:
+            raise ValueError("the condensed RTI step falls back to our RTI step: give rti_step too")
 
     def cache_key(self) -> dict:
         """What these additions change in the compiled solver (sources by their text)."""
@@ -78,6 +84,8 @@ class SolverCode:
                "stage_io": stage_io.CODEGEN if self.stage_io is not None else 0}
         if self.rti_step:
             key["rti_step"] = rti_step.CODEGEN
+        if self.condensing is not None:
+            key["output_condensing"] = sha256_json(self.condensing.key())[:20]
         if self.step_source is not None:
             key["c_fun_jac"] = sha256_json({"src": self.step_source("f")})[:20]  # a fixed name: the code itself
         if self.weights_as_data:
@@ -122,6 +130,8 @@ def generate_solver(code: SolverCode, template_generate: Callable) -> Callable:
         if code.stage_io is not None:
             d = code.stage_io
             stage_io.write_sources(ocp.code_export_directory, ocp.model.name,
-                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step)
+                                   dict(N=d.N, nx=d.nx, nu=d.nu, ny=d.ny, ny_x=d.ny_x), rti_step=code.rti_step,
+                                   condensing=code.condensing, x0_map=None if code.x0 is None else (
+                                       x0_symbol(ocp.model.name), code.x0.vel_history, code.x0.thrust_history))
 
     return hook

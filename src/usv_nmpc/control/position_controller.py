@@ -1,8 +1,6 @@
 """The position NMPC: the velocity NMPC's RTI update (control/controller.py) around the position OCP."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..models.base import Transition
@@ -38,12 +36,21 @@ class PositionController(RtiController):
             raise ValueError("the position NMPC runs SQP_RTI only")
         return build_position_ocp(self.transition, self.options, self.model.artifact_hash())
 
+    def _x0_prefix(self) -> np.ndarray | None:
+        # without an iterate to shift, the warm start is a rollout of the model (PositionOcp.prepare)
+        if not self.ocp._iterate:
+            return None
+        self._x0_args = (self._pose.copy(), self._nu_hist.copy(), self._tau_hist.copy())  # for `predicted`
+        self.ocp._x0 = None
+        return self.ocp.pose_state(self._pose)
+
     def set_weights(self, Q, R, Qf=None) -> None:
         self.ocp.set_weights(Q, R, Qf)
 
-    def reset(self) -> None:
-        super().reset()
-        self.cpu_s: list[float] = []  # CPU time of each update [s]: on a shared machine wall time includes waiting
+    @property
+    def cpu_s(self) -> list[float]:
+        """CPU time of each update [s] (on a shared machine wall time includes waiting): RtiController's."""
+        return self.timing.cpu
 
     def cpu_summary_ms(self, skip: int = 1) -> dict:
         c = np.asarray(self.cpu_s[skip:] or self.cpu_s) * 1e3
@@ -59,13 +66,16 @@ class PositionController(RtiController):
             nu = np.full(3, np.nan)  # no usable pose: RtiController's bad-measurement path keeps the plan
         else:
             self._pose = eta
-        c0 = time.thread_time()
-        tau = super().__call__(nu, ref_window)
-        self.cpu_s.append(time.thread_time() - c0)
-        return tau
+        return super().__call__(nu, ref_window)
 
     def predicted(self) -> np.ndarray | None:
         """(H+1, 6) predicted (x, y, psi, u, v, r) of the current plan from the last x0 (for figures)."""
-        if self._plan is None or self.ocp._x0 is None:
+        if self._plan is None:
             return None
-        return self.ocp.predicted(self.ocp._x0, self._plan)
+        x0 = self.ocp._x0
+        if x0 is None:  # the last update ran in one C call: x0 from the same pose and histories
+            if getattr(self, "_x0_args", None) is None:
+                return None
+            pose, nu_hist, tau_hist = self._x0_args
+            x0 = np.concatenate([self.ocp.pose_state(pose), np.asarray(self.model_x0(nu_hist, tau_hist), float).ravel()])
+        return self.ocp.predicted(x0, self._plan)

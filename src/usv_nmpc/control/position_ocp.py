@@ -149,11 +149,15 @@ def build_position_ocp(transition: Transition, options: PositionOcpOptions, mode
     n_p = (0 if pm.p is None else int(pm.p.shape[0])) + (2 * (NY * H + NY_X) + 1 if ext else 0)
     if ext:  # p = [eta; histories; yref; w; weight slot] (codegen/multistep.py)
         wf = {"slot_index": n_p - 1, "weights_as_data": True, "external_cost": ext}
+    lin = pm.linear if recursive else None  # (Vx, Vu, Vx_e): outputs linear in the state
+    # the sparsity of d x_next / d x from the architecture's form (the parametric one where there is one)
+    xn = pm.x_next if pm.x_next_w is None else pm.x_next_w
+    plan = condensing.output_plan(options, pm.x, xn, lin[0], lin[2], H) if lin is not None else None
     code = SolverCode(jacobian=pm.jac_xu, step_source=step,
                       x0=model_x0_source(transition, options, step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg,
                       stage_io=stage_dims(options, H, int(pm.x.shape[0]), NY, NY_X) if recursive else None,
-                      rti_step=rti_step_for(options, recursive), **wf)
+                      rti_step=rti_step_for(options, recursive), condensing=plan, **wf)
     key = solver_key("position", transition, options, model_hash, code, n_inner=pm.n_inner)
     # placeholders: the weights are set at run time (`set_weights`) and are not part of the key
     Q = np.ones(NY_X) if options.Q is None else np.asarray(options.Q)

@@ -130,15 +130,15 @@ def build_solver(key: dict, make_ocp: Callable[[str], object], options: AcadosOp
             raise acados_env.AcadosBuildError(str(e)) from None
 
     handle = acados_env.get_solver(key, make_ocp, options.use_cython, hook)
-    io = None
-    if code.stage_io is not None:
-        d = code.stage_io
-        io = StageIO(handle.solver, d.N, d.nx, d.nu, d.ny_x)
     name = handle.meta["model_name"]
     lib = str(handle.directory / f"libacados_ocp_solver_{name}.so")
     slot = 0
     if code.slot_index is not None:
         slot = WeightBlocks.slot(lib, name, np.zeros(0) if weights is None else weights)
+    io = None
+    if code.stage_io is not None:
+        d = code.stage_io
+        io = StageIO(handle.solver, d.N, d.nx, d.nu, d.ny_x, slot)
     x0 = None
     if code.x0 is not None:
         x0 = CInitialState(lib, x0_symbol(name), n_model_x, int(code.x0.vel_history), int(code.x0.thrust_history),
@@ -211,6 +211,15 @@ class CompiledOcp:
         status, plan, xg = solve_and_read(self.solver, self.structure, self.horizon, self.nx)
         if xg is not None:
             self._x_guess = xg
+        return status, plan
+
+    def update(self, x0_part, ref, nu_hist=None, tau_hist=None, warm: bool = False) -> tuple[int, np.ndarray]:
+        """prepare + solve in one C call (needs `io`): x0 = [x0_part; the compiled x0 map of the
+        histories] (or x0_part alone without a map), with `warm` the last solution shifted by one
+        (its inputs clipped to the box); returns (status, plan (H, 2) clipped to the box)."""
+        self._pending = None
+        status, plan = self.io.update(x0_part, ref, nu_hist, tau_hist, warm=warm and self._iterate)
+        self._iterate = True
         return status, plan
 
     def states(self) -> np.ndarray | None:

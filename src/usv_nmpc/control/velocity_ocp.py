@@ -117,10 +117,15 @@ def _build_recursive(tr: Transition, options: VelocityOcpOptions, model_hash: st
     # the C step covers value + Jacobian only, not the exact Hessian's code
     mc = weight_code(tr, options)
     blocked = mc.step is not None or mc.parametric is not None  # the model's numbers in a weight block
+    par = tr.hooks.parametric
+    # the sparsity of d x_next / d x from the architecture's form (the parametric one where there is one)
+    plan = condensing.output_plan(options, x, tr.x_next if par is None else par.x_next,
+                                  None if Vnu is None else np.vstack([Vnu, np.zeros((2, nx))]), Vnu, H,
+                                  sqp)  # outputs [nu; tau]: Vx, Vx_e
     code = SolverCode(jacobian=tr.hooks.jacobian, step_source=mc.step,
                       x0=model_x0_source(tr, options, mc.step is not None), gauss_newton=gn,
                       cond_alg=options.hpipm_cond_alg, stage_io=stage_dims(options, H, nx, 5, 3),
-                      rti_step=rti_step_for(options, True), **weight_fields(mc, Vnu is not None))
+                      rti_step=rti_step_for(options, True), condensing=plan, **weight_fields(mc, Vnu is not None))
     key = solver_key("velocity", tr, options, model_hash, code, sqp, nx=nx,
                      cost="LINEAR_LS" if Vnu is not None else "NONLINEAR_LS")
 
