@@ -1,7 +1,10 @@
 """MSE(H) of eq. (4.7) on the validation set, every model on the same windows (thesis 4.4.3).
 
-The windows are built with the longest histories any of the models needs; each model gets its
-own history sliced from their end. Besides MSE(H), the per-step RMSE of each state gives the
+The windows are built with the longest histories any of the competing models needs; each model
+gets its own history sliced from their end. A reference model (the plant's own equations) that
+needs longer thrust histories gets them from the record, with zero thrust before its first row
+(the plant is at rest with nothing commanded before a record starts), so it is scored on the
+same windows and adding it changes no other model's numbers. Besides MSE(H), the per-step RMSE of each state gives the
 growth curves of Figs. 4.8/4.10/4.12. A horizon-free model is rolled out by its own `predict`.
 """
 from __future__ import annotations
@@ -41,12 +44,21 @@ class HorizonEvaluation:
                                   for n, r in self.rmse_per_step.items()}}
 
 
+def _sizing(models: Mapping[str, Predictor]) -> list[Predictor]:
+    """The models whose histories size the windows: the competitors (all of them if only references)."""
+    from ..models.registry import is_reference
+
+    comp = [m for n, m in models.items() if not is_reference(getattr(m, "name", n))]
+    return comp or list(models.values())
+
+
 def common_windows(models: Mapping[str, Predictor], ds, horizon: int) -> Windows:
-    """Windows of `ds` that every model can be evaluated on (longest velocity and thrust history)."""
+    """Windows of `ds` that every competing model can be evaluated on (longest velocity and thrust history)."""
     if not models:
         raise ValueError("no models to evaluate")
-    hv = max(int(m.vel_history) for m in models.values())
-    hu = max(int(m.thrust_history) for m in models.values())
+    sizing = _sizing(models)
+    hv = max(int(m.vel_history) for m in sizing)
+    hu = max(int(m.thrust_history) for m in sizing)
     try:
         return make_windows(ds.nu, ds.tau, hv, hu, int(horizon))
     except ValueError as exc:
@@ -54,9 +66,14 @@ def common_windows(models: Mapping[str, Predictor], ds, horizon: int) -> Windows
         raise ValueError(f"{where}validation data too short for H = {horizon}: {exc}") from None
 
 
-def model_inputs(model: Predictor, w: Windows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The model's own history lengths, sliced from the end of the common windows."""
+def model_inputs(model: Predictor, w: Windows, ds=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The model's own history lengths, sliced from the end of the common windows; a longer thrust
+    history from the record `ds` (zero thrust before its first row)."""
     hv, hu = int(model.vel_history), int(model.thrust_history)
+    if hu > w.tau_hist.shape[1] and ds is not None and hv <= w.nu_hist.shape[1]:
+        tau = np.vstack([np.zeros((hu, 2)), np.asarray(ds.tau, float)])
+        idx = w.anchor[:, None] + np.arange(hu)[None, :]  # rows k-hu .. k-1 of the record, shifted by hu
+        return w.nu_hist[:, w.nu_hist.shape[1] - hv:], tau[idx], w.tau_future
     if hv > w.nu_hist.shape[1] or hu > w.tau_hist.shape[1]:
         raise ValueError(f"{model.name} needs histories ({hv}, {hu}) but the windows hold "
                          f"({w.nu_hist.shape[1]}, {w.tau_hist.shape[1]})")
@@ -65,10 +82,11 @@ def model_inputs(model: Predictor, w: Windows) -> tuple[np.ndarray, np.ndarray, 
     return nu_hist, tau_hist, w.tau_future
 
 
-def predict_windows(model: Predictor, w: Windows, name: str | None = None, batch: int = 4096) -> np.ndarray:
+def predict_windows(model: Predictor, w: Windows, name: str | None = None, batch: int = 4096,
+                    ds=None) -> np.ndarray:
     """(N, H, 3) predictions of `model` on the windows, in batches; checks shape and finiteness."""
     name = name or model.name
-    nu_hist, tau_hist, tau_future = model_inputs(model, w)
+    nu_hist, tau_hist, tau_future = model_inputs(model, w, ds)
     out = []
     for s in range(0, len(w), batch):
         out.append(np.asarray(model.predict(nu_hist[s:s + batch], tau_hist[s:s + batch], tau_future[s:s + batch]),
@@ -91,7 +109,7 @@ def evaluate_horizon(models: Mapping[str, Predictor], val, horizon: int) -> Hori
     w = common_windows(models, val, horizon)
     preds, mse, rmse = {}, {}, {}
     for name, m in models.items():
-        p = predict_windows(m, w, name)
+        p = predict_windows(m, w, name, ds=val)
         preds[name] = p
         mse[name] = horizon_mse(p, w.target)
         rmse[name] = np.sqrt(np.mean((p - w.target) ** 2, axis=0))  # (H, 3)
@@ -110,7 +128,7 @@ def noisy_input_mse(models: Mapping[str, Predictor], val, horizon: int, noise_st
         rng = np.random.default_rng(seed)
         w = Windows(w.nu_hist + rng.normal(0.0, float(noise_std), w.nu_hist.shape), w.tau_hist, w.tau_future,
                     w.target, w.anchor)
-    return {name: float(horizon_mse(predict_windows(m, w, name), w.target)) for name, m in models.items()}
+    return {name: float(horizon_mse(predict_windows(m, w, name, ds=val), w.target)) for name, m in models.items()}
 
 
 def model_horizon(model: Predictor) -> int | None:

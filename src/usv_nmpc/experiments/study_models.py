@@ -22,9 +22,25 @@ def select_models(names) -> None:
 
 
 def study_models() -> list[str]:
-    """The study's models (every registered one unless the study selects), in table order (Table 4.5 columns)."""
+    """The study's models (every registered one unless the study selects; the references always), in table
+    order (Table 4.5 columns)."""
     order = registry.available_models()
-    return [m for m in order if m in _SELECTED] if _SELECTED else order
+    return [m for m in order if m in _SELECTED or registry.model_info(m).reference] if _SELECTED else order
+
+
+def references() -> list[str]:
+    """The study's reference models (ModelInfo.reference, e.g. the plant's own equations): ceiling rows."""
+    return [m for m in study_models() if registry.model_info(m).reference]
+
+
+def is_reference(name: str) -> bool:
+    """A reference model's name ("<name> noisy" too); any other name, registered or not, is a competitor."""
+    return registry.is_reference(name)
+
+
+def competitors(names) -> list[str]:
+    """`names` without the reference models, in the study's order: what comparisons of models count."""
+    return [n for n in in_study_order(names) if not is_reference(n)]
 
 
 def in_study_order(names) -> list[str]:

@@ -30,6 +30,9 @@ class ModelInfo:
     architecture: Mapping = field(default_factory=dict)  # selected architecture, e.g. {"layers": 1, "width": 32}
     order: int = 100  # column order in tables and legends (lower first)
     horizon_free: bool = False  # one model serves every horizon (rolled out recursively)
+    # A reference, not a competitor (e.g. the plant's own equations): tables show it as a ceiling row;
+    # no comparison of models (who wins, paired comparisons, the best learned model) counts it.
+    reference: bool = False
 
 
 _REGISTRY: dict[str, type["Predictor"]] = {}
@@ -86,6 +89,23 @@ def available_models() -> list[str]:
 
 def network_models() -> list[str]:
     return [n for n in available_models() if _REGISTRY[n].info.is_network]
+
+
+def reference_models() -> list[str]:
+    """Registered reference models (ModelInfo.reference) in table order."""
+    return [n for n in available_models() if _REGISTRY[n].info.reference]
+
+
+def competitor_models() -> list[str]:
+    """Registered models that compete in comparisons (every one but the references), in table order."""
+    return [n for n in available_models() if not _REGISTRY[n].info.reference]
+
+
+def is_reference(name: str) -> bool:
+    """A reference model ("truth noisy" counts as its base name); unknown names are not."""
+    load_plugins()
+    base = name.partition(" ")[0]
+    return base in _REGISTRY and bool(_REGISTRY[base].info.reference)
 
 
 def predictor_class(name: str) -> type["Predictor"]:

@@ -261,6 +261,19 @@ def _make_rk4(p: HeronParams, h_grid: float):
     return advance, thrust
 
 
+def substep_grid(ts: float, substep: float) -> tuple[int, float]:
+    """(n, h): the plant's RK4 grid of one step, the largest h <= substep that divides ts."""
+    n = max(1, int(math.ceil(ts / substep - 1e-9)))
+    return n, ts / n
+
+
+def plant_integrator(params: HeronParams, h_grid: float):
+    """(advance, thrust) of `HeronPlant`: one RK4 substep of the plant's equations on
+    (u, v, r, x, y, psi, cL, cR) with held commands, and Table 4.1 with its clamps; for a model
+    that replays the plant's own integration (models/truth.py)."""
+    return _make_rk4(params, h_grid)
+
+
 def _vec3(name: str, value) -> tuple[float, float, float]:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
@@ -333,8 +346,7 @@ class HeronPlant:
         self.initial_nu = _vec3("initial_nu (u, v, r)", initial_nu)
         # Substep grid: the largest h <= params.substep that divides Ts; switch and sample
         # instants off this grid split the substep they fall in.
-        self._n_sub = max(1, int(math.ceil(self.ts / self.params.substep - 1e-9)))
-        self._h = self.ts / self._n_sub
+        self._n_sub, self._h = substep_grid(self.ts, self.params.substep)
         self._advance, self._thrust = _make_rk4(self.params, self._h)
         self._reset_state()
 
@@ -525,4 +537,4 @@ class HeronPlant:
         )
 
 
-__all__ = ["HeronParams", "HeronPlant", "HERON_LIMITS"]
+__all__ = ["HeronParams", "HeronPlant", "HERON_LIMITS", "plant_integrator", "substep_grid"]
