@@ -223,7 +223,7 @@ def test_stages_run_end_to_end_in_quick_mode_with_a_registered_network(plant_dat
 
     stages = {s.name: s for s in ident.stages()}
     chain = [Stage("data", "data", data_run), Stage("fossen", "fossen", fossen_run, requires=("data",)),
-             stages["neural"], stages["identification"]]
+             stages["truth"], stages["neural"], stages["identification"]]
     ctx = RunContext(out=tmp_path, quick=True, options={"progress": False, "workers": 1, "epochs_scale": 0.05})
     s = ident.neural_settings(ctx)
     # The dummy is not in the study's budgets: its default 1000 epochs x the smallest listed fraction

@@ -115,7 +115,7 @@ def test_an_installed_plugin_appears_in_the_model_list(plugin_path):
         registry.load_plugins(reload=True)
     names = registry.available_models()
     assert names.index("msmlp") < names.index("h1persist") < names.index("fossen")  # its order 25
-    assert names[-1] == "h1other"
+    assert registry.competitor_models()[-1] == "h1other"  # the reference models sort after it (order 1000)
     assert registry.label("h1persist noisy") == "Persistence noisy" and registry.color("h1persist") == "tab:olive"
     assert "h1persist" not in registry.network_models()
 

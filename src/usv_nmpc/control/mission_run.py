@@ -8,6 +8,7 @@ import numpy as np
 from .loop import run_loop
 from .pose import NY_X
 from .position_controller import PositionController
+from .saturation import saturation
 
 
 STATUSES = ("completed", "timeout", "stuck", "diverged")
@@ -36,6 +37,7 @@ class MissionRun:
     timing_ms: dict
     predictions: np.ndarray | None = None  # (N, H+1, 2) predicted (x, y) over the horizon
     message: str = ""
+    saturation: dict | None = None  # share of the updates with a thruster at a bound (control/saturation.py)
 
     def to_csv(self) -> str:
         cols = ["t", "x", "y", "psi", "x_true", "y_true", "psi_true", "u", "v", "r", "u_true", "v_true", "r_true",
@@ -149,13 +151,15 @@ class MissionTask:
         if self.record_predictions and rows["pred"]:
             pred = np.asarray(rows["pred"] + [np.full((H + 1, 2), np.nan)])
         stale = {"stale_s": self.stale_s} if self.stale_s else {}
+        # every logged row is an update but the final one (the sample the mission ended at)
+        sat = saturation(np.asarray(rows["tau"][:-1]).reshape(-1, 2), *controller.options.thrust_box())
         return MissionRun(mission=self.mission.name, model=controller.model.name, status=self.status,
                           completion_s=self.completion, t=np.asarray(rows["t"]), eta=np.asarray(rows["eta"]),
                           true_eta=np.asarray(rows["true_eta"]), nu=np.asarray(rows["nu"]),
                           true_nu=np.asarray(rows["true_nu"]), tau=np.asarray(rows["tau"]), ref=np.asarray(rows["ref"]),
                           target=np.asarray(rows["target"]), prep_s=prep, solve_s=solve, qp_status=qp,
                           failures=dict(controller.failures) | stale, timing_ms=timing, predictions=pred,
-                          message=self.message)
+                          message=self.message, saturation=sat)
 
 
 def run_mission(plant, controller: PositionController, mission, *, record_predictions: bool = True,

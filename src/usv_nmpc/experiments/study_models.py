@@ -96,15 +96,34 @@ def study_horizons(ctx) -> list[int]:
     return [int(h) for h in ctx.options.get("horizons") or HORIZONS]
 
 
-def load_identified(ctx) -> dict[str, Predictor]:
-    """{name: model} of every identified (non-network) model whose stage ran."""
+def identified_paths(ctx) -> dict:
+    """{name: model folder} of every identified (non-network) model whose stage ran and built one (a
+    reference model not available on this boat has none)."""
     out = {}
     for m in identified_models():
         try:
-            out[m] = load_predictor(ctx.path(m, "model_dir"))
-        except KeyError:  # its stage is not part of this run
+            out[m] = ctx.path(m, "model_dir")
+        except KeyError:  # its stage is not part of this run, or it wrote no model
             continue
     return out
+
+
+def unavailable_references(ctx) -> dict[str, str]:
+    """{name: why} of the reference models whose stage ran but could not build the model for this boat."""
+    out = {}
+    for m in references():
+        try:
+            res = ctx.result(m)
+        except KeyError:
+            continue
+        if "model_dir" not in res:
+            out[m] = str((res.get(m) or {}).get("note") or "not available")
+    return out
+
+
+def load_identified(ctx) -> dict[str, Predictor]:
+    """{name: model} of every identified (non-network) model whose stage ran."""
+    return {m: load_predictor(p) for m, p in identified_paths(ctx).items()}
 
 
 def load_networks(ctx, noisy: bool = False) -> dict[str, dict[str, Predictor]]:

@@ -175,10 +175,7 @@ class TruthModel(Predictor):
         if tau_future.ndim != 3 or tau_future.shape[2] != 2 or nu_hist.shape[0] != tau_future.shape[0]:
             raise ValueError(f"predict: expected nu_hist (B, 1, 3), tau_hist (B, {self.thrust_history}, 2) and "
                              f"tau_future (B, H, 2), got {nu_hist.shape}, {tau_hist.shape}, {tau_future.shape}")
-        out = np.empty(tau_future.shape[:2] + (3,))
-        for b in range(len(out)):
-            out[b] = eq.rollout(eq.initial_state(nu_hist[b], tau_hist[b]), tau_future[b])
-        return out
+        return eq.predict_batch(nu_hist[:, -1, :], tau_hist, tau_future)
 
     def transition(self, horizon: int) -> Transition:
         if self.delegate is not None:

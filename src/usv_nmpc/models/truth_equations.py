@@ -177,6 +177,102 @@ class HeronEquations:
             out += [c[0], c[1]]
         return np.asarray(out, float)
 
+    # ---- NumPy over a batch: the same cuts as the CasADi step, for many windows at once
+    def _batch_tables(self):
+        cache = self.__dict__.get("_batch")
+        if cache is None:
+            p = self.params
+            cmd = np.asarray(CMD_TABLE, float)
+            thr = np.asarray(THRUST_TABLE, float)
+            slope = np.diff(thr) / np.diff(cmd)
+            offset = thr[:-1] - slope * cmd[:-1]
+            spacing = np.diff(CMD_TABLE)
+            uniform = bool(np.allclose(spacing, spacing[0], rtol=0, atol=1e-12))
+            cache = dict(cmd=cmd, slope=slope, offset=offset, uniform=uniform, inv_dc=1.0 / float(spacing[0]),
+                         last=len(cmd) - 2, inv_tau=1.0 / float(p.thruster_time_constant))
+            object.__setattr__(self, "_batch", cache)
+        return cache
+
+    def _seg_batch(self, c):
+        t = self._batch_tables()
+        if t["uniform"]:
+            i = np.floor((c - t["cmd"][0]) * t["inv_dc"])
+        else:
+            i = np.searchsorted(t["cmd"], c, side="right") - 1.0
+        return np.clip(i, 0, t["last"]).astype(int)
+
+    def _substep_batch(self, st, ql, qr, h):
+        """One substep of h [s] for arrays st (5, B) under commands ql, qr (B,): the CasADi substep's cuts."""
+        p, t = self.params, self._batch_tables()
+        inv_tau, cmd, off, slo = t["inv_tau"], t["cmd"], t["offset"], t["slope"]
+        m_, iz, lb = float(p.m), float(p.Iz), float(p.half_beam)
+
+        def deriv(s, al, sl, ar, sr):
+            u, v, r, cl, cr = s
+            fl, fr = al + sl * cl, ar + sr * cr
+            return np.stack([(m_ * v * r + p.X_u * u + p.X_uu * np.abs(u) * u + fl + fr) / m_,
+                             (-m_ * u * r + p.Y_v * v + p.Y_vv * np.abs(v) * v) / m_,
+                             (p.N_r * r + p.N_rr * np.abs(r) * r + lb * (fr - fl)) / iz,
+                             (ql - cl) * inv_tau, (qr - cr) * inv_tau])
+
+        def crossing(c, q):
+            ce = q + (c - q) * math.exp(-h * inv_tau)
+            i0, i1 = self._seg_batch(c), self._seg_batch(ce)
+            cross = i0 != i1
+            knot = cmd[np.maximum(i0, i1)]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(cross, (c - q) / np.where(cross, knot - q, 1.0), 1.0)
+            tk = float(p.thruster_time_constant) * np.log(np.maximum(ratio, 1.0))
+            return np.where(cross, np.clip(tk, 0.0, h), h)
+
+        cl0, cr0 = st[3].copy(), st[4].copy()
+        tl, tr = crossing(cl0, ql), crossing(cr0, qr)
+        cuts = [np.zeros_like(tl), np.minimum(tl, tr), np.maximum(tl, tr), np.full_like(tl, h)]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            hh = b - a
+            dm = np.exp(-(a + 0.5 * hh) * inv_tau)
+            jl, jr = self._seg_batch(ql + (cl0 - ql) * dm), self._seg_batch(qr + (cr0 - qr) * dm)
+            pc = (off[jl], slo[jl], off[jr], slo[jr])
+            k1 = deriv(st, *pc)
+            k2 = deriv(st + 0.5 * hh * k1, *pc)
+            k3 = deriv(st + 0.5 * hh * k2, *pc)
+            k4 = deriv(st + hh * k3, *pc)
+            st = st + hh / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+        return st
+
+    def _step_batch(self, st, queue, cmd):
+        """One step for a batch: st (5, B), queue m arrays (B, 2) oldest first, cmd (B, 2)."""
+        old, new = self._acting(queue, cmd)
+        for h, acts_new in self.segments:
+            q = new if acts_new else old
+            st = self._substep_batch(st, q[:, 0], q[:, 1], h)
+        return st
+
+    def predict_batch(self, nu, tau_hist, tau_future) -> np.ndarray:
+        """(B, H, 3) from nu_k (B, 3), tau_hist (B, history, 2) and tau_future (B, H, 2) [N], all windows at once."""
+        nu = np.asarray(nu, float).reshape(-1, 3)
+        B = len(nu)
+        tau_hist = np.asarray(tau_hist, float).reshape(B, -1, 2)
+        if tau_hist.shape[1] < self.history:
+            tau_hist = np.concatenate([np.zeros((B, self.history - tau_hist.shape[1], 2)), tau_hist], axis=1)
+        hist = self.commands(tau_hist[:, tau_hist.shape[1] - self.history:])
+        fut = self.commands(np.asarray(tau_future, float).reshape(B, -1, 2))
+        m = self.n_inputs
+        queue = [np.zeros((B, 2)) for _ in range(m)]
+        st = np.zeros((5, B))
+        for j in range(hist.shape[1]):  # the rotors from the replayed commands
+            st = self._step_batch(st, queue, hist[:, j])
+            if m:
+                queue = queue[1:] + [hist[:, j]]
+        st[:3] = nu.T
+        out = np.empty((B, fut.shape[1], 3))
+        for j in range(fut.shape[1]):
+            st = self._step_batch(st, queue, fut[:, j])
+            if m:
+                queue = queue[1:] + [fut[:, j]]
+            out[:, j] = st[:3].T
+        return out
+
     def rollout(self, x0: np.ndarray, tau_future) -> np.ndarray:
         """(H, 3) velocities nu_{k+1..k+H} from x0 under the planned thrusts (H, 2) [N]."""
         x0 = np.asarray(x0, float)

@@ -44,5 +44,30 @@ def _generic_line(summary: dict) -> str:
                      if isinstance(v, (int, float)) and not isinstance(v, bool)) or "identified"
 
 
+def _reference_tables(summary: dict) -> str:
+    if summary.get("available") is False:
+        return f"Not available on this boat: {summary.get('note', 'no plant equations')}.\n"
+    lines = [f"Not identified: {summary.get('source', 'the plant equations')}, read from the plant the data came from"
+             + (f" (actuation latency {summary['latency_s']:g} s, {summary.get('input_states', 0)} command(s) in "
+                f"flight as input states" if "latency_s" in summary else "")
+             + (f"; rotor states replayed from the last {summary['history_steps']} thrusts)"
+                if "history_steps" in summary and "latency_s" in summary else ")" if "latency_s" in summary else "")
+             + ". Its NMPC is this NMPC's ceiling (same weights, same horizon); it is a reference row in every "
+             "table and never counts in a comparison of models."]
+    lines += [f"Not exact: {n}." for n in summary.get("notes", [])]
+    return "\n".join(lines) + "\n"
+
+
+def _reference_line(summary: dict) -> str:
+    if summary.get("available") is False:
+        return summary.get("note", "not available")
+    return f"{summary.get('source', 'plant equations')}" + ("" if summary.get("exact", True) else " (not exact)")
+
+
 def identified_section(name: str) -> IdentifiedSection:
+    from ...models.registry import is_reference
+
+    if is_reference(name):
+        return IdentifiedSection(f"{label(name)}: the plant's own equations (a reference)", _reference_tables,
+                                 _reference_line)
     return SECTIONS.get(name) or IdentifiedSection(f"{label(name)} identification", _generic_tables, _generic_line)

@@ -103,6 +103,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     open_loop_noisy = noisy_input_mse(models, val, H, float(point["noise_std"]), seed=10_000 + seed)
     fit: dict = {t: {} for t in p["tasks"] if t != S_MAP}
     s_map: dict = {}
+    saturated: dict = {}  # task -> model -> share of updates with a thruster at a bound
     build_s, loop_s, builds = {}, {}, 0
     runs = len(models) * len(p["tasks"])
     done = 0
@@ -119,19 +120,21 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
                 plant = _plant(point, seed, direction, initial_eta=mission.start, plant_args=args)
                 run = run_mission(plant, ctrl, mission, record_predictions=False)
                 s_map[name] = {**path_metrics(mission, run.true_eta[:, :2]), "status": run.status,
-                               "completion_s": run.completion_s, "qp_failures": int(sum(run.failures.values()))}
+                               "completion_s": run.completion_s, "qp_failures": int(sum(run.failures.values())),
+                               "saturation": (run.saturation or {}).get("share")}
             else:
                 plant = _plant(point, seed, direction, plant_args=args)
                 _, met = run_velocity_task(model, task, H, seed=seed, duration=float(p["durations_s"][task]),
                                            noise_std=float(point["noise_std"]), plant=plant)
                 b, compiled = met["build_s"], met["solver_built"]
                 fit[task][name] = float(met["fit"])
+                saturated.setdefault(task, {})[name] = met["saturation"]["share"]
             build_s[name] += b
             builds += int(bool(compiled))
             loop_s[name] += time.perf_counter() - t1 - b
             done += 1
             report_progress(0.5 + 0.5 * done / runs)
-    return {"point": dict(point), "seed": seed, "horizon": H, "fit": fit, "s_map": s_map,
+    return {"point": dict(point), "seed": seed, "horizon": H, "fit": fit, "s_map": s_map, "saturation": saturated,
             "open_loop_mse": open_loop, "open_loop_mse_noisy": open_loop_noisy, "training": training,
             "seconds": {"data": t_data, "data_cpu": c_data,
                         "training": {k: v["fit_seconds"] for k, v in training.items()},

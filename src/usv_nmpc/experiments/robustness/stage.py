@@ -21,7 +21,7 @@ from .grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOCITY_TASKS, 
 from ..study_models import budget_epochs, identified_models, networks, selected_architectures
 
 JOB_FUNCTION = "usv_nmpc.experiments.robustness.job:robustness_job"
-JOB_SCHEMA = 2  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
+JOB_SCHEMA = 3  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
 
 
 def robustness_config(ctx) -> RobustnessConfig:

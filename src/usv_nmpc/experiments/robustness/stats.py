@@ -14,11 +14,12 @@ import numpy as np
 
 from ...config import NOISE_STD
 from .grid import AXES, job_key
-from ..study_models import in_study_order
+from ..study_models import competitors, in_study_order
 
 # metric -> (what, unit, True if higher is better)
 METRICS = {"noisy-surge": ("noisy-surge fit", "%", True), "noisy-yaw": ("noisy-yaw fit", "%", True),
            "s_mean_dist": ("S-map mean distance", "m", False)}
+SATURATION = "saturation_"  # + task ("noisy-surge", "noisy-yaw", "s"): share of updates with a thruster at a bound
 OPEN_LOOP = "open_loop_mse"  # on the point's clean validation data
 OPEN_LOOP_NOISY = "open_loop_mse_noisy"  # the same windows, the point's noise on the input velocities
 LOWER_IS_BETTER = (OPEN_LOOP, OPEN_LOOP_NOISY)
@@ -89,10 +90,14 @@ def aggregate(res: dict) -> dict:
             for task in ("noisy-surge", "noisy-yaw"):
                 if all(task in r["fit"] for r in runs.values()):
                     row[task] = stats({k: r["fit"][task].get(m) for k, r in runs.items()})
+                if all(task in r.get("saturation", {}) for r in runs.values()):
+                    row[SATURATION + task] = stats({k: r["saturation"][task].get(m) for k, r in runs.items()})
             if all(m in r["s_map"] for r in runs.values()):
                 done = {k: r["s_map"][m]["status"] == "completed" for k, r in runs.items()}
                 row["s_mean_dist"] = stats({k: r["s_map"][m]["mean_dist"] for k, r in runs.items() if done[k]})
                 row["s_completed"] = sum(done.values())
+                if all(r["s_map"][m].get("saturation") is not None for r in runs.values()):
+                    row[SATURATION + "s"] = stats({k: r["s_map"][m]["saturation"] for k, r in runs.items()})
             row[OPEN_LOOP] = stats({k: r[OPEN_LOOP][m] for k, r in runs.items()})
             if all(OPEN_LOOP_NOISY in r for r in runs.values()):  # not in results cached before it was recorded
                 row[OPEN_LOOP_NOISY] = stats({k: r[OPEN_LOOP_NOISY][m] for k, r in runs.items()})
@@ -120,9 +125,9 @@ def axis_points(table: dict, axis: str) -> list[dict]:
 
 
 def ranked(table: dict, point: dict, metric: str, names=None) -> list[tuple[str, dict]]:
-    """(model, stats) at `point`, best mean first."""
+    """(model, stats) at `point`, best mean first; the competing models only (no reference)."""
     higher = higher_is_better(metric)
-    cs = [(m, cell(table, point, m, metric)) for m in (names or table["models"])]
+    cs = [(m, cell(table, point, m, metric)) for m in competitors(names or table["models"])]
     cs = [(m, c) for m, c in cs if c and c["mean"] is not None]
     return sorted(cs, key=lambda mc: -mc[1]["mean"] if higher else mc[1]["mean"])
 
@@ -144,6 +149,7 @@ def lead(table: dict, point: dict, metric: str) -> tuple[str, str | None, bool] 
     return r[0][0], r[1][0], bool(cmp and cmp["clear"])
 
 
-__all__ = ["CONFIDENCE", "METRICS", "ONE_SEED_REL", "OPEN_LOOP", "OPEN_LOOP_NOISY", "THESIS_POINT", "aggregate",
+__all__ = ["CONFIDENCE", "METRICS", "ONE_SEED_REL", "OPEN_LOOP", "OPEN_LOOP_NOISY", "SATURATION", "THESIS_POINT",
+           "aggregate",
            "axis_points", "cell", "higher_is_better", "lead", "paired", "ranked", "state", "stats", "t_quantile",
            "winner"]

@@ -6,9 +6,9 @@ from __future__ import annotations
 from ...config import THESIS_NOISY_FIT
 from ...models.registry import label, model_info
 from .grid import AXES, AXIS_TITLES, AXIS_UNITS
-from .stats import (CONFIDENCE, METRICS, OPEN_LOOP, OPEN_LOOP_NOISY, axis_points, cell, higher_is_better,
-                               paired, state, t_quantile, winner)
-from ..study_models import in_study_order
+from .stats import (CONFIDENCE, METRICS, OPEN_LOOP, OPEN_LOOP_NOISY, SATURATION, axis_points, cell,
+                    higher_is_better, paired, state, t_quantile, winner)
+from ..study_models import competitors, in_study_order
 
 WIDE_SPREAD = 5.0  # [fit points] a seed std above this is a finding of its own (our choice)
 
@@ -35,22 +35,30 @@ def _fmt(c: dict | None, spec: str, seeds: int) -> str:
     return s + (f" (n = {c['n']}/{seeds})" if c["n"] < seeds else "")
 
 
+def _pct(c: dict | None) -> str:
+    return "–" if not c or c["mean"] is None else f"{100 * c['mean']:.0f}"
+
+
 def format_table(table: dict) -> str:
     t = table.get("thesis_point")
     cols = [m for m in ("noisy-surge", "noisy-yaw", "s_mean_dist") if m in table["metrics"]]
     noisy = any(OPEN_LOOP_NOISY in r for r in table["rows"])
     H, n = table["horizon"], len(table["seeds"])
+    sat_cols = [t for t in ("noisy-surge", "noisy-yaw", "s") if any(SATURATION + t in r for r in table["rows"])]
     head = ("| sigma | latency [ms] | current [m/s] | model | training | "
             + " | ".join(f"{METRICS[c][0]} [{METRICS[c][1]}]" for c in cols)
-            + (" | S map completed |" if "s_mean_dist" in cols else " |") + f" open-loop MSE(H={H}) |"
+            + (" | S map completed |" if "s_mean_dist" in cols else " |")
+            + (f" saturated [%] ({' / '.join(sat_cols)}) |" if sat_cols else "") + f" open-loop MSE(H={H}) |"
             + (f" open-loop MSE(H={H}), noisy inputs |" if noisy else ""))
     lines = [head, "|---:|---:|---:|---|---|" + "---:|" * len(cols) + ("---:|" if "s_mean_dist" in cols else "")
-             + "---:|" + ("---:|" if noisy else "")]
+             + ("---:|" if sat_cols else "") + "---:|" + ("---:|" if noisy else "")]
     for p in sorted(table["points"], key=lambda p: tuple(p[a] for a in AXES)):
         mark = " (thesis)" if p == t else ""
         for r in [r for r in table["rows"] if r["point"] == p]:
             cells = [_fmt(r.get(c), ".2f" if METRICS[c][1] == "%" else ".3f", n) for c in cols]
             done = [f"{r.get('s_completed', 0)}/{n}"] if "s_mean_dist" in cols else []
+            if sat_cols:
+                done.append(" / ".join(_pct(r.get(SATURATION + t)) for t in sat_cols))
             ol = [_fmt(r[OPEN_LOOP], ".2e", n)] + ([_fmt(r.get(OPEN_LOOP_NOISY), ".2e", n)] if noisy else [])
             lines.append(f"| {p['noise_std']:g}{mark} | {p['latency_ms']:g} | {p['current']:g} | {label(r['model'])} "
                          f"| {r['variant']} | " + " | ".join(cells + done + ol) + " |")
@@ -80,8 +88,8 @@ def _along(states: list[tuple[float, str | None]], axis: str) -> str:
 
 def overtaking(table: dict) -> list[str]:
     """Per axis and metric: where each learned model gets clearly ahead of each identified one."""
-    learned = [m for m in table["models"] if _is_network(m)]
-    physics = [m for m in table["models"] if not _is_network(m)]
+    learned = [m for m in competitors(table["models"]) if _is_network(m)]
+    physics = [m for m in competitors(table["models"]) if not _is_network(m)]
     out = []
     if not learned or not physics:
         return out
@@ -173,7 +181,7 @@ def open_loop_trends(table: dict, axis: str) -> list[str]:
     span = f"from {_value(axis, lo[axis])} to {_value(axis, hi[axis])}"
     words = {1: "worsens", -1: "improves", 0: "does not change clearly"}
     groups: dict[tuple, list[str]] = {}  # (metric, closed-loop trend, open-loop trend) -> models
-    for m in table["models"]:
+    for m in competitors(table["models"]):
         ol = _trend(cell(table, lo, m, ol_metric), cell(table, hi, m, ol_metric), False)
         for metric in table["metrics"]:
             a, b = cell(table, lo, m, metric), cell(table, hi, m, metric)

@@ -24,8 +24,9 @@ from ..evaluation import evaluate_horizon
 from .identification_figures import horizon_figures, latency_order, plot_rmse_growth
 from ..jobs import run_jobs
 from .latency import LATENCIES, latency_jobs, latency_study
-from ..study_models import (budget_epochs, identified_models, in_study_order, load_identified, load_networks,
-                           networks, selected_architectures, study_horizons, study_models, thesis_epochs)
+from ..study_models import (budget_epochs, identified_models, in_study_order, is_reference, load_identified,
+                           load_networks, networks, selected_architectures, study_horizons, study_models,
+                           thesis_epochs)
 from .sweep import FULL_GRID, SMALL_GRID, run_sweep, sweep_jobs
 from ..report.tables import format_mse_table, study_is_on_the_heron, without_thesis_columns
 
@@ -58,9 +59,15 @@ def _identified_stage(name: str):
 
     def run(ctx, folder: Path) -> dict:
         from ...data.dataset import read_dataset
+        from ...models.truth import ModelUnavailable
 
         train, val = read_dataset(ctx.path("data", "train")), read_dataset(ctx.path("data", "val"))
-        model = predictor_class(name)().fit(train, val, progress=ctx.progress)
+        try:
+            model = predictor_class(name)().fit(train, val, progress=ctx.progress)
+        except ModelUnavailable as exc:
+            if not is_reference(name):
+                raise
+            return {name: {"available": False, "note": str(exc)}}  # no model folder: its rows say so
         summary = dict(getattr(model, "summary", {}) or {})
         model.save(folder / name)
         atomic_write_json(folder / f"{name}.json", summary)

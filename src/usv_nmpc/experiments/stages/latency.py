@@ -10,7 +10,7 @@ from ...models.registry import model_info, predictor_class
 from ..evaluation import evaluate_horizon
 from .identification_figures import plot_latency
 from ..jobs import run_jobs
-from ..study_models import identified_models, networks
+from ..study_models import identified_models, is_reference, networks
 from .sweep import epochs_map
 
 LATENCIES = (0.0, 0.025, 0.05, 0.1)  # [s] actuation latencies of the latency study
@@ -58,7 +58,7 @@ def latency_jobs(latencies: Sequence[float], train_duration: float, val_duration
     if not lats or any(not math.isfinite(x) or x < 0 for x in lats):
         raise ValueError(f"latencies must be finite and >= 0 s, got {latencies}")
     ep = epochs_map(epochs, models)
-    fixed = identified_models()
+    fixed = [m for m in identified_models() if not is_reference(m)]  # a reference's MSE is ~0 at every latency
     fixed_mse, jobs = {m: [] for m in fixed}, []
     for L in lats:
         kw = {"latency": L}

@@ -32,9 +32,10 @@ from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
 from ..peers.timing import peer_setting
-from ..study_models import identified_models, in_study_order, network_dirs
+from ..study_models import identified_models, identified_paths, in_study_order, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
+MAP_CEILINGS_VERSION = 1  # bump when the maps' open-loop ceilings change (it keys the stage's cache)
 S_SNAPSHOTS = (0.0, 5.0, 7.5, 12.5, 15.0, 20.0)  # Figs. 4.28-4.30
 
 
@@ -73,7 +74,8 @@ def run_metrics(mission: Mission, run) -> dict:
     out = {"status": run.status, "completion_s": run.completion_s, "message": run.message,
            "timing_ms": {k: [float(x) for x in v] if isinstance(v, list) else float(v)
                          for k, v in run.timing_ms.items()}, "failures": run.failures,
-           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0}
+           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0,
+           "saturation": run.saturation}
     if isinstance(mission, PathMission):
         out.update(path_metrics(mission, run.true_eta[:, :2]))
     else:
@@ -209,6 +211,7 @@ def summarize(docs: dict) -> dict:
                                for k, v in m.items()},
                  "horizon": doc["horizon"]}
         block["completion_s"] = {k: v["completion_s"] for k, v in m.items()}
+        block["saturation"] = {k: (v.get("saturation") or {}).get("share") for k, v in m.items()}
         if any("mean_dist" in v for v in m.values()):  # a path mission
             for key in ("mean_dist", "max_dist", "fit"):
                 block[key] = {k: v.get(key) for k, v in m.items()}
@@ -231,6 +234,20 @@ def _drop_columns(rows: list[str], cols: set[int]) -> list[str]:
     return out
 
 
+def _sat(block: dict, m: str) -> str:
+    v = (block.get("saturation") or {}).get(m)
+    return "-" if v is None else f"{100.0 * v:.0f}"
+
+
+def _ceiling_rows(block: dict, tag: str, n_cols: int) -> list[str]:
+    """The map's open-loop ceiling as rows of its table (value in the first number column)."""
+    rows = []
+    for c in (block.get("ceilings") or {}).get("open_loop", []):
+        value = "not available" if not c.get("available", True) else _f(c.get("value"), c.get("format", ".2f"))
+        rows.append(f"| {c.get('label', 'open-loop ceiling')} | {value} |" + " |" * (n_cols - 2))
+    return rows
+
+
 def format_tables(pos: dict, thesis: bool = True) -> str:
     """Markdown Tables 4.9-4.11, ours beside the thesis's ("-" where the thesis has no such model);
     thesis=False (another boat, or another setting): our columns only."""
@@ -238,15 +255,17 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
     keep = (lambda rows, cols: rows) if thesis else _drop_columns
     star = pos.get("star")
     if star:
-        rows = ["| Model | ours | status | thesis |", "|---|---:|---|---:|"]
+        rows = ["| Model | ours | status | saturated [%] | thesis |", "|---|---:|---|---:|---:|"]
         for m in in_study_order(star["status"]):
             rows.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
-                        f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
-        lines += ["Table 4.9 (star map): mission completion time [s].", ""] + keep(rows, {3})
+                        f"{_sat(star, m)} | {THESIS_STAR_COMPLETION_S.get(m, '-')} |")
+        rows += _ceiling_rows(star, "star", 5)
+        lines += ["Table 4.9 (star map): mission completion time [s]; saturated: the share of updates with a "
+                  "thruster within 1 % of its range from a bound.", ""] + keep(rows, {4})
         from ..peers.timing import ratio_cell, ratio_note
 
-        rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | thesis mean | thesis max |",
-                "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | saturated [%] | thesis mean | "
+                "thesis max |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         peers = []
         for m in in_study_order(star["timing_ms"]):
             t = star["timing_ms"][m]
@@ -256,10 +275,10 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
                 rows.append(f"| {label(m)} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
                             f"{_f(t['max'], '.3f')} | "
                             f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
-                            f"{ratio_cell(t.get('peer'))} | {th[0]} | {th[1]} |")
+                            f"{ratio_cell(t.get('peer'))} | {_sat(star, m)} | {th[0]} | {th[1]} |")
         note = ratio_note(peers).replace("noiseless, built-in Heron", "star map, noiseless, built-in Heron")
         lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
-                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {7, 8}) + [
+                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {8, 9}) + [
                   "", "Statistics: mean / median / max are wall clock (time.perf_counter) over the stage's noisy "
                   "flights, CPU mean / max the calling thread's CPU time (time.thread_time), first update of each "
                   "flight left out" + ("; the thesis's columns are wall-clock mean / max on its machine. " if thesis
@@ -268,16 +287,21 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
                      "models only) or not timed." if note else ""), ""]
     s = pos.get("s")
     if s:
-        rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
-                "thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+        rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | saturated [%] | thesis mean | "
+                "thesis max | thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
         for m in in_study_order(s["status"]):
             th = THESIS_S_MAP.get(m, {"mean_dist": "-", "max_dist": "-", "fit": "-"})
             rows.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
-                        f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
-                        f"{th['max_dist']} | "
+                        f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {_sat(s, m)} | "
+                        f"{th['mean_dist']} | {th['max_dist']} | "
                         f"{th['fit']} | {_f(s['timing_ms'][m]['mean'], '.3f')} |")
+        rows += _ceiling_rows(s, "s", 10)
         lines += ["Table 4.11 (S map): distance of the true position to the closest track point and fit (eq. 4.8).",
-                  ""] + keep(rows, {5, 6, 7}) + [""]
+                  ""] + keep(rows, {6, 7, 8}) + [""]
+    for tag, block in pos.items():
+        if isinstance(block, dict) and (block.get("ceilings") or {}).get("measures_the_thrusters"):
+            lines += [f"**{tag} map: the truth NMPC saturates in more than half of the updates: this map measures "
+                      "the thrusters, not the model.**", ""]
     return "\n".join(lines)
 
 
@@ -300,13 +324,14 @@ def position_settings(ctx) -> dict:
     d["plant_args"] = dict(ctx.options.get("plant_args") or {})
     d["speeds"] = dict(ctx.options.get("mission_speeds") or {})  # the study file's [missions.*]
     d["peers"] = peer_setting(ctx)  # plain acados timed beside ours on the star map (Table 4.10)
+    d["ceilings"] = MAP_CEILINGS_VERSION
     return d
 
 
 def _model_paths(ctx) -> tuple[dict, int, str]:
     """Model folders for the position runs, the horizon, and a note on what was used."""
     noisy = network_dirs(ctx, noisy=True)
-    paths = {m: ctx.path(m, "model_dir") for m in identified_models()}
+    paths = identified_paths(ctx)
     hs = sorted({int(h) for hm in noisy.values() for h in hm})
     H = 20 if 20 in hs else (max(hs) if hs else None)
     note = f"noise-trained networks (sigma = {NOISE_STD}), H = 20 (thesis 4.6)"
@@ -367,6 +392,10 @@ def _run(ctx, folder: Path) -> dict:
                                  timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
                                  hull=None if boat is None else boat.hull)
     pos = summarize(docs)
+    for tag in docs:
+        pos[tag]["ceilings"] = map_ceilings(get_mission(tag) if tag not in speeds else
+                                            replace(get_mission(tag), u_ref=speeds[tag]["u_ref"]),
+                                            docs[tag], folder, models, ctx, s)
     if s["peers"]["enabled"] and "star" in docs:
         _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
     return {"position": pos, "horizon": H, "note": note,
@@ -374,6 +403,49 @@ def _run(ctx, folder: Path) -> dict:
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
             "boat": None if boat is None else boat.name, "boat_is_heron": heron,
             "boat_limits": None if boat is None else boat.describe()}
+
+
+def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s: dict) -> dict:
+    """The map's open-loop ceiling(s) on the study's plant's equations (experiments/map_ceilings.py), the
+    reference models' saturation, and whether even the truth NMPC saturates most of the time."""
+    from ...control.saturation import MEASURES_THE_THRUSTERS
+    from ...models.boat import HERON_RECORD, model_boat
+    from ..map_ceilings import path_ceiling, star_ceilings
+    from ..study_models import references, unavailable_references
+    from .velocity_ceilings import plant_equations
+
+    eq, why = plant_equations(s["plant"], s["plant_args"])
+    boat = model_boat(next(iter(models.values()))) if models else HERON_RECORD
+    lo, hi = (np.broadcast_to(np.asarray(b, float), (2,)) for b in boat.thrust_bounds)
+    refs_here = [m for m in references() if m in doc["metrics"]]
+    out = {"truth_nmpc": {m: {"available": False, "note": n} for m, n in unavailable_references(ctx).items()},
+           "measures_the_thrusters": False, "open_loop": []}
+    for m in refs_here:
+        sat = (doc["metrics"][m].get("saturation") or {}).get("share")
+        out["truth_nmpc"][m] = {k: doc["metrics"][m].get(k) for k in ("status", "completion_s", "mean_dist")
+                                if k in doc["metrics"][m]} | {"saturation": sat}
+        out["measures_the_thrusters"] |= bool(sat is not None and sat > MEASURES_THE_THRUSTERS)
+    if eq is None:
+        out["open_loop"] = [{"label": "open-loop ceiling (any controller)", "available": False, "note": why}]
+        return out
+    if isinstance(mission, WaypointMission):
+        out["open_loop"] = star_ceilings(mission, eq, float(hi.sum()))
+    elif isinstance(mission, PathMission):
+        guess = next((_logged_thrusts(folder / doc["files"][f"log_{m}"]) for m in refs_here), None)
+        if guess is None or len(guess) < 3:
+            out["open_loop"] = [{"label": "open-loop best found", "available": False,
+                                 "note": "needs the truth NMPC's run as the search's start"}]
+        else:
+            if ctx.progress:
+                print(f"position {mission.name}: open-loop search for the map's ceiling", file=sys.stderr, flush=True)
+            out["open_loop"] = [path_ceiling(mission, eq, lo, hi, guess)]
+    return out
+
+
+def _logged_thrusts(path: Path) -> np.ndarray:
+    """The applied thrusts of a mission log (MissionRun.to_csv), without the final row (no update)."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return np.column_stack([data["F_left"], data["F_right"]])[:-1]
 
 
 def get_star(s: dict, top, heron: bool) -> Mission:
@@ -417,6 +489,9 @@ def _timing_flights(res: dict) -> int:
 
 def _publish(results: dict, res: dict) -> None:
     results["position"] = {**res["position"], "horizon": res["horizon"], "note": res["note"]}
+    maps = {tag: b["ceilings"] for tag, b in res["position"].items() if isinstance(b, dict) and "ceilings" in b}
+    if maps:
+        results.setdefault("ceilings", {})["maps"] = maps
 
 
 def _report(ctx, res: dict) -> str:

@@ -16,6 +16,7 @@ noiseless yaw runs), and beside it plain acados timed in the same process (exper
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -25,14 +26,17 @@ import numpy as np
 from ...config import HORIZONS, NOISE_STD, TS
 from ...control import references as refs
 from ...control.controller import RtiController
-from ...control.loop import ClosedLoopLog, run_closed_loop
+from ...control.loop import STALE_STATUS, ClosedLoopLog, run_closed_loop
 from ...control.options import VelocityOcpOptions
+from ...control.saturation import run_saturation
 from ...models.metrics import fit_percent
 from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from ...utils.progress import progress_bar
 from ..peers.timing import peer_setting
-from ..study_models import identified_models, in_study_order, load_identified, load_networks, study_horizons
+from ..study_models import (identified_models, in_study_order, is_reference, load_identified, load_networks,
+                            references, study_horizons, unavailable_references)
+from .velocity_ceilings import CEILINGS_VERSION, ceiling_block, open_loop_ceilings
 from .velocity_figures import plot_velocity
 from .velocity_tables import format_velocity_tables
 
@@ -107,7 +111,8 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
                "build_s": controller.build_seconds, "solver_built": controller.ocp.handle.built,
                "boat": boat.name, "boat_is_heron": boat.is_heron, "boat_limits": boat.describe(),
                "reference_scale": [float(x) for x in scale],
-               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max]}
+               "thrust_bounds": [controller.options.thrust_min, controller.options.thrust_max],
+               "saturation": run_saturation(log.tau, log.status, controller.options.thrust_box(), STALE_STATUS)}
     return log, metrics
 
 
@@ -169,13 +174,14 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
         groups.setdefault((task, H), {})[name] = log
         h = str(H)
         res["qp_failures"].setdefault(task, {}).setdefault(h, {})[name] = met["qp_failures"]
+        res.setdefault("saturation", {}).setdefault(task, {}).setdefault(h, {})[name] = met["saturation"]["share"]
         res["build_s"].setdefault(h, {})[name] = met["build_s"]
         if task == "yaw":
             t = met["timing_ms"]
             res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in (
                 "mean", "median", "max", "prep_mean", "solve_mean", "prep_max", "solve_max", "cpu_mean", "cpu_median")
                 if k in t}
-            if peers and peers.get("enabled", True):
+            if peers and peers.get("enabled", True) and not is_reference(name):  # a reference is not timed
                 bar.set_postfix_str(f"yaw H={H} {name} vs plain acados")
                 res["timing_ms"][h][name]["peer"] = _peer_run(model, H, peers, seed, plant_spec, plant_args)
         if task in ("yaw", "surge"):
@@ -216,7 +222,8 @@ def velocity_settings(ctx) -> dict:
     return {"horizons": horizons, "noisy_horizon": max(horizons), "durations_s": dur,
             "seed": int(ctx.options.get("seed", 0)), "Q": VelocityOcpOptions().Q, "R": VelocityOcpOptions().R,
             "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
-            "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx)}
+            "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx),
+            "ceilings": CEILINGS_VERSION}
 
 
 def _run_velocity(ctx, folder: Path) -> dict:
@@ -228,10 +235,32 @@ def _run_velocity(ctx, folder: Path) -> dict:
     # The thesis does not retrain the physics model on noisy data (4.5.3): it flies the noisy tasks as is.
     noisy_models = dict(fixed) | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
                                   if str(s["noisy_horizon"]) in hs}
-    return run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
-                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"],
-                              plant_spec=ctx.options.get("plant", "builtin"), plant_args=ctx.options.get("plant_args"),
-                              tasks=s["tasks"], noise_std=s["noise_std"], peers=s["peers"])
+    spec, args = ctx.options.get("plant", "builtin"), ctx.options.get("plant_args")
+    res = run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
+                             duration=s["durations_s"], noisy_horizon=s["noisy_horizon"], plant_spec=spec,
+                             plant_args=args, tasks=s["tasks"], noise_std=s["noise_std"], peers=s["peers"])
+    res["ceilings"] = _ceilings(ctx, s, res, fixed, folder)
+    atomic_write_json(folder / "velocity.json", res)
+    return res
+
+
+def _ceilings(ctx, s: dict, res: dict, fixed: dict, folder: Path) -> dict:
+    """Each task's open-loop ceiling (on the study's plant's equations) and truth-NMPC rows."""
+    import time
+
+    from ...models.boat import HERON_RECORD, model_boat
+
+    boat = model_boat(next(iter(fixed.values()))) if fixed else HERON_RECORD
+    scale = refs.boat_scale(boat.nu_min, boat.nu_max)
+    t0 = time.perf_counter()
+    if ctx.progress:
+        print("velocity: open-loop ceilings of the tasks (dynamic programs, searches)", file=sys.stderr, flush=True)
+    ol = open_loop_ceilings({t: TASKS[t] for t in s["tasks"]}, s["durations_s"], scale, boat.thrust_bounds,
+                            plant_spec=ctx.options.get("plant", "builtin"), plant_args=ctx.options.get("plant_args"),
+                            seed=s["seed"], folder=folder)
+    block = ceiling_block(res, ol, references(), unavailable_references(ctx))
+    res["ceilings_seconds"] = round(time.perf_counter() - t0, 1)
+    return block
 
 
 def _report_velocity(ctx, res: dict) -> str:
@@ -250,12 +279,17 @@ def _summary_velocity(res: dict) -> str:
     return "; ".join(parts)
 
 
+def _publish_velocity(doc: dict, res: dict) -> None:
+    doc["velocity"] = {k: res[k] for k in ("timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds",
+                                           "reference_scale", "saturation", "ceilings") if k in res}
+    if "ceilings" in res:
+        doc.setdefault("ceilings", {})["velocity"] = res["ceilings"]
+
+
 def stages() -> list:
     from ..pipeline import Stage
 
     return [Stage("velocity", "velocity NMPC experiments (Tables 4.6-4.8)", _run_velocity,
                   settings=velocity_settings, requires=(*identified_models(), "neural"),
-                  publish=lambda doc, res: doc.__setitem__("velocity", {k: res[k] for k in (
-                      "timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds", "reference_scale")
-                      if k in res}),
+                  publish=_publish_velocity,
                   report=_report_velocity, summary=_summary_velocity, weight=100.0)]
