@@ -300,6 +300,10 @@ def test_fossen_completes_a_three_waypoint_mission(controller):
     assert np.all(np.diff(run.target) >= 0)  # waypoints in order
     assert run.failures["qp_status"] == 0
     assert np.all(run.tau >= -19.88 - 1e-9) and np.all(run.tau <= 33.6 + 1e-9)
+    # the run's saturation: its updates (all rows but the final sample) with a thruster within 1 % of a bound
+    near = (run.tau[:-1] <= -19.88 + 0.5348) | (run.tau[:-1] >= 33.6 - 0.5348)
+    assert run.saturation["updates"] == len(run.tau) - 1
+    assert run.saturation["share"] == pytest.approx(near.any(axis=1).mean()) and 0.0 < run.saturation["share"] < 1.0
 
 
 def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, controller):

@@ -81,8 +81,8 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
         vel = {"timing_ms": {"20": {"plugin_net": t, "fossen": t}}, "fit": {"yaw": {"20": {"plugin_net": 88.0}}},
                "noisy_fit": {"surge": {"plugin_net": 81.5, "fossen": 77.0}}}
         md = format_velocity_tables(vel)
-        assert "| Plugin Net | 20 | 1.000 |" in md and "| Plugin Net | 81.50 | – |" in md  # no thesis value
-        assert "| Fossen | 77.00 | 77.32 |" in md  # the thesis's beside ours
+        assert "| Plugin Net | 20 | 1.000 |" in md and "| Plugin Net | 81.50 | – | – |" in md  # no saturation, thesis
+        assert "| Fossen | 77.00 | – | 77.32 |" in md  # the thesis's beside ours
         assert md.index("| Plugin Net | 20") < md.index("| Fossen | 20")  # registry order
         pos = {"star": {"status": {"plugin_net": "completed"}, "completion_s": {"plugin_net": 60.0},
                         "timing_ms": {"plugin_net": {"mean": 3.0, "max": 5.0}}},
@@ -90,8 +90,8 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
                      "max_dist": {"plugin_net": 0.9}, "fit": {"plugin_net": None},
                      "timing_ms": {"plugin_net": {"mean": 3.0}}}}
         md = format_tables(pos)
-        assert "| Plugin Net | 60.0 | completed | - |" in md
-        assert "| Plugin Net | 0.3000 | 0.9000 | undefined | completed | - | - | - |" in md
+        assert "| Plugin Net | 60.0 | completed | - | - |" in md
+        assert "| Plugin Net | 0.3000 | 0.9000 | undefined | completed | - | - | - | - |" in md
     finally:
         unregister("plugin_net")
 

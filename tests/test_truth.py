@@ -179,3 +179,45 @@ def test_the_map_ceilings_on_known_geometry():
     eq = equations_for_plant(HeronPlant())
     top = speed_bound(eq, 2 * THRUST_MAX)
     assert 2.74 < top < 3.5  # above the straight-line top speed (heron.md: about 2.74 m/s)
+
+
+def test_without_plant_equations_the_reference_stage_says_why_and_the_study_goes_on(tmp_path):
+    from usv_nmpc.data.collect import collect_dataset
+    from usv_nmpc.data.dataset import write_dataset
+    from usv_nmpc.experiments import study_models
+    from usv_nmpc.experiments.pipeline import RunContext
+    from usv_nmpc.experiments.stages import identification as ident
+
+    ds = collect_dataset(3.0, 0, plant=HeronPlant(), progress=False)
+    ds.meta = {}  # e.g. a bag from a real boat: no plant record
+    write_dataset(tmp_path / "train.csv", ds)
+    write_dataset(tmp_path / "val.csv", ds)
+    ctx = RunContext(out=tmp_path, options={"progress": False})
+    ctx._results["data"], ctx._dirs["data"] = {"train": "train.csv", "val": "val.csv"}, tmp_path
+    stage = {s.name: s for s in ident.stages()}[TRUTH]
+    res = stage.run(ctx, tmp_path / "truth")
+    assert res[TRUTH]["available"] is False and "not available" in res[TRUTH]["note"]
+    ctx._results[TRUTH], ctx._dirs[TRUTH] = res, tmp_path / "truth"
+    assert TRUTH not in study_models.identified_paths(ctx)  # the later stages fly the others
+    assert "not available" in study_models.unavailable_references(ctx)[TRUTH]
+    assert "Not available on this boat" in stage.report(ctx, res)
+
+
+def test_the_ceiling_block_flags_a_task_where_even_the_truth_nmpc_saturates():
+    from usv_nmpc.experiments.stages.velocity_ceilings import ceiling_block
+    from usv_nmpc.experiments.stages.velocity_tables import format_velocity_tables
+
+    ol = {"kind": "bound", "fit": 91.6, "best_found": 91.4, "on_plant": 85.0, "method": "dynamic program",
+          "relaxations": ["no thruster lag"], "available": True}
+    res = {"noisy_fit": {"yaw": {"fossen": 81.1, TRUTH: 80.1}, "surge": {"fossen": 90.0, TRUTH: 91.0}},
+           "saturation": {"noisy-yaw": {"20": {"fossen": 0.9, TRUTH: 0.86}},
+                          "noisy-surge": {"20": {"fossen": 0.3, TRUTH: 0.05}}}}
+    res["ceilings"] = ceiling_block(res, {"noisy-yaw": ol, "noisy-surge": dict(ol, kind="best found")}, [TRUTH], {})
+    assert res["ceilings"]["noisy-yaw"]["measures_the_thrusters"]
+    assert not res["ceilings"]["noisy-surge"]["measures_the_thrusters"]
+    assert res["ceilings"]["noisy-yaw"]["truth_nmpc"][TRUTH] == {"fit": {"20": 80.1}, "saturation": {"20": 0.86}}
+    md = format_velocity_tables(res)
+    assert "noisy-yaw: the truth NMPC saturates in more than half of the updates" in md
+    assert "noisy-surge: the truth NMPC" not in md
+    assert "| Fossen | 81.10 | 90 |" in md  # fit, saturated share, thesis
+    assert "| open-loop ceiling, any controller (bound) | 91.60 | |" in md

@@ -82,8 +82,9 @@ def star_ceilings(mission, eq, hi_sum: float) -> list[dict]:
              "path_m": L, "u_ref": mission.u_ref, "format": ".1f"}]
 
 
-def _track_distance(track, x, y):
-    """CasADi: the exact distance of (x, y) to the track (min over its lines and arcs)."""
+def _track_distance2(track, x, y):
+    """CasADi: the exact squared distance of (x, y) to the track (min over its lines and arcs); squared,
+    so its derivative stays finite on the track."""
     import casadi as ca
 
     from ..control.tracks import Arc, Line
@@ -94,18 +95,17 @@ def _track_distance(track, x, y):
             (ax, ay), (bx, by) = seg.start, seg.end
             dx, dy = bx - ax, by - ay
             t = ca.fmin(ca.fmax(((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy), 0.0), 1.0)
-            ds.append(ca.sqrt((x - ax - t * dx) ** 2 + (y - ay - t * dy) ** 2))
+            ds.append((x - ax - t * dx) ** 2 + (y - ay - t * dy) ** 2)
         elif isinstance(seg, Arc):
             cx, cy = seg.center
-            rad = ca.sqrt((x - cx) ** 2 + (y - cy) ** 2)
+            rad = ca.sqrt((x - cx) ** 2 + (y - cy) ** 2 + 1e-12)
             phi = ca.atan2(y - cy, x - cx)
             sgn = math.copysign(1.0, seg.sweep)
             delta = sgn * (phi - seg.start_angle)
             delta = delta - 2 * math.pi * ca.floor(delta / (2 * math.pi))
-            on_arc = ca.fabs(rad - seg.radius)
             p0, p1 = seg.point(0.0), seg.point(seg.length)
-            ends = ca.fmin(ca.sqrt((x - p0[0]) ** 2 + (y - p0[1]) ** 2), ca.sqrt((x - p1[0]) ** 2 + (y - p1[1]) ** 2))
-            ds.append(ca.if_else(delta <= abs(seg.sweep), on_arc, ends))
+            ends = ca.fmin((x - p0[0]) ** 2 + (y - p0[1]) ** 2, (x - p1[0]) ** 2 + (y - p1[1]) ** 2)
+            ds.append(ca.if_else(delta <= abs(seg.sweep), (rad - seg.radius) ** 2, ends))
         else:
             raise ValueError(f"unknown track segment {type(seg).__name__}")
     out = ds[0]
@@ -155,9 +155,9 @@ def path_ceiling(mission, eq, lo, hi, guess: np.ndarray, *, iterations: int = SE
     roll = _pose_rollout(eq, N, SEARCH_SUBSTEP)
     Fs = ca.MX.sym("F", 2, N - 1)
     zs = roll(ca.DM(start), Fs)
-    dist = ca.vertcat(*[_track_distance(mission.track, zs[3, k], zs[4, k]) for k in range(N - 1)])
+    dist2 = ca.vertcat(*[_track_distance2(mission.track, zs[3, k], zs[4, k]) for k in range(N - 1)])
     d0 = float(mission.track.distances(np.asarray(mission.start[:2])[None])[0])
-    cost = (ca.sum1(ca.sqrt(dist ** 2 + SMOOTH)) + d0) / N \
+    cost = (ca.sum1(ca.sqrt(dist2 + SMOOTH)) + d0) / N \
         + END_WEIGHT * ((zs[3, N - 2] - end[0]) ** 2 + (zs[4, N - 2] - end[1]) ** 2)
     flat = ca.vec(Fs)
     fg = ca.Function("fg", [flat], [cost, ca.gradient(cost, flat)])
@@ -179,7 +179,7 @@ def path_ceiling(mission, eq, lo, hi, guess: np.ndarray, *, iterations: int = SE
     plant_pts = _fly(mission, eq, best)
     return {"label": "open-loop best found (not a bound; reaches the end in the truth NMPC's time)",
             "kind": "best found", "value": float(d.mean()), "max_dist": float(d.max()), "format": ".4f",
-            "end_miss_m": reached, "samples": N, "iterations": int(res.nit),
+            "end_miss_m": reached, "samples": N, "iterations": int(res.nit), "search": str(res.message),
             "on_plant": float(mission.track.distances(plant_pts).mean()),
             "relaxations": ["no thruster lag", "no actuation latency", "no measurement noise"],
             "seconds": round(time.perf_counter() - t0, 2)}

@@ -41,28 +41,21 @@ def equations_for_plant(plant) -> HeronEquations | None:
     return None
 
 
-def _notes_for_heron(params, latency_jitter: float, disturbance: dict | None) -> list[str]:
+def _notes_for_heron(latency_jitter: float, disturbance) -> list[str]:
+    """What these equations leave out of the recorded plant (its latency jitter, a disturbance)."""
+    from ..plant.disturbance import Disturbance
+
     notes = []
     if latency_jitter > 0:
         notes.append(f"the plant jitters its latency (std {latency_jitter:g} s); these equations hold it at "
                      "its mean")
-    if disturbance and any(float(v) != 0.0 for k, v in _flat(disturbance) if k not in ("current_period",
-                                                                                       "wave_period_range",
-                                                                                       "wave_components", "seed")):
+    try:
+        active = isinstance(disturbance, dict) and Disturbance(**disturbance).active
+    except (TypeError, ValueError):
+        active = True  # a record we cannot read: say so rather than claim exactness
+    if active:
         notes.append("the data's plant had a disturbance (current, wind or waves) that these equations leave out")
     return notes
-
-
-def _flat(d: dict, prefix: str = ""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _flat(v, k)
-        elif isinstance(v, (list, tuple)):
-            for x in v:
-                if isinstance(x, (int, float)):
-                    yield prefix or k, x
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            yield prefix or k, v
 
 
 def _heron_from_record(rec: dict) -> tuple[HeronEquations, list[str]]:
@@ -77,7 +70,7 @@ def _heron_from_record(rec: dict) -> tuple[HeronEquations, list[str]]:
     latency = rec.get("latency")
     latency = float(params.latency if latency is None else latency)
     eq = HeronEquations(params, latency, float(settings.get("odom_phase", 0.0) or 0.0), float(rec.get("ts", 0.1)))
-    return eq, _notes_for_heron(params, float(settings.get("jitter_std", 0.0) or 0.0), settings.get("disturbance"))
+    return eq, _notes_for_heron(float(settings.get("jitter_std", 0.0) or 0.0), settings.get("disturbance"))
 
 
 def _hook_model(plant) -> Predictor | None:

@@ -51,8 +51,8 @@ def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = Tru
 
 
 def _models(p: Mapping, train, val) -> tuple[dict, dict]:
-    from ...models.registry import predictor_class
     from ...engine import report_progress
+    from ...models.registry import is_reference, predictor_class
     from ..jobs import train_model
 
     point, seed = p["point"], int(p["seed"])
@@ -63,7 +63,8 @@ def _models(p: Mapping, train, val) -> tuple[dict, dict]:
         t0, c0 = time.perf_counter(), time.process_time()
         if name in p["identified"]:
             models[name] = predictor_class(name)().fit(train, val, progress=False)
-            training[name] = {"variant": "identified on the clean data"}
+            training[name] = {"variant": "the plant's own equations (a reference)" if is_reference(name)
+                              else "identified on the clean data"}
         else:
             cfg = dict(p["architectures"][name], epochs=int(p["epochs"][name]), seed=seed, torch_threads=1)
             if p["noise_training"] == AUGMENT and float(point["noise_std"]) > 0:

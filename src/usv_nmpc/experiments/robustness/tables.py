@@ -8,7 +8,7 @@ from ...models.registry import label, model_info
 from .grid import AXES, AXIS_TITLES, AXIS_UNITS
 from .stats import (CONFIDENCE, METRICS, OPEN_LOOP, OPEN_LOOP_NOISY, SATURATION, axis_points, cell,
                     higher_is_better, paired, state, t_quantile, winner)
-from ..study_models import competitors, in_study_order
+from ..study_models import competitors, in_study_order, is_reference
 
 WIDE_SPREAD = 5.0  # [fit points] a seed std above this is a finding of its own (our choice)
 
@@ -255,7 +255,12 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
               f"{d['current']:g} m/s; the thesis's point is marked. Open-loop MSE(H): the same models on the point's "
               "clean validation data"
               + ("; noisy inputs: the same windows with the point's sigma on the input velocities, clean targets."
-                 if any(OPEN_LOOP_NOISY in r for r in t["rows"]) else "."),
+                 if any(OPEN_LOOP_NOISY in r for r in t["rows"]) else ".")
+              + (" Saturated: the share of updates with a thruster within 1 % of its range from a bound, per task."
+                 if any(k.startswith(SATURATION) for r in t["rows"] for k in r) else "")
+              + (" " + ", ".join(label(m) for m in t["models"] if is_reference(m))
+                 + ": the plant's own equations at the point's latency (a reference: a ceiling row, never counted in "
+                 "the comparisons below)." if any(is_reference(m) for m in t["models"]) else ""),
               "", format_table(t), "",
               f"**Reading** (computed from the table; two models, or one model at two points, are compared on "
               f"their per-seed differences: 'clearly' = the mean paired difference is outside its "

@@ -35,7 +35,7 @@ from ..peers.timing import peer_setting
 from ..study_models import identified_models, identified_paths, in_study_order, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
-MAP_CEILINGS_VERSION = 1  # bump when the maps' open-loop ceilings change (it keys the stage's cache)
+MAP_CEILINGS_VERSION = 2  # bump when the maps' open-loop ceilings change (it keys the stage's cache)
 S_SNAPSHOTS = (0.0, 5.0, 7.5, 12.5, 15.0, 20.0)  # Figs. 4.28-4.30
 
 

@@ -276,6 +276,10 @@ def _summary_velocity(res: dict) -> str:
     parts = [f"noisy {task} fit " + ", ".join(f"{label(m)} {res['noisy_fit'][task][m]:.1f} %"
                                                 for m in in_study_order(res["noisy_fit"][task]))
              for task in ("surge", "yaw") if res["noisy_fit"].get(task)]
+    bound = [t for t, c in (res.get("ceilings") or {}).items() if c.get("measures_the_thrusters")]
+    if bound:
+        parts.append("the truth NMPC saturates in over half the updates of " + ", ".join(bound)
+                     + " (they measure the thrusters, not the model)")
     return "; ".join(parts)
 
 
