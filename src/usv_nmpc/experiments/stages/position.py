@@ -32,7 +32,7 @@ from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
 from ..peers.timing import peer_setting
-from ..study_models import identified_models, identified_paths, in_study_order, network_dirs
+from ..study_models import identified_models, identified_paths, in_study_order, is_reference, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
 MAP_CEILINGS_VERSION = 2  # bump when the maps' open-loop ceilings change (it keys the stage's cache)
@@ -424,6 +424,9 @@ def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, pro
     for name in in_study_order(models):
         model = models[name]
         if name not in star["timing_ms"]:
+            continue
+        if is_reference(name):
+            star["timing_ms"][name]["peer"] = {"skipped": "a reference model: not timed against plain acados"}
             continue
         if s["plant"] != "builtin" or s["plant_args"] or not model_boat(model).is_heron:
             star["timing_ms"][name]["peer"] = {"skipped": "plain acados is timed on the built-in Heron only"}

@@ -181,7 +181,9 @@ def run_velocity_study(models: dict, noisy_models: dict, out_dir, progress: bool
             res["timing_ms"].setdefault(h, {})[name] = {k: t[k] for k in (
                 "mean", "median", "max", "prep_mean", "solve_mean", "prep_max", "solve_max", "cpu_mean", "cpu_median")
                 if k in t}
-            if peers and peers.get("enabled", True) and not is_reference(name):  # a reference is not timed
+            if peers and peers.get("enabled", True) and is_reference(name):
+                res["timing_ms"][h][name]["peer"] = {"skipped": "a reference model: not timed against plain acados"}
+            elif peers and peers.get("enabled", True):
                 bar.set_postfix_str(f"yaw H={H} {name} vs plain acados")
                 res["timing_ms"][h][name]["peer"] = _peer_run(model, H, peers, seed, plant_spec, plant_args)
         if task in ("yaw", "surge"):
