@@ -12,3 +12,15 @@ def ray_cluster():
              log_to_driver=False)
     yield ray
     ray.shutdown()
+
+
+# The robustness grid trains and flies every model again at each point: tested on its own in
+# tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """`usv-nmpc reproduce --quick --no-robustness --seed 0` on the built-in Heron, once per session,
+    in a process of its own under the golden kernels where the machine has them (golden_study.py).
+    test_reproduce.py checks its tables and reruns, test_golden.py its numbers."""
+    from golden_study import run_study
+
+    return run_study(tmp_path_factory.mktemp("quick-study") / "study")

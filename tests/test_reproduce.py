@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from golden_study import STUDY_ARGS
 from usv_nmpc.cli import main
 
 
@@ -148,13 +149,10 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
-# The robustness grid (#15) trains and flies every model again at each point: tested on its own in
-# tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study")
-    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress", "--no-robustness"]) == 0
-    return out
+def quick_run(quick_study):
+    """The session's quick study (conftest.py), shared with test_golden.py: one study run per suite."""
+    return quick_study.out
 
 
 @pytest.mark.slow
@@ -187,7 +185,7 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
 @pytest.mark.slow
 def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
-    assert main(["reproduce", "--out", str(quick_run), "--quick", "--no-progress", "--no-robustness"]) == 0
+    assert main([*STUDY_ARGS, "--out", str(quick_run)]) == 0  # the fixture's command, in this process
     after = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
     assert before == after  # no stage ran again
     (quick_run / "report.md").unlink()
