@@ -1,6 +1,9 @@
 """Fixtures shared by several test modules."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 
 
@@ -8,7 +11,17 @@ import pytest
 def ray_cluster():
     """A Ray on the loopback with 2 CPUs for the module's tests (skipped without Ray)."""
     ray = pytest.importorskip("ray")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             log_to_driver=False)
+    # The Ray workers import test job functions (tests/gates.py) too: tests/ on their path.
+    tests = str(Path(__file__).resolve().parent)
+    old = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join([tests, *([old] if old else [])])
+    try:
+        ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+                 log_to_driver=False)
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = old
     yield ray
     ray.shutdown()

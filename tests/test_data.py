@@ -309,6 +309,31 @@ def test_dataset_errors_name_file_row_column(tmp_path, row, column, value, messa
     assert "small.csv" in text and f"row {row}" in text and f"column '{column}'" in text and message in text
 
 
+FAST_BOAT = {"name": "Fast", "F_left": [-100.0, 100.0], "F_right": [-100.0, 100.0], "u": [-1e6, 1e6],
+             "v": [-1.0, 1.0], "r": [-1.0, 1.0]}
+
+
+@pytest.mark.parametrize("column, value, plant_limits", [
+    ("x", "1e308", "absent"),
+    ("y", "-3e7", "absent"),
+    ("F_left", "1e308", None),  # a boat that declares no thrust limits still has no 1e308 N
+    ("u", "1e5", FAST_BOAT),  # declared ranges do not widen what is plausible past any boat of this kind
+])
+def test_implausible_numbers_are_an_error_naming_file_row_and_column(tmp_path, capsys, column, value, plant_limits):
+    import json
+
+    path = _small_dataset(tmp_path)
+    if plant_limits != "absent":
+        side = path.with_suffix(".json")
+        side.write_text(json.dumps({**json.loads(side.read_text()), "plant_limits": plant_limits}))
+    _corrupt(path, 17, column, value)
+    assert main(["dataset", "check", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"usv-nmpc: error: {path}: row 17, column '{column}': value ")
+    assert "far outside what a boat of this kind reaches" in err[0]
+
+
 def test_dataset_missing_column(tmp_path):
     path = _small_dataset(tmp_path)
     lines = path.read_text().splitlines()

@@ -1,5 +1,6 @@
 """The job engines: the same training jobs give the same numbers and weights on the local pool and
-on Ray (loopback only), a killed Ray worker is retried, a killed driver resumes from the cache."""
+on Ray (loopback only), a killed Ray worker is retried, a killed driver resumes from the cache.
+Jobs that must be caught running wait at a gate (tests/gates.py), so no kill races a job's end."""
 from __future__ import annotations
 
 import io
@@ -15,13 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usv_nmpc import engine as eng
 from usv_nmpc.engine import EngineError, Job, JobError, LocalEngine, RayEngine, make_engine
 from usv_nmpc.engine.cache import JobCache, run_cached
 from usv_nmpc.engine.payloads import pack_folder, unpack_folder
 from usv_nmpc.experiments.jobs import dataset_payload, payload_dataset
 
+import gates
+
 TRAIN = "usv_nmpc.experiments.jobs:train_predictor_job"
+GATE = "gates:wait_at_gate"  # tests/gates.py
 TESTS = Path(__file__).resolve().parent
 
 
@@ -107,58 +110,46 @@ def test_process_pool_and_ray_give_identical_results(jobs, reference, ray_cluste
     assert ray_cluster.is_initialized()  # the engine leaves a Ray it did not start running
 
 
-def _descendants_titled(prefix: bytes) -> list[int]:
-    """PIDs below this process (the test's raylet and its workers) whose title starts with prefix."""
-    parents = {}
-    for p in os.listdir("/proc"):
-        if p.isdigit():
-            try:
-                stat = Path(f"/proc/{p}/stat").read_text()
-                parents[int(p)] = int(stat.rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-    me, out = os.getpid(), []
-    for pid in parents:
-        try:
-            title = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if not title.startswith(prefix):
-            continue
-        p = pid
-        while p in parents and p not in (0, 1, me):
-            p = parents[p]
-        if p == me:
-            out.append(pid)
-    return out
+def _gated(job: Job, gate: Path, name: str) -> Job:
+    """`job` behind a gate (tests/gates.py): it waits there until the test opens it, then runs."""
+    return Job(job.key, GATE, {"gate": str(gate), "name": name, "inner": {"fn": job.fn, "payload": dict(job.payload)}},
+               cost=job.cost)
+
+
+def _wait_for(condition, proc=None, what: str = "", guard_s: float = 300.0):
+    """Until condition() holds (polled; the guard only turns a hang into a failure)."""
+    deadline = time.monotonic() + guard_s
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process ended before {what}: {proc.stderr.read().decode()[-2000:]}")
+        assert time.monotonic() < deadline, f"never saw {what}"
+        time.sleep(0.02)
 
 
 def test_killed_ray_worker_is_retried_with_identical_results(ray_cluster, tmp_path):
-    jobs = training_jobs(epochs=40)  # long enough to be caught running
+    """The victim waits at a gate, so it is surely running when its worker is killed; the gate
+    opens only after the kill, and the retried job then trains."""
+    jobs = training_jobs()
     victim = jobs[0]
+    gate = tmp_path / "gate"
+    gate.mkdir()
     killed: list[int] = []
-    stop = threading.Event()
 
-    def kill_once():
-        title = ("ray::" + eng.task_name(victim.key)).encode()
-        while not stop.is_set() and not killed:
-            for pid in _descendants_titled(title):
-                time.sleep(0.3)  # let it train a little, then kill it if it is still on the job
-                if pid in _descendants_titled(title):
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-                    return
-            time.sleep(0.02)
+    def kill_then_open():
+        _wait_for(lambda: gates.started(gate), what="the victim at its gate")
+        pid = gates.started(gate)[0]
+        os.kill(pid, signal.SIGKILL)
+        killed.append(pid)
+        gates.open_gate(gate)
 
-    killer = threading.Thread(target=kill_once, daemon=True)
+    killer = threading.Thread(target=kill_then_open, daemon=True)
     killer.start()
-    try:
-        with RayEngine(max_retries=2) as ray_engine:
-            remote = ray_engine.run(jobs, progress=False)
-    finally:
-        stop.set()
-        killer.join(5)
-    assert killed, "the worker running the job was never seen"
+    with RayEngine(max_retries=2) as ray_engine:
+        remote = ray_engine.run([_gated(victim, gate, "victim"), *jobs[1:]], progress=False)
+    killer.join(60)
+    assert killed, "the worker running the job was never killed"
+    pids = gates.started(gate)
+    assert len(pids) == 2 and pids[1] != killed[0]  # a second attempt, in another worker
     assert_same(LocalEngine(workers=1).run([victim], progress=False), {victim.key: remote[victim.key]}, tmp_path)
     assert sorted(remote) == sorted(j.key for j in jobs)
 
@@ -175,27 +166,33 @@ def test_failing_job_raises_job_error_naming_it(ray_cluster):
 DRIVER = """
 import sys
 sys.path.insert(0, {tests!r})
-from test_engine import training_jobs
+from pathlib import Path
+from test_engine import _gated, training_jobs
 from usv_nmpc.engine import LocalEngine
+from usv_nmpc.engine.base import ordered
 from usv_nmpc.engine.cache import JobCache, run_cached
-run_cached(LocalEngine(workers=1), training_jobs(), JobCache({cache!r}), progress=False)
+jobs = ordered(training_jobs())  # the order they run in; all but the first wait at a gate that stays shut
+jobs = jobs[:1] + [_gated(j, Path({gate!r}), str(i)) for i, j in enumerate(jobs[1:])]
+run_cached(LocalEngine(workers=1), jobs, JobCache({cache!r}), progress=False)
 """
 
 
 def test_sigkilled_driver_resumes_with_only_the_missing_jobs(jobs, reference, tmp_path):
-    cache = JobCache(tmp_path / "stage")
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER.format(tests=str(TESTS), cache=str(cache.folder))],
+    cache, gate = JobCache(tmp_path / "stage"), tmp_path / "gate"
+    gate.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER.format(tests=str(TESTS), cache=str(cache.folder),
+                                                                 gate=str(gate))],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 60
-        while not cache.keys() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
+    try:  # one job finished and stored, the next one running (held at its gate): kill the driver
+        _wait_for(lambda: cache.keys() and gates.started(gate), proc, "a stored job and a running one")
         os.kill(proc.pid, signal.SIGKILL)
     finally:
+        if proc.poll() is None:
+            proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
     finished = cache.keys()
-    assert 1 <= len(finished) < len(jobs)
+    assert len(finished) == 1
     rerun: list[str] = []
     results = run_cached(LocalEngine(workers=1), jobs, cache, progress=False,
                          on_result=lambda job, r: rerun.append(job.key))

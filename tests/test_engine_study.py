@@ -117,6 +117,31 @@ def test_a_stage_table_over_seeds_is_the_single_seed_table_with_spread():
     assert "| 50 | 0.020000 |" in one and "| 50 | 0.020000 |" in both  # the same in every seed: no ±
 
 
+# `reproduce` with every job after the first three (in the order they run) held at a gate that
+# stays shut (tests/gates.py): the kill always finds three stored jobs and the rest unfinished.
+HELD_STUDY = """
+import sys
+sys.path.insert(0, {tests!r})
+from usv_nmpc import engine as eng
+from usv_nmpc.engine.base import ordered
+
+real = eng.Engine.run
+
+
+def run(self, jobs, **kw):
+    jobs = ordered(jobs)
+    held = [eng.Job(j.key, "gates:wait_at_gate", {{"gate": {gate!r}, "name": str(i),
+                                                   "inner": {{"fn": j.fn, "payload": dict(j.payload)}}}}, j.cost)
+            for i, j in enumerate(jobs[3:])]
+    return real(self, jobs[:3] + held, **kw)
+
+
+eng.Engine.run = run
+from usv_nmpc.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 @pytest.mark.slow
 def test_a_sigkilled_study_resumes_its_stage_with_only_the_missing_jobs(runs, tmp_path):
     """SIGKILL of `reproduce` mid-sweep, then the same command: only the jobs that had not returned
@@ -128,27 +153,31 @@ def test_a_sigkilled_study_resumes_its_stage_with_only_the_missing_jobs(runs, tm
     import sys
     import time
 
+    import gates
+
     out, single, _, _ = runs
-    study = tmp_path / "study"
+    study, gate = tmp_path / "study", tmp_path / "gate"
+    gate.mkdir()
     shutil.copytree(out["local"], study)  # the data stage is cached; the sweep must run again
     for folder in (study / "stages").glob("sweep-*"):
         shutil.rmtree(folder)
-    cmd = [sys.executable, "-m", "usv_nmpc.cli", *QUICK_SWEEP, "--out", str(study), "--engine", "local"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    script = tmp_path / "held_study.py"
+    script.write_text(HELD_STUDY.format(tests=str(Path(__file__).resolve().parent), gate=str(gate)))
+    cmd = [sys.executable, str(script), *QUICK_SWEEP, "--out", str(study), "--engine", "local"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((study / "jobs").glob("sweep-*/*.json"))) >= 3:
-                break
-            time.sleep(0.2)
-        assert proc.poll() is None, "the sweep finished before it could be killed"
+        deadline = time.monotonic() + 600  # a guard against a hang, not a timing
+        while not (len(list((study / "jobs").glob("sweep-*/*.json"))) == 3 and gates.started(gate)):
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "three stored jobs and a held one never showed"
+            time.sleep(0.05)
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool workers (their own process group)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     kept = len(list((study / "jobs").glob("sweep-*/*.json")))
-    assert kept >= 3 and not list((study / "stages").glob("sweep-*/result.json"))
+    assert kept == 3 and not list((study / "stages").glob("sweep-*/result.json"))
 
     calls = []
     real = eng.Engine.run

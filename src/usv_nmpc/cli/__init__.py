@@ -1,4 +1,5 @@
-"""The `usv-nmpc` command line: argument parsing only, one module per command group.
+"""The `usv-nmpc` command line: argument parsing and one-line errors; the work is done by the package
+(one module here per command group).
 
 Exit codes: 0 success; 1 an internal failure (a bug, a failed build or stage: the message says which);
 2 a user error (bad argument, unusable file or folder, busy port: one line `usv-nmpc: error: ...`);
@@ -17,6 +18,13 @@ import warnings
 
 from ..utils.errors import Interrupted, UserError
 from .args import EXIT_DEGRADED, EXIT_USAGE
+
+DESCRIPTION = ("Learn the dynamics of a twin-thruster boat (the built-in Heron simulation, a boat behind rosbridge, "
+               "or your own plant) from data and steer it with nonlinear MPC (acados SQP-RTI): collect data, "
+               "identify and train models, track velocities, fly missions, and reproduce the thesis's study.")
+EPILOG = ("exit codes: 0 success; 1 an internal failure (the message says which); 2 a bad argument or file; "
+          "3 a degraded run (stale data, solver fallbacks, a mission not completed); 130 / 143 interrupted "
+          "(rerun to resume). --debug shows the traceback of an error.")
 
 # Errors a user can fix; anything else is a bug and keeps its traceback under --debug only too.
 USER_ERRORS = (UserError, ValueError, FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError,
@@ -37,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
     from . import control, data, experiments, models, plant
 
-    parser = Parser(prog="usv-nmpc", description=__doc__.splitlines()[0])
+    parser = Parser(prog="usv-nmpc", description=DESCRIPTION, epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"usv-nmpc {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
+from ..utils.limits import ALLOW_FLAG, SEED_MAX, Limit, check_size
 
 Invalid = argparse.ArgumentTypeError
 EXIT_USAGE = 2  # a user error (see cli/__init__.py for every exit code)
@@ -63,6 +64,14 @@ def nonneg_int(text: str) -> int:
     val = _number(text, int)
     if val < 0:
         raise Invalid(f"expected an integer >= 0, got {text}")
+    return val
+
+
+def seed(text: str) -> int:
+    """A random seed: an integer in 0 .. 2^32 - 1 (numpy's and torch's seeds take it)."""
+    val = _number(text, int)
+    if not 0 <= val <= SEED_MAX:
+        raise Invalid(f"expected a seed in 0..{SEED_MAX}, got {text}")
     return val
 
 
@@ -162,12 +171,29 @@ def add_force(p: argparse.ArgumentParser) -> None:
                    help="replace the output even if it is not usv-nmpc's own earlier output (default: refuse)")
 
 
+def add_allow_large(p: argparse.ArgumentParser) -> None:
+    p.add_argument(ALLOW_FLAG, action="store_true",
+                   help="run sizes above their limits anyway (horizon, durations, epochs, widths, layers, seeds, "
+                        "workers ...: the message refusing one says its limit and why)")
+
+
+def check_sizes(args: argparse.Namespace, sizes: dict[str, Limit]) -> None:
+    """Before anything is built: every given size (option -> Limit; a list: each entry) within its
+    limit, unless --allow-large. One line naming the option, the limit and why (exit 2)."""
+    allow = bool(getattr(args, "allow_large", False))
+    for option, limit in sizes.items():
+        value = getattr(args, option.lstrip("-").replace("-", "_"), None)
+        for v in (value if isinstance(value, (list, tuple)) else [value]):
+            if v is not None:
+                check_size(v, limit, option, allow)
+
+
 def require_output(path: Path, force: bool, what: str = "--out") -> Path:
     """Before any work: `path` may be written as a whole (ours, empty, new, or --force)."""
     return check_output_dir(path, force, what=what)
 
 
-__all__ = ["finite_float", "positive_float", "nonneg_float", "fraction", "positive_int", "nonneg_int", "port",
+__all__ = ["finite_float", "positive_float", "nonneg_float", "fraction", "positive_int", "nonneg_int", "seed", "port",
            "existing_file", "existing_dir", "output_dir", "output_csv", "plant_address", "plant_spec",
-           "add_plant", "add_force",
+           "add_plant", "add_force", "add_allow_large", "check_sizes",
            "require_output"]

@@ -1,4 +1,5 @@
-"""`usv-nmpc control velocity|position`: closed-loop NMPC runs (thesis 4.5 / 4.6).
+"""`usv-nmpc control velocity|position`: closed-loop NMPC runs (thesis 4.5 / 4.6) on the built-in
+Heron or any boat (--plant).
 
 A run whose stale-observation fraction exceeds --max-stale (default 5 % of the steps) or whose
 solver fell back to the previous plan on more than --max-fallbacks of the steps (default 0: any
@@ -17,8 +18,9 @@ from ..models import available_models
 from ..models.metrics import fit_defined, fit_note, format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
-from .args import (EXIT_DEGRADED, add_force, add_plant, existing_dir, fraction, nonneg_float, nonneg_int, output_dir,
-                   positive_float, positive_int, require_output)
+from ..utils.limits import HORIZON, RUN_S, check_size
+from .args import (EXIT_DEGRADED, add_allow_large, add_force, add_plant, check_sizes, existing_dir, fraction,
+                   nonneg_float, output_dir, positive_float, positive_int, require_output, seed)
 from .modelpaths import default_model, find_model, load_model
 
 TASKS = ("yaw", "surge", "noisy-surge", "noisy-yaw")
@@ -54,14 +56,20 @@ def _add_run_options(p: argparse.ArgumentParser, boat: str) -> None:
                         "default 0: any)")
     p.add_argument("--out", required=True, type=output_dir, help="output folder (replaced by a rerun)")
     add_force(p)
-    p.add_argument("--no-progress", action="store_true")
+    add_allow_large(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_plant(p, boat)
 
 
 def _check_run(args: argparse.Namespace) -> Path:
-    """Before anything is loaded or built: --out may be written, and a malformed --plant-arg fails here."""
+    """Before anything is loaded or built: the sizes, --out may be written, a malformed --plant-arg."""
+    from ..control.acados_env import check_solver_fits
     from ..plant.factory import parse_plant_args
 
+    check_sizes(args, {"--horizon": HORIZON, "--duration": RUN_S})
+    # Even with --allow-large: a horizon whose solver cannot fit in memory (acados would crash). The
+    # smallest model (3 states) needs the least; the build checks again with the model's own size.
+    check_solver_fits(args.horizon, 3, 2, what=f"--horizon {args.horizon}")
     out = require_output(args.out, args.force)
     parse_plant_args(args.plant_arg)
     return out
@@ -70,9 +78,9 @@ def _check_run(args: argparse.Namespace) -> Path:
 def _add_velocity(sub) -> None:
     p = sub.add_parser(
         "velocity", help="velocity-tracking NMPC run (thesis 4.5)",
-        description="Track a thesis velocity reference (4.5.1-4.5.3) with the SQP_RTI NMPC around one model on the "
-                    "built-in Heron. Writes DIR/metrics.json (fit eq. 4.8, time per update, QP failures), "
-                    "DIR/log.csv and DIR/figure.png.")
+        description="Track a thesis velocity reference (4.5.1-4.5.3) with the SQP_RTI NMPC around one model, on the "
+                    "built-in Heron or the boat --plant names. Writes DIR/metrics.json (fit eq. 4.8, time per "
+                    "update, QP failures), DIR/log.csv and DIR/figure.png.")
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--model", required=True, choices=available_models())
     p.add_argument("--horizon", type=positive_int, default=20,
@@ -85,7 +93,7 @@ def _add_velocity(sub) -> None:
                    help="run length [s] (default 40 / 30 for noisy tasks)")
     p.add_argument("--noise-std", type=nonneg_float, default=None,
                    help="velocity measurement noise std (default: task's)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="plant seed (noise)")
+    p.add_argument("--seed", type=seed, default=0, help="plant seed (noise)")
     p.add_argument("--Q", type=nonneg_float, nargs=3, default=None, metavar=("QU", "QV", "QR"),
                    help="tracking weights (default 1e4 1e4 1e4, Section 4.5)")
     p.add_argument("--R", type=nonneg_float, nargs=2, default=None, metavar=("R1", "R2"),
@@ -154,8 +162,13 @@ def _run_velocity(args: argparse.Namespace) -> int:
 
 
 def _add_position(sub) -> None:
-    p = sub.add_parser("position", help="position NMPC on a map (thesis 4.6): star, s, or a mission JSON file")
-    p.add_argument("--map", default="star", help="'star', 's' or a mission JSON file (see control/missions.py)")
+    p = sub.add_parser("position", help="position NMPC on a map (thesis 4.6): star, s, or a mission JSON file",
+                       description="Fly a mission (waypoints or a path) with the position NMPC around one or more "
+                                   "models, on the built-in Heron or the boat --plant names. Writes "
+                                   "DIR/<map>_metrics.json, a CSV log per model and the figures; exit 3 when the "
+                                   "mission is not completed.")
+    p.add_argument("--map", default="star", help="'star', 's' or a mission JSON file (waypoints or a path; the "
+                                                 "format is in control/missions.py)")
     p.add_argument("--model", default=None, choices=available_models(), action="append", dest="models",
                    help="model to fly; repeat to compare several on the same map (default: the first with published "
                         "parameters, i.e. no training needed)")
@@ -165,7 +178,7 @@ def _add_position(sub) -> None:
     p.add_argument("--horizon", type=positive_int, default=20, help="prediction horizon H (default 20, thesis 4.6)")
     p.add_argument("--noise-std", type=nonneg_float, default=NOISE_STD,
                    help=f"velocity measurement noise sigma (default {NOISE_STD:g})")
-    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="plant seed (noise)")
     p.add_argument("--gif", action="store_true", help="also write an animation (GIF)")
     _add_run_options(p, "the boat to fly (a plugin boat flies the mission from wherever its reset() puts it)")
     p.set_defaults(func=_run_position)
@@ -178,6 +191,7 @@ def _run_position(args: argparse.Namespace) -> int:
 
     out = _check_run(args)
     mission = get_mission(args.map)  # a bad mission file fails here, before any model or solver
+    check_size(mission.limits.time_limit_s, RUN_S, f"--map {args.map}: time_limit_s", args.allow_large)
     names = list(dict.fromkeys(args.models or [default_model()]))
     models = {}
     for n in names:
@@ -217,8 +231,9 @@ def _run_position(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("control", help="closed-loop NMPC on the built-in Heron",
-                              description="Closed-loop NMPC runs (thesis 4.5 / 4.6).")
+    p = subparsers.add_parser("control", help="closed-loop NMPC: track a velocity reference or fly a mission",
+                              description="Closed-loop NMPC runs (thesis 4.5 / 4.6) on the built-in Heron or any "
+                                          "boat (--plant).")
     sub = p.add_subparsers(dest="control_command", metavar="KIND", required=True)
     _add_velocity(sub)
     _add_position(sub)

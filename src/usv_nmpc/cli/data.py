@@ -5,7 +5,9 @@ import argparse
 from pathlib import Path
 
 from ..config import NU_MAX, NU_MIN, NU_NAMES, TS
-from .args import add_force, add_plant, existing_file, nonneg_float, nonneg_int, output_csv, positive_float
+from ..utils.limits import RECORD_S
+from .args import (add_allow_large, add_force, add_plant, check_sizes, existing_file, nonneg_float, output_csv,
+                   positive_float, seed)
 
 
 def _range_summary(ds) -> str:
@@ -48,7 +50,8 @@ def cmd_collect(args) -> int:
     from ..data.collect import check_output, write_collected
     from ..plant.factory import parse_plant_args
 
-    # Before any work: an --out that is a folder, or holds a user's file (not our dataset), is refused.
+    # Before any work: a record too long, an --out that is a folder or holds a user's file (not our dataset).
+    check_sizes(args, {"--duration": RECORD_S})
     out = check_output(Path(args.out), force=args.force)
     if args.from_bag is not None:
         return _collect_from_bag(args, out)
@@ -118,10 +121,11 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=positive_float, default=764.1,
                    help="record length [s]; rows = round(duration / 0.1) (default 764.1, the thesis training set; "
                         "the thesis validation set is 180)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of excitation and plant noise (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of excitation and plant noise (default 0)")
     p.add_argument("--out", required=True, type=output_csv,
                    help="output CSV path (sidecar written next to it as .json)")
     add_force(p)
+    add_allow_large(p)
     p.add_argument("--noise-std", type=nonneg_float, default=0.0,
                    help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
     p.add_argument("--latency", type=nonneg_float, default=None,

@@ -7,7 +7,11 @@ from pathlib import Path
 
 from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
-from .args import add_force, add_plant, existing_dir, nonneg_int, output_dir, plant_spec, positive_float, positive_int
+from ..utils.limits import EPOCHS_SCALE, SEEDS, WORKERS
+from .args import (add_allow_large, add_force, add_plant, check_sizes, existing_dir, output_dir, plant_spec,
+                   positive_float, positive_int, seed)
+
+FLAG_SIZES = {"--seeds": SEEDS, "--epochs-scale": EPOCHS_SCALE, "--workers": WORKERS}  # study sizes: study.py
 
 
 def _check_study_dir(out: Path, force: bool) -> None:
@@ -42,7 +46,7 @@ def _study(args: argparse.Namespace):
         "robustness.enabled": False if args.no_robustness else None, "robustness.full_grid": args.full_robustness}
     peers = getattr(args, "peers", None)  # --peers also asks for them in a quick run
     over |= {"study.peers": peers, "study.quick_peers": True if peers else None}
-    cfg = resolve(args.config, over)
+    cfg = resolve(args.config, over, allow_large=args.allow_large)
     try:
         plant_spec(cfg.plant.spec)
     except argparse.ArgumentTypeError as exc:
@@ -61,7 +65,8 @@ def _run_study(args: argparse.Namespace, out: Path, cfg, kept: str, **select) ->
     from ..experiments.reproduce import reproduce
     from ..experiments.study import write_resolved
 
-    opts = cfg.options() | {"progress": cfg.study.progress and sys.stderr.isatty()}
+    # progress on: a bar on a terminal, a line a minute in a log (utils/progress.py decides which)
+    opts = cfg.options() | {"progress": bool(cfg.study.progress)}
     out.mkdir(parents=True, exist_ok=True)
     write_resolved(out, cfg, str(args.config) if args.config else None)
     try:
@@ -80,28 +85,36 @@ def _robustness(args: argparse.Namespace) -> int:
     from ..experiments.study import resolve
 
     out = Path(args.out)
+    check_sizes(args, FLAG_SIZES)
     _check_study_dir(out, args.force)
     cfg = resolve(args.config, _shared_overrides(args) | {"robustness.full_grid": args.full_grid,
-                                                          "robustness.seeds": args.seeds})
+                                                          "robustness.seeds": args.seeds},
+                  allow_large=args.allow_large)
     return _run_study(args, out, cfg, f"finished grid points are kept under {out}/cache: rerun the same command "
                                       f"to resume", only=["robustness"])
 
 
 def _register_study(sub) -> None:
-    p = sub.add_parser("study", help="a study of its own (robustness: noise x latency x current in closed loop)")
+    p = sub.add_parser("study", help="a study of its own (robustness: noise x latency x current in closed loop)",
+                       description="A study beside the thesis's, with its own folder and cache.")
     group = p.add_subparsers(dest="study", metavar="STUDY", required=True, parser_class=type(p))
     r = group.add_parser("robustness", help="closed-loop fit and S-map distance of every model over a grid of "
-                                            "measurement noise, actuation latency and water current")
+                                            "measurement noise, actuation latency and water current",
+                         description="At each grid point and seed: collect data at the point's latency, identify "
+                                     "and train every model on it, and fly the noisy velocity tasks and the S map "
+                                     "with the point's noise, latency and current. Finished points are cached: a "
+                                     "rerun, or a larger grid, runs only the new ones.")
     r.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, cache/)")
     add_force(r)
     r.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",
-                   help="a study file; its [robustness] table sets the grid (see experiments/robustness.py)")
+                   help="a study file; its [robustness] table sets the grid (studies/thesis.toml lists every "
+                        "key with its default)")
     r.add_argument("--quick", action="store_true", default=None,
                    help="two points, one seed, tiny epochs, short tasks: a first look")
     r.add_argument("--full-grid", action="store_true", default=None,
                    help="every combination of the axes (36 points) instead of the default point and the extremes")
     r.add_argument("--seeds", type=positive_int, default=None, metavar="N", help="seeds per point (default 3)")
-    r.add_argument("--seed", type=nonneg_int, default=None, help="the first seed (default 0)")
+    r.add_argument("--seed", type=seed, default=None, help="the first seed (default 0)")
     r.add_argument("--epochs-scale", type=positive_float, default=None, metavar="F", help="scale every epoch count")
     r.add_argument("--engine", choices=("local", "ray"), default=None,
                    help="where the grid points run: local processes (default) or a Ray cluster")
@@ -109,11 +122,13 @@ def _register_study(sub) -> None:
                    help="the Ray head (default auto: $RAY_ADDRESS, else a local Ray)")
     r.add_argument("--workers", type=positive_int, default=None, help="local processes (default: cores)")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_allow_large(r)
     r.set_defaults(func=_robustness)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
+    check_sizes(args, FLAG_SIZES)
     _check_study_dir(out, args.force)
     cfg = _study(args)
     return _run_study(args, out, cfg, f"finished stages are kept under {out}/stages: fix the cause and rerun the "
@@ -138,7 +153,11 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("reproduce", help="run the whole study (cached, resumable) on the built-in Heron or your boat")
+    p = sub.add_parser("reproduce", help="run the whole study (cached, resumable) on the built-in Heron or your boat",
+                       description="Run the thesis's study (Chapter 4) as cached stages: collect data, identify "
+                                   "and train every model, sweep architectures, fly the velocity and position "
+                                   "NMPC, the robustness grid, and write results.json, report.md and report.html. "
+                                   "An interrupted run resumes where it stopped when rerun with the same command.")
     p.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, stages/)")
     add_force(p)
     p.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",
@@ -150,7 +169,7 @@ def register(sub) -> None:
                    help="the thesis's full architecture grid (slow)")
     p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
                    help="repeat data, training and noise over N seeds and report mean ± std (default 1)")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="the first study seed (default 0)")
+    p.add_argument("--seed", type=seed, default=None, help="the first study seed (default 0)")
     p.add_argument("--thesis-epochs", action="store_true", default=None,
                    help="train the clean models for the thesis's epochs (about 20 min more)")
     p.add_argument("--epochs-scale", type=positive_float, default=None, metavar="F",
@@ -164,17 +183,21 @@ def register(sub) -> None:
     p.add_argument("--only", nargs="+", metavar="STAGE", default=None,
                    help="run only these stages (and what they need)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--no-robustness", action="store_true", help="leave out the robustness grid (#15)")
+    p.add_argument("--no-robustness", action="store_true", help="leave out the robustness stage (closed loop over measurement noise x actuation "
+                        "latency x water current; not in the thesis)")
     p.add_argument("--peers", action=argparse.BooleanOptionalAction, default=None,
                    help="time plain acados beside our NMPC in Tables 4.6 / 4.10 (default on; off in --quick "
                         "unless --peers)")
     p.add_argument("--full-robustness", action="store_true", default=None,
                    help="the robustness stage on the full noise x latency x current grid (36 points)")
     add_plant(p, "the boat of the study (default builtin)", default=None)  # None: the study file's stands
+    add_allow_large(p)
     p.set_defaults(func=_reproduce)
 
     _register_study(sub)
 
-    p = sub.add_parser("report", help="rebuild report.html / report.md / results.json from a finished study")
+    p = sub.add_parser("report", help="rebuild report.html / report.md / results.json from a finished study",
+                       description="Rebuild report.html, report.md and results.json from the finished stages of a "
+                                   "study folder; runs nothing.")
     p.add_argument("dir", type=existing_dir, help="the folder given to `reproduce --out`")
     p.set_defaults(func=_report)

@@ -9,8 +9,9 @@ from pathlib import Path
 from ..config import HORIZONS
 from ..models import network_models
 from ..utils.io import atomic_directory, atomic_write_json, check_output_dir
-from .args import (add_force, existing_dir, existing_file, nonneg_float, nonneg_int, output_dir, positive_int,
-                   require_output)
+from ..utils.limits import EPOCHS, HORIZON, LAYERS, THREADS, WIDTH
+from .args import (add_allow_large, add_force, check_sizes, existing_dir, existing_file, nonneg_float, output_dir,
+                   positive_int, require_output, seed)
 
 
 def register(subparsers) -> None:
@@ -121,11 +122,12 @@ def _add_train(subparsers) -> None:
     p.add_argument("--epochs", type=positive_int, default=None,
                    help="epochs (default: the thesis's); another count compresses or stretches the "
                         "learning-rate schedule to the same number of halvings")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="seed of weights, shuffling and noise (default 0)")
+    p.add_argument("--seed", type=seed, default=None, help="seed of weights, shuffling and noise (default 0)")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch threads (default: 1, fastest for these small nets)")
     p.add_argument("--out", required=True, type=output_dir, help="model folder to write")
     add_force(p)
+    add_allow_large(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
@@ -135,6 +137,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from ..experiments.evaluation import evaluate_horizon
     from ..experiments.jobs import train_model
 
+    check_sizes(args, {"--horizon": HORIZON, "--layers": LAYERS, "--width": WIDTH, "--epochs": EPOCHS,
+                       "--threads": THREADS})
     out = require_output(args.out, args.force)  # before a long training run, not after it
     train = read_dataset(args.train)
     val = read_dataset(args.val) if args.val is not None else None
@@ -171,9 +175,10 @@ def _add_evaluate(subparsers) -> None:
     p.add_argument("--models", required=True, nargs="+", type=existing_dir, metavar="DIR", help="model folders")
     p.add_argument("--horizons", nargs="+", type=positive_int, default=list(HORIZONS), metavar="H",
                    help="horizons to evaluate (default: 5 12 20)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the example segment's start (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the example segment's start (default 0)")
     p.add_argument("--out", type=output_dir, default=None, help="folder for figures and evaluation.json")
     add_force(p)
+    add_allow_large(p)
     p.set_defaults(func=_run_evaluate)
 
 
@@ -182,6 +187,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from ..experiments.evaluate import evaluate_folders
     from ..experiments.report.tables import format_mse_table
 
+    check_sizes(args, {"--horizons": HORIZON})
     if args.out is not None:
         require_output(args.out, args.force)
     val = read_dataset(args.val)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import logging
 
-from .args import nonneg_float, nonneg_int, port, positive_float
+from .args import nonneg_float, port, positive_float, seed
 
 
 def cmd_serve_sim(args) -> int:
@@ -31,7 +31,7 @@ def register(subparsers) -> None:
     p.add_argument("--latency-jitter", type=nonneg_float, default=0.0, help="std of the latency jitter [s] (default 0)")
     p.add_argument("--noise-std", type=nonneg_float, default=0.0,
                    help="std of Gaussian odometry noise on u, v, r (default 0; thesis 4.5.3 uses 0.1)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of noise and jitter (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of noise and jitter (default 0)")
     p.add_argument("--rate", type=positive_float, default=1.0,
                    help="simulation speed relative to the wall clock (default 1 = real time)")
     p.add_argument("--max-duration", type=positive_float, default=None, metavar="S",

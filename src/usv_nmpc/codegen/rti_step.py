@@ -1,4 +1,4 @@
-"""acados's SQP_RTI step without its per-call re-creation of a temporary QP (issue #14.2).
+"""acados's SQP_RTI step without its per-call re-creation of a temporary QP.
 
 acados 0.2's `ocp_nlp_sqp_rti` casts its workspace twice per call (preparation and feedback), and
 each cast re-creates a temporary QP in and out (`ocp_qp_in_assign` -> HPIPM's `d_ocp_qp_create`,

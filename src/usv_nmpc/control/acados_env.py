@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..utils.io import atomic_write_json, pid_alive, sha256_json
+from ..utils.limits import HORIZON, SizeError, format_bytes, physical_memory
 
 PACKAGE = "comma-deps-acados"
 _LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
@@ -43,6 +44,58 @@ BUILD_COUNT = 0  # solvers compiled by this process (tests check that a cached o
 
 class AcadosBuildError(RuntimeError):
     """acados or a C toolchain is missing, or generating/compiling a solver failed."""
+
+
+class NativeCrash(RuntimeError):
+    """Native code (acados, a compiler) died of a signal; the message names what and which signal."""
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def solver_memory(N: int, nx: int, nu: int) -> float:
+    """Estimated bytes of an acados solver with N stages of nx states and nu inputs.
+
+    Full condensing makes the QP dense in its N nu inputs: HPIPM holds about two (N nu)^2 blocks and
+    the (N nx) x (N nu) condensing matrix, plus about 100 kB per stage. Fitted to the resident memory
+    of the Fossen velocity solver (nx = 3, nu = 2): 33 MB at N = 250, 216 MB at N = 1000."""
+    nv = float(N) * nu
+    return 8.0 * (2.0 * nv * nv + nv * float(N) * nx) + 1.0e5 * N
+
+
+def check_solver_fits(N: int, nx: int, nu: int, what: str = "the horizon") -> None:
+    """SizeError when the solver cannot fit in this machine's memory: acados 0.2 does not check its
+    allocations and would crash (a segmentation fault) creating it."""
+    need, have = solver_memory(N, nx, nu), physical_memory()
+    if have and need > have:
+        raise SizeError(f"{what}: an acados solver of {N} stages ({nx} states, {nu} inputs) needs about "
+                        f"{format_bytes(need)} of memory, more than this machine's {format_bytes(have)} "
+                        f"(acados would crash allocating it); choose a shorter horizon")
+
+
+def crash_guard(fn: Callable[[], object], what: str) -> None:
+    """Run fn() in a forked child first: if native code in it dies of a signal (a segmentation fault
+    in acados), NativeCrash naming `what` and the signal, and this process lives on. A Python error
+    in the child is left for the real call to raise."""
+    if not hasattr(os, "fork"):
+        return
+    pid = os.fork()
+    if pid == 0:  # the child: only the native call, then leave without Python's clean-up
+        code = 0
+        try:
+            fn()
+        except BaseException:
+            code = 3
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        raise NativeCrash(f"acados crashed ({signal_name(os.WTERMSIG(status))}) {what}")
 
 
 def cache_root() -> Path:
@@ -145,17 +198,29 @@ class SolverHandle:
 def _run(cmd: list[str], cwd: Path, env: dict, log: Path) -> None:
     with open(log, "ab") as fh:
         proc = subprocess.run(cmd, cwd=cwd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    if proc.returncode < 0:  # the step itself died of a signal
+        raise NativeCrash(f"building the acados solver crashed: `{' '.join(cmd)}` died of "
+                          f"{signal_name(-proc.returncode)} (in {cwd}; log {log})")
     if proc.returncode != 0:
         tail = log.read_text(errors="replace")[-3000:]
+        crashed = next((line.strip() for line in tail.splitlines()
+                        if "internal compiler error" in line or "Segmentation fault" in line
+                        or "Killed signal terminated program" in line), None)
+        if crashed:  # make survived, the compiler under it did not
+            raise NativeCrash(f"building the acados solver crashed: the C compiler died ({crashed[:200]}; "
+                              f"`{' '.join(cmd)}` in {cwd}; log {log})")
         raise AcadosBuildError(
             f"building the acados solver failed ({' '.join(cmd)} in {cwd}, exit {proc.returncode}). "
             f"Is a C toolchain installed (`apt-get install gcc make`, or build-essential)? Log tail:\n{tail}"
         )
 
 
-def _load(directory: Path, use_cython: bool):
+def _load(directory: Path, use_cython: bool, guard: bool = False):
+    """The solver in `directory`; guard: create it in a forked child first (crash_guard)."""
     at = template()
     meta = json.loads((directory / "meta.json").read_text())
+    if guard:
+        crash_guard(lambda: _load(directory, use_cython), f"creating the solver of {meta['N']} stages in {directory}")
     json_file = directory / "acados_ocp.json"
     if use_cython and meta.get("cython"):
         so = next(directory.glob("acados_ocp_solver_pyx*.so"))
@@ -227,7 +292,7 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
         real = link.resolve()
         if use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
             _add_cython(real)  # built earlier without the Cython wrapper: add it (additive, the C lib is kept)
-        solver, cy, meta = _load(real, use_cython)
+        solver, cy, meta = _load(real, use_cython, guard=_is_large(*_dims(real)))
         return SolverHandle(solver, real, key, False, time.perf_counter() - t0, cy, meta)
 
     cc = check_toolchain()
@@ -240,6 +305,8 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     model_name = f"usv_{key[:12]}"
     try:
         ocp = make_ocp(model_name)
+        dims = (int(ocp.dims.N), int(ocp.model.x.shape[0]), int(ocp.model.u.shape[0]))
+        check_solver_fits(*dims)  # before generating and compiling it
         ocp.code_export_directory = str(real)
         json_file = real / "acados_ocp.json"
         cwd = os.getcwd()
@@ -271,5 +338,19 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     (real / BUILDING).unlink()  # complete: from here on it is never cleaned as a killed build
     os.replace(tmp, link)  # publish the complete build atomically
     BUILD_COUNT += 1
-    solver, cy, meta = _load(real, use_cython)
+    solver, cy, meta = _load(real, use_cython, guard=_is_large(*dims))
     return SolverHandle(solver, real, key, True, time.perf_counter() - t0, cy, meta)
+
+
+def _dims(directory: Path) -> tuple[int, int, int]:
+    """(N, nx, nu) of a built solver, checked against this machine's memory before it is created."""
+    with open(directory / "acados_ocp.json") as fh:
+        d = json.load(fh)["dims"]
+    dims = (int(d["N"]), int(d["nx"]), int(d["nu"]))
+    check_solver_fits(*dims)
+    return dims
+
+
+def _is_large(N: int, nx: int, nu: int) -> bool:
+    """More inputs than an NMPC at the horizon limit has: create it where a crash is caught first."""
+    return N * nu > 2 * HORIZON.limit

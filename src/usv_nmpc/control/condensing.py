@@ -1,4 +1,4 @@
-"""Which HPIPM condensing an OCP gets, per (state size, horizon): the rule issue #14.6 measured.
+"""Which HPIPM condensing an OCP gets, per (state size, horizon), and the measurements behind the rule.
 
 Every OCP here is fully condensed (FULL_CONDENSING_HPIPM): the QP has 2H inputs against nx = 3 to
 71 states, so a Riccati recursion per IPM iteration (PARTIAL_CONDENSING_HPIPM) costs more than

@@ -15,7 +15,7 @@ from .velocity_ocp import VelocityOcp, build_velocity_ocp
 @dataclass
 class UpdateTiming:
     """Per-update wall times [s], and the calling thread's CPU time of each update [s]
-    (time.thread_time: leaves out preemptions by other processes on a shared machine, issue #14.5)."""
+    (time.thread_time: leaves out preemptions by other processes on a shared machine)."""
 
     prep: list = field(default_factory=list)
     solve: list = field(default_factory=list)

@@ -1,8 +1,8 @@
 """The identification dataset: one row per Ts with t, F_left, F_right, u, v, r, x, y, psi.
 
 A CSV plus a JSON sidecar (`<name>.json`) that records how it was made. Reading checks the
-columns, the numbers, the time grid and the physical limits, and names file, row and column
-of the first problem it finds. `excitation_report` says whether a record can identify a model
+columns, the numbers, the time grid, values far beyond any boat of this kind (FAR_LIMITS) and
+the boat's physical limits, and names file, row and column of the first problem it finds. `excitation_report` says whether a record can identify a model
 at all (`dataset check` and every fit use it).
 """
 from __future__ import annotations
@@ -29,6 +29,23 @@ READ_LIMITS = {
     "psi": (-4 * np.pi, 4 * np.pi),
 }
 TIME_TOL = 1e-6  # [s] tolerance on the Ts grid
+
+# Far beyond what any boat of this kind (a twin-thruster surface vessel of a few metres) reaches, whatever
+# its sidecar declares: a value past these is a broken record (a unit mix-up, an overflow, a corrupt
+# row), not a fast boat. Checked on every read, with or without the boat's own ranges above.
+FAR_LIMITS = {
+    "F_left": (-1.0e4, 1.0e4),  # [N] 10 kN: 300x the Heron's largest thrust (33.6 N, Table 4.1)
+    "F_right": (-1.0e4, 1.0e4),
+    "u": (-30.0, 30.0),  # [m/s] about 58 knots: 11x the Heron's top speed (2.74 m/s)
+    "v": (-30.0, 30.0),
+    "r": (-10.0, 10.0),  # [rad/s] 1.6 turns a second: 6.6x the Heron's largest yaw rate (1.50 rad/s, Table 4.4)
+    "x": (-2.0e7, 2.0e7),  # [m] half the Earth's circumference: no local (ENU, UTM) position is farther out
+    "y": (-2.0e7, 2.0e7),
+}
+FAR_WHY = {"F_left": "300x the Heron's largest thrust", "F_right": "300x the Heron's largest thrust",
+           "u": "11x the Heron's top speed", "v": "11x the Heron's top speed",
+           "r": "6.6x the Heron's largest yaw rate", "x": "half the Earth's circumference",
+           "y": "half the Earth's circumference"}
 
 
 def read_limits(meta: dict, side=None) -> tuple[dict, str]:
@@ -198,6 +215,14 @@ def read_dataset(path: str | Path, *, ts: float = TS, check_limits: bool = True)
         if not isinstance(meta, dict):
             raise DatasetError(f"{side}: the dataset's sidecar must be a JSON object, got {type(meta).__name__}",
                                path=side)
+    for name, (lo, hi) in FAR_LIMITS.items():
+        col = cols[name]
+        bad = np.flatnonzero((col < lo) | (col > hi))
+        if bad.size:
+            i = bad[0]
+            raise DatasetError(f"{path}: row {rows[i]}, column '{name}': value {col[i]:.6g} is far outside what a "
+                               f"boat of this kind reaches ([{lo:g}, {hi:g}], {FAR_WHY[name]}); a broken record?",
+                               path=path, row=rows[i], column=name)
     if check_limits:
         limits, whose = read_limits(meta, side)
         for name, (lo, hi) in limits.items():

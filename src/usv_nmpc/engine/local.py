@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from typing import Iterator, Mapping
 
@@ -88,6 +89,7 @@ class LocalEngine(Engine):
         try:
             with _child_env(THREAD_ENV):  # the pool spawns its workers inside submit()
                 futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
+            workers = list((getattr(pool, "_processes", None) or {}).values())  # to name a crash's signal
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -96,6 +98,8 @@ class LocalEngine(Engine):
                     job = futures[fut]
                     try:
                         result = fut.result()
+                    except BrokenProcessPool as exc:
+                        raise JobError(f"job '{job.key}' failed: {_died(workers)}") from exc
                     except Exception as exc:
                         raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
                     yield job, result
@@ -141,6 +145,23 @@ class LocalEngine(Engine):
         finally:
             torch.set_num_threads(before)
             set_progress_sink(sink)
+
+
+def _died(workers) -> str:
+    """What ended a broken pool: the signal of the worker that died first (the pool then stops the
+    others with SIGTERM), e.g. a segmentation fault in native code or the out-of-memory killer."""
+    import signal
+
+    codes = [p.exitcode for p in workers if p.exitcode is not None and p.exitcode < 0]
+    codes = [c for c in codes if c != -signal.SIGTERM] or codes
+    if not codes:
+        return "a worker process ended abruptly while the jobs ran"
+    try:
+        name = signal.Signals(-codes[0]).name
+    except ValueError:
+        name = f"signal {-codes[0]}"
+    return (f"a worker process died of {name} while the jobs ran (a crash in native code such as acados or "
+            f"torch, or the out-of-memory killer)")
 
 
 def make_engine(name: str = "local", address: str | None = None, workers: int | None = None) -> Engine:

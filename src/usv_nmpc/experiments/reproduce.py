@@ -157,7 +157,7 @@ STAGE_MODULES = (
     "usv_nmpc.experiments.stages.identification",  # identified models, neural training, Table 4.5, sweeps, latency
     "usv_nmpc.experiments.stages.velocity",  # Tables 4.6-4.8
     "usv_nmpc.experiments.stages.position",  # Tables 4.9-4.11
-    "usv_nmpc.experiments.robustness.stage",  # closed loop over noise x latency x current (#15)
+    "usv_nmpc.experiments.robustness.stage",  # closed loop over noise x latency x current
 )
 
 

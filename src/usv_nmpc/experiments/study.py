@@ -27,7 +27,9 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from ..config import HORIZONS, NOISE_STD
 from ..utils.errors import UsageError
-from .robustness.grid import RobustnessConfig
+from ..utils.limits import (EPOCHS_SCALE, GRID_JOBS, HORIZON, PEER_UPDATES, RECORD_S, SEED_MAX, SEEDS, WORKERS,
+                            SizeError, check_size)
+from .robustness.grid import RobustnessConfig, grid_size
 
 STUDY_FILE_NAME = "study.resolved.json"
 
@@ -43,10 +45,10 @@ class StudySection:
     workers: int = 0  # parallel training processes; 0 = the usable cores
     gif: bool = False  # an animation of each position run
     only: list[str] = field(default_factory=list)  # run only these stages (and what they need); empty = all
-    progress: bool = True  # progress bars (on a terminal)
+    progress: bool = True  # progress bars on a terminal, a line a minute in a log
     engine: str = "local"  # where training jobs run: "local" processes or "ray" (docs/cluster.md)
     ray_address: str = "auto"  # the Ray cluster: "auto" = $RAY_ADDRESS, else a local Ray for the run
-    peers: bool = True  # time plain acados beside our NMPC in the same run (Tables 4.6 / 4.10, issue #14)
+    peers: bool = True  # time plain acados beside our NMPC in the same run (Tables 4.6 / 4.10)
     quick_peers: bool = False  # ... in a --quick run too (its timing is not a result)
     peer_updates: int = 150  # updates per controller in those timings (our choice: bounded extra cost)
 
@@ -104,7 +106,7 @@ class StudyConfig:
     data: DataSection = field(default_factory=DataSection)
     tasks: TasksSection = field(default_factory=TasksSection)
     missions: MissionsSection = field(default_factory=MissionsSection)
-    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)  # issue #15
+    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)  # not in the thesis
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -201,8 +203,33 @@ def _build(cls, data: dict, table: str, path: Path, text: str):
     return cls(**kwargs)
 
 
-def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
-    """Values that type-check but cannot run: one error naming the key."""
+def check_sizes(cfg: StudyConfig, where: str = "study", allow_large: bool = False) -> None:
+    """Every size of the study within its limit (utils/limits.py) unless allow_large; one error naming the key."""
+
+    def size(key, value, limit):
+        check_size(value, limit, f"{where}: '{key}'", allow_large)
+
+    s, d, r = cfg.study, cfg.data, cfg.robustness
+    for key, value in (("study.seed", s.seed), ("data.train_seed", d.train_seed), ("data.val_seed", d.val_seed)):
+        if value > SEED_MAX:  # not a size: numpy and torch take no larger seed
+            raise SizeError(f"{where}: '{key}' must be a seed in 0..{SEED_MAX}, got {value}")
+    size("study.seeds", s.seeds, SEEDS)
+    size("study.epochs_scale", s.epochs_scale, EPOCHS_SCALE)
+    size("study.workers", s.workers, WORKERS)
+    size("study.peer_updates", s.peer_updates, PEER_UPDATES)
+    for k in ("train_duration", "val_duration", "quick_train_duration", "quick_val_duration"):
+        size(f"data.{k}", getattr(d, k), RECORD_S)
+        size(f"robustness.{k}", getattr(r, k), RECORD_S)
+    for k in ("horizons", "quick_horizons"):
+        for h in getattr(cfg.models, k):
+            size(f"models.{k}", h, HORIZON)
+    size("robustness.horizon", r.horizon, HORIZON)
+    size("robustness.seeds", r.seeds, SEEDS)
+    size("robustness grid (points x seeds)", grid_size(r) * r.seeds, GRID_JOBS)
+
+
+def check_config(cfg: StudyConfig, where: str = "study", allow_large: bool = False) -> StudyConfig:
+    """Values that type-check but cannot run, and sizes past their limits: one error naming the key."""
     from ..models import registry
     from ..control.missions import get_mission
 
@@ -255,6 +282,7 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
         cfg.robustness.check()
     except ValueError as exc:
         raise StudyFileError(f"{where}: {exc}") from None
+    check_sizes(cfg, where, allow_large)
     if cfg.study.only:
         from .reproduce import stages
 
@@ -265,7 +293,7 @@ def check_config(cfg: StudyConfig, where: str = "study") -> StudyConfig:
     return cfg
 
 
-def load_study(path: str | Path) -> StudyConfig:
+def load_study(path: str | Path, allow_large: bool = False) -> StudyConfig:
     """Read and check a study file; any problem is one StudyFileError naming key, file and line."""
     path = Path(path)
     try:
@@ -278,15 +306,16 @@ def load_study(path: str | Path) -> StudyConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyFileError(f"{path}: not valid TOML: {exc}") from None
-    return check_config(_build(StudyConfig, data, "", path, text), str(path))
+    return check_config(_build(StudyConfig, data, "", path, text), str(path), allow_large)
 
 
-def resolve(path: str | Path | None, overrides: dict) -> StudyConfig:
-    """The study file (or the defaults) with command-line values laid over it.
+def resolve(path: str | Path | None, overrides: dict, allow_large: bool = False) -> StudyConfig:
+    """The study file (or the defaults) with command-line values laid over it; allow_large: sizes past
+    their limits are run anyway (--allow-large).
 
     overrides: {"study.seed": 3, "plant.spec": "twinboat", "plant.args": {...}}; None values are ignored
     (the flag was not given)."""
-    cfg = load_study(path) if path is not None else StudyConfig()
+    cfg = load_study(path, allow_large) if path is not None else StudyConfig()
     for dotted, value in overrides.items():
         if value is None:
             continue
@@ -295,7 +324,7 @@ def resolve(path: str | Path | None, overrides: dict) -> StudyConfig:
         if key == "args" and section == "plant":
             value = {**sec.args, **value}
         setattr(sec, key, value)
-    return check_config(cfg, "command line" if path is None else f"{path} with the command line")
+    return check_config(cfg, "command line" if path is None else f"{path} with the command line", allow_large)
 
 
 def write_resolved(out: str | Path, cfg: StudyConfig, source: str | None) -> Path:

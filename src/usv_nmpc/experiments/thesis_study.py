@@ -23,7 +23,7 @@ EPOCH_BUDGETS: dict[str, dict[str, int]] = {
     # Latency study: the trend over latency matters, not the last digit (~400 core-seconds).
     "latency": {"msmlp": 300, "seq2seq": 150},
     "latency_quick": {"msmlp": 50, "seq2seq": 30},
-    # Robustness grid (#15): every point trains every network again, so the latency study's budget
+    # Robustness grid: every point trains every network again, so the latency study's budget
     # (the ranking over a mismatch axis, not converged numbers); "neural_noisy" for the full epochs.
     "robustness": {"msmlp": 300, "seq2seq": 150},
     "robustness_quick": {"msmlp": 20, "seq2seq": 10},

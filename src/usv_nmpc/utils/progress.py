@@ -1,19 +1,23 @@
 """One progress bar for all long work: rate and time left, on stderr.
 
 On a terminal: a tqdm bar. Elsewhere (a log file, nohup, a cluster job, CI) no carriage-return
-noise: one plain line at most every LOG_EVERY_S seconds of a bar's life (none for work shorter
-than that), and a closing line for a bar that printed any. `USV_NMPC_LOG_EVERY` (seconds, 0 = never)
-changes the interval. A hidden bar still accepts update / set_postfix_str / close, so callers never
-branch on it.
+noise: one plain line every LOG_EVERY_S seconds of a bar's life (none for work shorter than
+that), and a closing line for a bar that printed any. The line comes on time even while nothing
+advances (a solver build, one long epoch): a background ticker looks at every open bar once a
+second. `USV_NMPC_LOG_EVERY` (seconds, 0 = never) changes the interval. A hidden bar still
+accepts update / set_postfix_str / close, so callers never branch on it.
 """
 from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
-from typing import Iterable
+import weakref
+from typing import Callable, Iterable
 
 LOG_EVERY_S = 60.0  # a line a minute: readable in a log, enough to see a rate
+TICK_S = 1.0  # how often the ticker looks at the open bars [s]: a line is at most this late
 
 
 def show_progress(enabled: bool = True) -> bool:
@@ -31,6 +35,11 @@ def _log_every() -> float:
         return LOG_EVERY_S
 
 
+def _now() -> float:
+    """The bars' clock (tests put a fake one here)."""
+    return time.monotonic()
+
+
 def _clock(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     h, m = divmod(m, 60)
@@ -41,7 +50,8 @@ class LogLines:
     """tqdm's small interface, printing a plain line now and then (see the module docstring)."""
 
     def __init__(self, iterable: Iterable | None = None, *, total: float | None = None, desc: str | None = None,
-                 unit: str = "it", every: float = LOG_EVERY_S, stream=None):
+                 unit: str = "it", every: float = LOG_EVERY_S, stream=None,
+                 clock: Callable[[], float] | None = None):
         if total is None and iterable is not None:
             try:
                 total = len(iterable)  # type: ignore[arg-type]
@@ -49,8 +59,12 @@ class LogLines:
                 total = None
         self.iterable, self.total, self.desc, self.unit = iterable, total, desc or "progress", unit
         self.every, self.stream, self.n, self.postfix = float(every), stream, 0.0, ""
-        self.t0 = self.last = time.monotonic()
+        self.clock = clock or _now
+        self.t0 = self.last = self.clock()
         self.lines, self.closed = 0, False
+        self._lock = threading.Lock()  # the ticker thread prints too
+        if self.every > 0:
+            _Ticker.watch(self)
 
     def __iter__(self):
         for item in self.iterable or ():
@@ -76,8 +90,12 @@ class LogLines:
         items = {**dict(ordered_dict or {}), **kwargs}
         self.set_postfix_str(", ".join(f"{k}={v}" for k, v in items.items()))
 
+    def tick(self) -> None:
+        """Print the line if it is due, whether or not the work advanced (the ticker calls this)."""
+        self._maybe_print()
+
     def line(self, final: bool = False) -> str:
-        elapsed = time.monotonic() - self.t0
+        elapsed = self.clock() - self.t0
         if self.total:
             frac = min(1.0, self.n / self.total)
             done = f"{100 * frac:.0f}%" if self.unit == "%" else f"{self.n:g}/{self.total:g} {self.unit} ({100 * frac:.0f}%)"
@@ -96,10 +114,11 @@ class LogLines:
         return ", ".join(parts)
 
     def _maybe_print(self) -> None:
-        now = time.monotonic()
-        if self.every > 0 and not self.closed and now - self.last >= self.every:
-            self.last = now
-            self._print(self.line())
+        with self._lock:
+            now = self.clock()
+            if self.every > 0 and not self.closed and now - self.last >= self.every:
+                self.last = now
+                self._print(self.line())
 
     def _print(self, text: str) -> None:
         stream = self.stream or sys.stderr
@@ -110,9 +129,42 @@ class LogLines:
             self.every = 0.0
 
     def close(self) -> None:
-        if not self.closed and self.lines:
-            self._print(self.line(final=True))
-        self.closed = True
+        with self._lock:
+            if not self.closed and self.lines:
+                self._print(self.line(final=True))
+            self.closed = True
+
+
+class _Ticker:
+    """One daemon thread that calls tick() on every open LogLines about once a second, so a bar
+    whose work does not advance for minutes still prints its line on time."""
+
+    _bars: "weakref.WeakSet[LogLines]" = weakref.WeakSet()
+    _thread: threading.Thread | None = None
+    _guard = threading.Lock()
+
+    @classmethod
+    def watch(cls, bar: LogLines) -> None:
+        with cls._guard:
+            cls._bars.add(bar)
+            if cls._thread is None or not cls._thread.is_alive():
+                cls._thread = threading.Thread(target=cls._loop, name="usv-nmpc progress ticker", daemon=True)
+                cls._thread.start()
+
+    @classmethod
+    def _loop(cls) -> None:
+        while True:
+            time.sleep(TICK_S)
+            with cls._guard:
+                bars = [b for b in cls._bars if not b.closed]
+                for b in list(cls._bars):
+                    if b.closed:
+                        cls._bars.discard(b)
+            for b in bars:
+                try:
+                    b.tick()
+                except Exception:  # progress is informative only
+                    pass
 
 
 def progress_bar(iterable: Iterable | None = None, *, total: float | None = None, desc: str | None = None,

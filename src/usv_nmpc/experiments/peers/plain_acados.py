@@ -1,5 +1,5 @@
 """The velocity OCP as a user of acados_template writes it (as the thesis did): the reference peer
-that the study times beside ours (Table 4.6) and benchmarks/bench_peers.py imports (issue #14).
+that the study times beside ours (Table 4.6) and benchmarks/bench_peers.py imports.
 
 Same OCP as usv-nmpc's (model, cost weights, thrust bounds, SQP_RTI / GAUSS_NEWTON, QP solver),
 written the plain way:

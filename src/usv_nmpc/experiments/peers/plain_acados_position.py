@@ -1,4 +1,4 @@
-"""The position OCP in plain acados (issue #14): the reference peer the study times beside ours
+"""The position OCP in plain acados: the reference peer the study times beside ours
 (Table 4.10) and benchmarks/bench_peers.py --position imports.
 
 The plain-acados position OCP is written as a user of acados_template writes it (as the thesis did):

@@ -1,4 +1,4 @@
-"""Our NMPC timed beside plain acados in the same process (issue #14.4): the "x plain acados" columns
+"""Our NMPC timed beside plain acados in the same process: the "x plain acados" columns
 of Tables 4.6 and 4.10.
 
 Per model and horizon, after the study's own run: our controller and the same OCP written in plain
@@ -20,8 +20,8 @@ import numpy as np
 
 from ...config import TS
 
-FIRST_THRUST_TOL = 1e-6  # [N] issue #14.1: the same OCP gives the same first thrust
-PEER_UPDATES = 150  # per controller (issue #14.4: bounded extra cost)
+FIRST_THRUST_TOL = 1e-6  # [N] the same OCP gives the same first thrust
+PEER_UPDATES = 150  # per controller: a bounded extra cost per study
 QUICK_PEER_UPDATES = 30
 
 

@@ -1,10 +1,11 @@
-"""The robustness grid (issue #15): its axes, its typed configuration and its points.
+"""The robustness grid: its axes, its typed configuration and its points.
 
-Shared by the stage (robustness.py), its tables and its figures, so none of them imports another.
+Shared by the stage (stage.py), its tables and its figures, so none of them imports another.
 """
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import asdict, dataclass, field
 
 from ...config import NOISE_STD
@@ -20,13 +21,13 @@ QUICK_TASK_S = 12.0  # --quick: as the velocity stage's quick runs (velocity.QUI
 
 @dataclass
 class RobustnessConfig:
-    """The robustness stage's settings (study file table [robustness]); defaults: issue #15 and the thesis."""
+    """The robustness stage's settings (study file table [robustness]); defaults: the thesis's values and our grid."""
 
     enabled: bool = True  # part of the default reproduce; false drops it (unless --only names it)
     full_grid: bool = False  # every combination of the axes (36 points) instead of the coarse cross (6)
-    noise_stds: list[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])  # sigma on (u, v, r) (#15)
-    latencies_ms: list[float] = field(default_factory=lambda: [0.0, 50.0, 100.0])  # actuation latency (#15)
-    currents: list[float] = field(default_factory=lambda: [0.0, 0.2, 0.4])  # constant water current [m/s] (#15)
+    noise_stds: list[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])  # sigma on (u, v, r): 0 to twice the thesis's 0.1
+    latencies_ms: list[float] = field(default_factory=lambda: [0.0, 50.0, 100.0])  # actuation latency [ms]: 0 to twice the Heron's 50
+    currents: list[float] = field(default_factory=lambda: [0.0, 0.2, 0.4])  # constant water current [m/s]: up to 15 % of top speed
     default_noise_std: float = NOISE_STD  # thesis 4.5.3 / 4.6
     default_latency_ms: float = 50.0  # heron.md "Latency" (HeronParams.latency)
     default_current: float = 0.0  # the thesis runs had none (heron.md "Rigid body")
@@ -80,6 +81,14 @@ class GridPoint:
 
 def default_point(cfg: RobustnessConfig) -> GridPoint:
     return GridPoint(cfg.default_noise_std, cfg.default_latency_ms, cfg.default_current)
+
+
+def grid_size(cfg: RobustnessConfig) -> int:
+    """How many points a full run has (grid_points without building them)."""
+    axes = (cfg.noise_stds, cfg.latencies_ms, cfg.currents)
+    if cfg.full_grid:
+        return math.prod(len(v) for v in axes)
+    return 1 + sum(2 if min(v) != max(v) else 1 for v in axes)  # at most: the default point and each axis's extremes
 
 
 def grid_points(cfg: RobustnessConfig, quick: bool = False) -> list[GridPoint]:

@@ -1,4 +1,4 @@
-"""Closed-loop robustness (issue #15): where learned predictors pay off under noise, latency and current.
+"""Closed-loop robustness: where learned predictors pay off under noise, latency and current.
 
 A grid over measurement noise sigma, actuation latency and a constant water current. At every
 point and seed one engine job (job.py) collects data at the point's latency, identifies
@@ -159,7 +159,7 @@ def _report(ctx, res: dict) -> str:
     from .tables import format_report
 
     if res.get("skipped"):
-        return f"## Closed-loop robustness (issue #15)\n\n{res['skipped']} (docs/robustness-notes.md).\n"
+        return f"## Closed-loop robustness (not in the thesis)\n\n{res['skipped']} (docs/robustness-notes.md).\n"
     return format_report(res, f"stages/{ctx.stage_dir('robustness').name}", quick=ctx.quick)
 
 
@@ -188,6 +188,6 @@ def _enabled(ctx) -> bool:
 def stages() -> list:
     from ..pipeline import Stage
 
-    return [Stage("robustness", "Closed-loop robustness over noise x latency x current (#15)", _run,
+    return [Stage("robustness", "Closed-loop robustness over noise x latency x current", _run,
                   settings=robustness_settings, publish=_publish, report=_report, summary=_summary,
                   enabled=_enabled, weight=600.0)]

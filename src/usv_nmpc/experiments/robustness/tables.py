@@ -231,7 +231,7 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
     t, js = res["table"], res["settings"]["job"]
     d = t["default_point"]
     n = len(t["seeds"])
-    lines = ["## Closed-loop robustness: noise x latency x current (issue #15; not in the thesis)", ""]
+    lines = ["## Closed-loop robustness: noise x latency x current (not in the thesis)", ""]
     if quick:
         lines += ["Quick run: two points, one seed, tiny epochs and short tasks: the pipeline end to end, "
                   "not a result.", ""]

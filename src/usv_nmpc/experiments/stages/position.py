@@ -30,6 +30,7 @@ from ...control.missions import Mission, PathMission, WaypointMission, get_missi
 from ...models.metrics import format_fit
 from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
+from ...utils.progress import progress_bar
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
 from ..peers.timing import peer_setting
 from ..study_models import identified_models, in_study_order, network_dirs
@@ -123,11 +124,11 @@ def pooled_timing(runs) -> dict:
 
 def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float = NOISE_STD, seed: int = 0,
         progress: bool = False, controllers: dict | None = None, plant: str = "builtin",
-        timing_flights: int = 1, plant_args=None) -> dict:
+        timing_flights: int = 1, plant_args=None, on_flight=None) -> dict:
     """Run the mission with each model on a fresh built-in Heron (or the boat behind a ws:// plant
     address, which must be placed at the mission's start by the user); returns {name: MissionRun}.
     timing_flights > 1 (built-in plant only) flies it again that many times in all and pools the
-    time per update of every flight into the first run's timing_ms."""
+    time per update of every flight into the first run's timing_ms. on_flight(name) after each model."""
     from ...control.mission_run import run_mission
     from ...models.boat import check_same_boat, model_boat
     from ...plant.base import plant_limits
@@ -164,6 +165,8 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
             r = runs[name]
             print(f"  {mission.name} / {name}: {r.status} at t = {r.t[-1]:.1f} s, "
                   f"{r.timing_ms.get('mean', float('nan')):.3f} ms per update", file=sys.stderr)
+        if on_flight is not None:
+            on_flight(name)
     return runs
 
 
@@ -171,12 +174,14 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
 
 def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20, noise_std: float = NOISE_STD,
                  seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None,
-                 plant: str = "builtin", timing_flights: int = 1, plant_args=None, hull=None) -> dict:
+                 plant: str = "builtin", timing_flights: int = 1, plant_args=None, hull=None,
+                 on_flight=None) -> dict:
     """Fly, write per-model CSV logs, figures (and a GIF), return {"metrics": {...}, "figures": [...]}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = fly(mission, models, horizon=horizon, noise_std=noise_std, seed=seed, progress=progress,
-               controllers=controllers, plant=plant, timing_flights=timing_flights, plant_args=plant_args)
+               controllers=controllers, plant=plant, timing_flights=timing_flights, plant_args=plant_args,
+               on_flight=on_flight)
     tag = mission.name
     metrics = {name: run_metrics(mission, run) for name, run in runs.items()}
     files = {}
@@ -356,19 +361,27 @@ def _run(ctx, folder: Path) -> dict:
     if top is None and boat is not None and boat.velocity_source == "data" and not s["plant"].startswith("ws://"):
         top = float(boat.nu_max[0])  # no thrust limits to go full ahead with: the fastest surge in the training data
     docs, controllers, speeds = {}, {}, {}
-    for tag in s["maps"]:
-        mission = get_mission(tag)
-        u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
-        if u_ref != mission.u_ref:
-            mission = replace(mission, u_ref=u_ref)
-        speeds[tag] = {"u_ref": u_ref, "chosen": how}
-        docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
-                                 seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
-                                 timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
-                                 hull=None if boat is None else boat.hull)
-    pos = summarize(docs)
-    if s["peers"]["enabled"] and "star" in docs:
-        _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
+    # One bar over the stage's flights: in a log it prints its line a minute through solver builds too.
+    bar = progress_bar(total=len(s["maps"]) * len(models), desc="position NMPC flights", unit="flight",
+                       enabled=ctx.progress, leave=True)
+    try:
+        for tag in s["maps"]:
+            mission = get_mission(tag)
+            u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
+            if u_ref != mission.u_ref:
+                mission = replace(mission, u_ref=u_ref)
+            speeds[tag] = {"u_ref": u_ref, "chosen": how}
+            bar.set_postfix_str(tag)
+            docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
+                                     seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
+                                     timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
+                                     hull=None if boat is None else boat.hull, on_flight=lambda name: bar.update(1))
+        pos = summarize(docs)
+        if s["peers"]["enabled"] and "star" in docs:
+            bar.set_postfix_str("star: plain acados timed beside ours")
+            _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
+    finally:
+        bar.close()
     return {"position": pos, "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
