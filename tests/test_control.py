@@ -91,13 +91,17 @@ def test_fossen_nmpc_tracks_surge_on_its_own_model(fossen, fossen_controller):
     assert abs(log.true_nu[-20:, 0].mean() - 1.5) < 0.03
 
 
-def test_cached_solver_is_reused_without_rebuilding(fossen, fossen_controller):
+def test_cached_solver_is_reused_without_rebuilding(fossen, fossen_controller, monkeypatch):
+    def no_compiler(cmd, *a, **k):
+        raise AssertionError(f"a cached solver ran {cmd}")
+
+    monkeypatch.setattr(acados_env.subprocess, "run", no_compiler)  # no make, no gcc: nothing is compiled
+    monkeypatch.setattr(acados_env, "check_toolchain", lambda: no_compiler(["check_toolchain"]))
     before = acados_env.BUILD_COUNT
     again = RtiController(fossen, VelocityOcpOptions(horizon=H))
     assert acados_env.BUILD_COUNT == before
     assert not again.ocp.handle.built
     assert again.ocp.handle.directory == fossen_controller.ocp.handle.directory
-    assert again.build_seconds < 2.0
     # the cached solver works: same first move as the original from the same state
     w = refs.constant(u=1.0).window(0.0, H)
     fossen_controller.reset()

@@ -4,10 +4,16 @@ A fake clock stands in for the minutes; nothing here sleeps or times anything.""
 from __future__ import annotations
 
 import io
+import sys
+import threading
+from pathlib import Path
 
 import pytest
 
+from usv_nmpc.engine import Job, LocalEngine
 from usv_nmpc.utils import progress
+
+import gates
 
 
 class FakeClock:
@@ -55,31 +61,65 @@ def test_every_open_bar_in_a_log_is_watched_by_the_ticker(monkeypatch):
     quiet.close()
 
 
-TINY_STUDY = """
-[models]
-compare = ["msmlp"]
-[data]
-quick_train_duration = 30.0
-quick_val_duration = 12.0
-"""
+class _Gatekeeper(io.StringIO):
+    """stderr that opens the jobs' gate when the progress ticker (not the work) prints a line."""
+
+    def __init__(self, gate: Path):
+        super().__init__()
+        self.gate = gate
+
+    def write(self, s: str) -> int:
+        if threading.current_thread().name == progress.TICKER_NAME and "jobs 0/2" in s:
+            gates.open_gate(self.gate)
+        return super().write(s)
 
 
 @pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "pool"])
-def test_the_neural_stage_in_a_log_prints_jobs_done_rate_and_time_left(tmp_path, monkeypatch, capsys, workers):
-    """`reproduce > log 2>&1` printed nothing while the networks trained: progress was switched off
-    whenever stderr was not a terminal. Here each look at the clock is a minute later."""
+def test_jobs_that_report_nothing_still_get_their_line_a_minute(tmp_path, monkeypatch, workers):
+    """The jobs wait at a gate that only a line printed by the ticker opens: they end only if the
+    bar spoke while they were silent (in this process, or in pool workers)."""
+    monkeypatch.setattr(progress, "_now", FakeClock(step=61.0))
+    err = _Gatekeeper(tmp_path)
+    monkeypatch.setattr(sys, "stderr", err)
+    jobs = [Job(f"silent {i}", "gates:wait_at_gate", {"gate": str(tmp_path), "name": str(i), "guard_s": 120.0})
+            for i in range(2)]
+    with LocalEngine(workers) as engine:
+        results = engine.run(jobs, desc="silent jobs")
+    assert all(r["opened"] for r in results.values()), err.getvalue()
+    lines = err.getvalue().splitlines()
+    assert any(s.startswith("silent jobs: 0%") and "jobs 0/2" in s and "elapsed" in s for s in lines), lines
+    assert any("jobs 2/2" in s and "jobs/min" in s for s in lines), lines  # the rate once jobs are done
+
+
+GRID_STUDY = """
+from usv_nmpc.engine import Job
+from usv_nmpc.engine.cache import run_cached
+from usv_nmpc.experiments.pipeline import Stage
+
+
+def grid(ctx, folder):
+    jobs = [Job(f"point {i}", "gates:ran", {"gate": str(folder), "name": str(i)}) for i in range(3)]
+    res = run_cached(ctx.engine, jobs, ctx.job_cache("grid"), progress=ctx.progress, desc="grid points")
+    return {"points": len(res)}
+"""
+
+
+@pytest.mark.parametrize("flag", [[], ["--no-progress"]], ids=["default", "no-progress"])
+def test_reproduce_in_a_log_prints_its_stages_progress(tmp_path, monkeypatch, capsys, flag):
+    """`reproduce > log 2>&1` printed nothing while the neural stage trained: the command switched
+    progress off whenever stderr was not a terminal. A stage's jobs through the run's engine, each
+    look at the clock a minute later."""
+    import usv_nmpc.experiments.reproduce as rep
     from usv_nmpc.cli import main
 
+    space: dict = {}
+    exec(GRID_STUDY, space)
+    monkeypatch.setattr(rep, "stages", lambda: [space["Stage"]("grid", "a grid of jobs", run=space["grid"])])
+    monkeypatch.setattr(rep, "build_report", lambda ctx, stages, results: "# report\n")
     monkeypatch.setattr(progress, "_now", FakeClock(step=61.0))
-    (tmp_path / "tiny.toml").write_text(TINY_STUDY)
-    rc = main(["reproduce", "--quick", "--only", "neural", "--epochs-scale", "0.04", "--workers", str(workers),
-               "--config", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "study")])
-    err = capsys.readouterr().err
-    assert rc == 0, err
-    lines = err.splitlines()
-    start = next(i for i, s in enumerate(lines) if "train the networks" in s.lower() or "neural" in s.lower())
-    jobs = [s for s in lines[start:] if s.startswith("neural models: ")]
-    assert jobs, err
-    assert any("jobs 0/2" in s or "jobs 1/2" in s for s in jobs), jobs  # while the jobs run
-    assert any("left" in s and "elapsed" in s for s in jobs), jobs
-    assert any("jobs/min" in s for s in jobs), jobs  # the rate, once a job has finished
+    assert main(["reproduce", "--out", str(tmp_path / "study"), "--workers", "1", *flag]) == 0
+    lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("grid points: ")]
+    if flag:
+        assert lines == []
+    else:
+        assert any("jobs 1/3" in s and "jobs/min" in s and "left" in s for s in lines), lines

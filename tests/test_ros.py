@@ -243,16 +243,26 @@ class _Events:
         return obs
 
 
+def _runs(stale) -> list[tuple[int, int]]:
+    """(first, end) of each run of consecutive True in `stale`."""
+    s = np.concatenate([[False], np.asarray(stale, bool), [False]]).astype(int)
+    d = np.diff(s)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
 def test_velocity_nmpc_over_serve_sim_matches_in_process(fossen_controller):
+    """serve-sim in lockstep (one control period per command): the remote run does not depend on
+    how fast this machine is, so every step is one Ts of boat time."""
     from usv_nmpc.control.loop import run_closed_loop
     from usv_nmpc.models.metrics import fit_percent
     from usv_nmpc.plant.factory import make_plant
 
     ref = _surge_step()
     local = run_closed_loop(make_plant("builtin"), fossen_controller, ref, 6.0)
-    proc, port = _start_serve_sim()
+    proc, port = _start_serve_sim("--lockstep")
     try:
-        plant = make_plant(f"ws://127.0.0.1:{port}")
+        # stale_after: no wall-clock deadline a loaded machine could miss between two steps
+        plant = make_plant(f"ws://127.0.0.1:{port}", {"stale_after": "60"})
         rec = _Events(plant, {})
         try:
             remote = run_closed_loop(rec, fossen_controller, ref, 6.0)
@@ -261,11 +271,9 @@ def test_velocity_nmpc_over_serve_sim_matches_in_process(fossen_controller):
     finally:
         _stop(proc)
     assert remote.stale_steps == 0 and not any(rec.stale)
-    # Paced on the odometry clock: one sample per Ts of boat time (a late wake-up on a loaded machine
-    # returns the newest sample instead, so the next step is shorter); the loop's time starts at 0.
-    dt = np.diff(remote.t)
-    assert remote.t[0] == 0.0
-    assert np.all(dt > TS - 0.011) and np.mean(np.abs(dt - TS) < 1e-6) > 0.9, dt
+    # Paced on the odometry clock: exactly one Ts of boat time per step; the loop's time starts at 0.
+    assert remote.t[0] == 0.0 and len(remote.t) == len(local.t)
+    np.testing.assert_allclose(np.diff(remote.t), TS, atol=1e-9)
     assert np.all(np.isfinite(remote.true_nu))  # serve-sim's ground-truth topic
     fit_local = fit_percent(local.ref[:, 0], local.true_nu[:, 0])
     fit_remote = fit_percent(remote.ref[:, 0], remote.true_nu[:, 0])
@@ -276,13 +284,15 @@ def test_velocity_nmpc_over_serve_sim_matches_in_process(fossen_controller):
 
 
 def test_stale_odometry_and_lost_connection_give_zero_thrust(fossen_controller, caplog):
+    """In lockstep no odometry comes unless a command asks for it, so SIGSTOP stops it at once and
+    every step of the outage is stale; the outages' lengths do not depend on the machine's speed."""
     import signal
 
     from usv_nmpc.control.loop import STALE_STATUS, run_closed_loop
     from usv_nmpc.plant.rosbridge import RosbridgePlant
 
-    proc, port = _start_serve_sim()
-    plant = RosbridgePlant(port=port)
+    proc, port = _start_serve_sim("--lockstep")
+    plant = RosbridgePlant(port=port, stale_after=2.0)  # longer than any pause between two steps here
     rec = _Events(plant, {
         10: lambda: os.kill(proc.pid, signal.SIGSTOP),  # odometry stops, the connection stays
         22: lambda: os.kill(proc.pid, signal.SIGCONT),  # data returns
@@ -297,10 +307,9 @@ def test_stale_odometry_and_lost_connection_give_zero_thrust(fossen_controller, 
             _stop(proc)
         plant.close()
     stale = np.array(rec.stale)  # flag of the observation step k returned (= the loop's input k + 1)
-    assert not stale[:10].any()
-    assert stale[10:22].any(), "no stale flag while odometry was stopped"
-    assert not stale[30:40].any(), "did not recover when odometry returned"
-    assert stale[41:].all(), "no stale flag after the connection dropped"
+    (stop, back), (lost, end) = _runs(stale)  # two outages, nothing stale before, between or after them
+    assert (stop, lost, end) == (10, 40, len(stale)), _runs(stale)  # each starts with its event, the last lasts
+    assert 22 <= back < 40, "did not recover when odometry returned"  # the first command after SIGCONT answers
     # The loop skips the solver and applies zero thrust on every stale observation ...
     skipped = np.flatnonzero(stale[:-1]) + 1
     assert log.stale_steps == len(skipped)

@@ -12,7 +12,8 @@ def cmd_serve_sim(args) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(message)s")
     cfg = SimServerConfig(host=args.host, port=args.port, latency=args.latency, latency_jitter=args.latency_jitter,
-                          noise_std=args.noise_std, seed=args.seed, rate=args.rate, max_duration=args.max_duration)
+                          noise_std=args.noise_std, seed=args.seed, rate=args.rate, max_duration=args.max_duration,
+                          lockstep=args.lockstep)
     return serve(cfg)  # a busy port or an unbindable host: OSError naming it (plant/serve_sim.py)
 
 
@@ -34,6 +35,10 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=seed, default=0, help="seed of noise and jitter (default 0)")
     p.add_argument("--rate", type=positive_float, default=1.0,
                    help="simulation speed relative to the wall clock (default 1 = real time)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance the simulation by one control period (0.1 s) per /cmd_drive message instead of "
+                        "with the wall clock: a controller's computing time and the machine's load never change "
+                        "its run (--rate is then unused)")
     p.add_argument("--max-duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds of simulation time (default: run until interrupted)")
     p.add_argument("-v", "--verbose", action="store_true", help="log connections and protocol errors")

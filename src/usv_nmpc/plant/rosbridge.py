@@ -244,12 +244,12 @@ class RosbridgePlant:
         A real boat cannot be put back; reset() starts observing it where it is.
         """
         self.connect()
-        self._publish(0.0, 0.0)
         with self._cv:
             self._last_obs = None
             self._stale = False
             self._warned = False
             self._pending.clear()
+        self._publish(0.0, 0.0)  # after the clear: a lockstep simulator answers this command only
         deadline = time.monotonic() + self.config.connect_timeout
         with self._cv:
             while not self._has_first_sample():

@@ -22,6 +22,12 @@ loopback). The command is held until the next one; when the client that publishe
 disconnects, the command returns to zero (the boat stops instead of running away).
 With rate > 1 the boat moves faster than real time; a controller paced on the odometry clock
 (RosbridgePlant) follows as long as it computes within Ts / rate.
+
+Lockstep (`lockstep=True`, `serve-sim --lockstep`): the wall clock plays no part; each /cmd_drive
+message advances the simulation by one control period (`step`, 0.1 s) and publishes the odometry
+of it. A controller paced on the odometry clock then runs the same whatever its computing time
+or the machine's load (as Gazebo's lockstep mode); the command takes effect after the plant's
+actuation latency as in the in-process plant.
 """
 from __future__ import annotations
 
@@ -54,6 +60,8 @@ class SimServerConfig:
     seed: int = 0  # seeds noise and jitter
     rate: float = 1.0  # simulation speed / wall-clock speed
     max_duration: float | None = None  # stop after this much simulation time [s]; None = run until killed
+    lockstep: bool = False  # advance `step` of simulation per /cmd_drive message instead of with the wall clock
+    step: float = 0.1  # [s] lockstep: simulation time per command, the control period Ts (thesis 4.2)
     tick: float = 0.005  # simulation tick [s]: command pick-up granularity; divides 1 / odom_rate
     odom_topic: str = "/odometry/base"
     filtered_topic: str = "/odometry/filtered"
@@ -72,6 +80,8 @@ class SimServerConfig:
             raise ValueError(f"tick must divide the odometry period {per:g} s, got {self.tick}")
         if self.max_duration is not None and not self.max_duration > 0:
             raise ValueError(f"max_duration must be > 0 s, got {self.max_duration}")
+        if not (self.step > 0 and abs(self.step / self.tick - round(self.step / self.tick)) <= 1e-9):
+            raise ValueError(f"step must be a positive multiple of the tick {self.tick:g} s, got {self.step}")
 
 
 TOPIC_TYPES_ODOM = "nav_msgs/Odometry"
@@ -127,6 +137,7 @@ class SimBridge:
         self.command_owner = None
         self.seq = 0
         self.n_commands = 0
+        self.after_step = None  # lockstep: called after each command's step (serve() stops at max_duration)
 
     # ------------------------------------------------------------------ protocol
     def drop(self, client) -> None:
@@ -199,6 +210,10 @@ class SimBridge:
                 self.command = (min(1.0, max(-1.0, left)), min(1.0, max(-1.0, right)))  # clamp as the plugin
                 self.command_owner = client
                 self.n_commands += 1
+                if self.cfg.lockstep:
+                    self.publish(topic, body, exclude=client)
+                    self.advance(self.cfg.step)
+                    return
             self.publish(topic, body, exclude=client)
         elif op == "call_service":
             service = msg.get("service")
@@ -227,6 +242,13 @@ class SimBridge:
     @property
     def t(self) -> float:
         return self.plant.t
+
+    def advance(self, seconds: float) -> None:
+        """Lockstep: `seconds` of simulation (whole ticks) with the held command, then after_step()."""
+        for _ in range(int(round(seconds / self.cfg.tick))):
+            self.tick()
+        if self.after_step is not None:
+            self.after_step()
 
     def tick(self) -> None:
         """Advance one tick with the held command; publish the odometry samples that fell in it."""
@@ -329,13 +351,22 @@ def serve(cfg: SimServerConfig, announce=print) -> int:
         next_wall = wall0 + (bridge.t + cfg.tick) / cfg.rate
         reactor.callLater(max(0.0, next_wall - time.monotonic()), advance)
 
+    def done_stepping():
+        if cfg.max_duration is not None and bridge.t >= cfg.max_duration - 1e-9:
+            LOG.info("serve-sim: reached max duration %.1f s", cfg.max_duration)
+            reactor.stop()
+
     def start():
         nonlocal wall0
         wall0 = time.monotonic()
-        announce(f"serve-sim listening on ws://{cfg.host}:{port} (rate {cfg.rate:g}x, latency "
+        pace = f"lockstep, {cfg.step:g} s per command" if cfg.lockstep else f"rate {cfg.rate:g}x"
+        announce(f"serve-sim listening on ws://{cfg.host}:{port} ({pace}, latency "
                  f"{bridge.plant.latency:g} s, noise {cfg.noise_std:g})")
         sys.stdout.flush()
-        advance()
+        if cfg.lockstep:
+            bridge.after_step = done_stepping
+        else:
+            advance()
 
     reactor.callWhenRunning(start)
     reactor.run()

@@ -18,6 +18,7 @@ from typing import Callable, Iterable
 
 LOG_EVERY_S = 60.0  # a line a minute: readable in a log, enough to see a rate
 TICK_S = 1.0  # how often the ticker looks at the open bars [s]: a line is at most this late
+TICKER_NAME = "usv-nmpc progress ticker"
 
 
 def show_progress(enabled: bool = True) -> bool:
@@ -148,7 +149,7 @@ class _Ticker:
         with cls._guard:
             cls._bars.add(bar)
             if cls._thread is None or not cls._thread.is_alive():
-                cls._thread = threading.Thread(target=cls._loop, name="usv-nmpc progress ticker", daemon=True)
+                cls._thread = threading.Thread(target=cls._loop, name=TICKER_NAME, daemon=True)
                 cls._thread.start()
 
     @classmethod
