@@ -9,15 +9,16 @@ import pytest
 
 @pytest.fixture(scope="module")
 def ray_cluster():
-    """A Ray on the loopback with 2 CPUs for the module's tests (skipped without Ray)."""
-    ray = pytest.importorskip("ray")
-    # The Ray workers import test job functions (tests/gates.py) too: tests/ on their path.
+    """A Ray of this machine on loopback only, with 2 CPUs, for the module's tests (skipped without Ray)."""
+    pytest.importorskip("ray")
+    from usv_nmpc.engine import init_local_ray
+
+    # The Ray workers import test job functions (tests/engine_jobs.py) too: tests/ on their path.
     tests = str(Path(__file__).resolve().parent)
     old = os.environ.get("PYTHONPATH")
     os.environ["PYTHONPATH"] = os.pathsep.join([tests, *([old] if old else [])])
     try:
-        ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-                 log_to_driver=False)
+        ray = init_local_ray(2, include_dashboard=False, log_to_driver=False)
     finally:
         if old is None:
             os.environ.pop("PYTHONPATH", None)

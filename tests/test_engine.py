@@ -1,6 +1,6 @@
 """The job engines: the same training jobs give the same numbers and weights on the local pool and
 on Ray (loopback only), a killed Ray worker is retried, a killed driver resumes from the cache.
-Jobs that must be caught running wait at a gate (tests/gates.py), so no kill races a job's end."""
+Jobs that must be caught running wait at a gate (tests/engine_jobs.py), so no kill races a job's end."""
 from __future__ import annotations
 
 import io
@@ -21,10 +21,10 @@ from usv_nmpc.engine.cache import JobCache, run_cached
 from usv_nmpc.engine.payloads import pack_folder, unpack_folder
 from usv_nmpc.experiments.jobs import dataset_payload, payload_dataset
 
-import gates
+import engine_jobs
 
 TRAIN = "usv_nmpc.experiments.jobs:train_predictor_job"
-GATE = "gates:wait_at_gate"  # tests/gates.py
+GATE = "engine_jobs:wait_at_gate"  # tests/engine_jobs.py
 TESTS = Path(__file__).resolve().parent
 
 
@@ -111,7 +111,7 @@ def test_process_pool_and_ray_give_identical_results(jobs, reference, ray_cluste
 
 
 def _gated(job: Job, gate: Path, name: str) -> Job:
-    """`job` behind a gate (tests/gates.py): it waits there until the test opens it, then runs."""
+    """`job` behind a gate (tests/engine_jobs.py): it waits there until the test opens it, then runs."""
     return Job(job.key, GATE, {"gate": str(gate), "name": name, "inner": {"fn": job.fn, "payload": dict(job.payload)}},
                cost=job.cost)
 
@@ -136,11 +136,11 @@ def test_killed_ray_worker_is_retried_with_identical_results(ray_cluster, tmp_pa
     killed: list[int] = []
 
     def kill_then_open():
-        _wait_for(lambda: gates.started(gate), what="the victim at its gate")
-        pid = gates.started(gate)[0]
+        _wait_for(lambda: engine_jobs.started(gate), what="the victim at its gate")
+        pid = engine_jobs.started(gate)[0]
         os.kill(pid, signal.SIGKILL)
         killed.append(pid)
-        gates.open_gate(gate)
+        engine_jobs.open_gate(gate)
 
     killer = threading.Thread(target=kill_then_open, daemon=True)
     killer.start()
@@ -148,7 +148,7 @@ def test_killed_ray_worker_is_retried_with_identical_results(ray_cluster, tmp_pa
         remote = ray_engine.run([_gated(victim, gate, "victim"), *jobs[1:]], progress=False)
     killer.join(60)
     assert killed, "the worker running the job was never killed"
-    pids = gates.started(gate)
+    pids = engine_jobs.started(gate)
     assert len(pids) == 2 and pids[1] != killed[0]  # a second attempt, in another worker
     assert_same(LocalEngine(workers=1).run([victim], progress=False), {victim.key: remote[victim.key]}, tmp_path)
     assert sorted(remote) == sorted(j.key for j in jobs)
@@ -184,7 +184,7 @@ def test_sigkilled_driver_resumes_with_only_the_missing_jobs(jobs, reference, tm
                                                                  gate=str(gate))],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:  # one job finished and stored, the next one running (held at its gate): kill the driver
-        _wait_for(lambda: cache.keys() and gates.started(gate), proc, "a stored job and a running one")
+        _wait_for(lambda: cache.keys() and engine_jobs.started(gate), proc, "a stored job and a running one")
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         if proc.poll() is None:
@@ -307,3 +307,23 @@ def test_job_progress_in_a_log_is_a_line_with_jobs_done_and_time_left(monkeypatc
     bar.close()
     assert capsys.readouterr().err == ""
 
+
+# ------------------------------------------------------------------------------------------ exit
+
+POOL = """
+import sys
+sys.path.insert(0, {tests!r})
+from usv_nmpc.engine import Job, LocalEngine
+engine = LocalEngine(workers=2)
+out = engine.run([Job(f"chatty {{i}}", "engine_jobs:chatty_job") for i in range(40)], progress=False)
+engine.close()
+print(len(out))
+"""
+
+
+def test_a_pool_whose_progress_nobody_watches_still_exits():
+    """40 jobs x 100 progress reports, nobody watching: more than a pipe holds. The workers must
+    still exit when the pool closes (they used to wait forever to flush the reports)."""
+    proc = subprocess.run([sys.executable, "-c", POOL.format(tests=str(TESTS))], capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0 and proc.stdout.strip() == "40", proc.stderr[-2000:]

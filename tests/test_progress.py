@@ -13,7 +13,7 @@ import pytest
 from usv_nmpc.engine import Job, LocalEngine
 from usv_nmpc.utils import progress
 
-import gates
+import engine_jobs
 
 
 class FakeClock:
@@ -70,7 +70,7 @@ class _Gatekeeper(io.StringIO):
 
     def write(self, s: str) -> int:
         if threading.current_thread().name == progress.TICKER_NAME and "jobs 0/2" in s:
-            gates.open_gate(self.gate)
+            engine_jobs.open_gate(self.gate)
         return super().write(s)
 
 
@@ -81,7 +81,7 @@ def test_jobs_that_report_nothing_still_get_their_line_a_minute(tmp_path, monkey
     monkeypatch.setattr(progress, "_now", FakeClock(step=61.0))
     err = _Gatekeeper(tmp_path)
     monkeypatch.setattr(sys, "stderr", err)
-    jobs = [Job(f"silent {i}", "gates:wait_at_gate", {"gate": str(tmp_path), "name": str(i), "guard_s": 120.0})
+    jobs = [Job(f"silent {i}", "engine_jobs:wait_at_gate", {"gate": str(tmp_path), "name": str(i), "guard_s": 120.0})
             for i in range(2)]
     with LocalEngine(workers) as engine:
         results = engine.run(jobs, desc="silent jobs")
@@ -98,7 +98,7 @@ from usv_nmpc.experiments.pipeline import Stage
 
 
 def grid(ctx, folder):
-    jobs = [Job(f"point {i}", "gates:ran", {"gate": str(folder), "name": str(i)}) for i in range(3)]
+    jobs = [Job(f"point {i}", "engine_jobs:ran", {"gate": str(folder), "name": str(i)}) for i in range(3)]
     res = run_cached(ctx.engine, jobs, ctx.job_cache("grid"), progress=ctx.progress, desc="grid points")
     return {"points": len(res)}
 """

@@ -1,17 +1,34 @@
-"""Engine job functions for tests that must catch a job while it runs: the job waits at a gate
-(a folder; the test opens it by creating the file "open") instead of the test racing a sleep
-against the job's end. Importable in pool and Ray workers (tests/ on their path); imports
-nothing heavy.
+"""Job functions for the engine tests ("engine_jobs:NAME"; tests/ is on the workers' path: pool
+workers inherit sys.path, the test Ray gets it in PYTHONPATH, conftest.py).
 
-Payload of `wait_at_gate`: "gate" (the folder), "name"; optional "inner" {"fn", "payload"}: the
-job run once the gate is open (its result is returned); "guard_s": a test that never opens the
-gate gets {"opened": False} after this long instead of hanging (default 300 s).
+Tests that must catch a job while it runs use `wait_at_gate`: the job waits at a gate (a folder;
+the test opens it by creating the file "open") instead of the test racing a sleep against the
+job's end. Its payload: "gate" (the folder), "name"; optional "inner" {"fn", "payload"}: the job
+run once the gate is open (its result is returned); "guard_s": a test that never opens the gate
+gets {"opened": False} after this long instead of hanging (default 300 s).
 """
 from __future__ import annotations
 
 import os
 import time
 from pathlib import Path
+
+
+def pid_job(payload) -> dict:
+    """Where the job ran."""
+    return {"pid": os.getpid()}
+
+
+def chatty_job(payload) -> dict:
+    """A job that reports its progress at every percent, as a long training does."""
+    try:
+        from usv_nmpc.engine import report_progress
+    except ImportError:  # (for checking older code)
+        from usv_nmpc.experiments.engine import report_progress
+
+    for i in range(1, 101):
+        report_progress(i / 100)
+    return {"reports": 100}
 
 
 def open_gate(gate: str | os.PathLike) -> None:
