@@ -61,3 +61,11 @@ def ran(payload: dict) -> dict:
     """A job that returns at once and leaves a file saying it ran (folder "gate", name "name")."""
     (Path(payload["gate"]) / f"ran-{payload['name']}-{os.getpid()}").touch()
     return {"name": payload["name"]}
+
+
+def segfault(payload: dict) -> dict:
+    """A job whose process dies of a segmentation fault, as a crash in native code does."""
+    import signal
+
+    os.kill(os.getpid(), signal.SIGSEGV)
+    return {}

@@ -184,6 +184,76 @@ def test_bad_arguments_exit_2_with_one_clear_line_and_write_nothing(scratch, no_
     assert _snapshot(scratch) == before  # nothing created, changed or deleted
 
 
+# ---- sizes: past a limit (utils/limits.py), refused before anything is built ----------------------------
+
+SIZES = [  # (argv, the option named, the limit)
+    ([*VEL, "--horizon", "100000"], "--horizon 100000", "1000"),
+    ([*VEL, "--duration", "100000"], "--duration 100000", "3600"),
+    ([*POS, "--horizon", "5000"], "--horizon 5000", "1000"),
+    (["collect", "--out", "d.csv", "--duration", "1e6"], "--duration 1e+06", "86400"),
+    ([*TRAIN, "--horizon", "5000"], "--horizon 5000", "1000"),
+    ([*TRAIN, "--width", "100000"], "--width 100000", "512"),
+    ([*TRAIN, "--layers", "100"], "--layers 100", "16"),
+    ([*TRAIN, "--epochs", "1000000"], "--epochs 1e+06", "20000"),
+    ([*TRAIN, "--threads", "100000"], "--threads 100000", "256"),
+    (["evaluate", "--val", "plain.csv", "--models", "emptydir", "--horizons", "5", "5000"], "--horizons 5000", "1000"),
+    (["reproduce", "--out", "study", "--seeds", "50"], "--seeds 50", "20"),
+    (["reproduce", "--out", "study", "--epochs-scale", "1000"], "--epochs-scale 1000", "100"),
+    (["reproduce", "--out", "study", "--workers", "1000"], "--workers 1000", "64"),
+    (["study", "robustness", "--out", "study", "--seeds", "50"], "--seeds 50", "20"),
+]
+
+
+@pytest.mark.parametrize("argv, what, limit", SIZES, ids=[" ".join(a) for a, _, _ in SIZES])
+def test_a_size_past_its_limit_is_one_line_naming_it_and_the_limit(scratch, no_heavy_work, capsys, argv, what, limit):
+    before = _snapshot(scratch)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"usv-nmpc: error: {what} is above its limit of {limit} ("), err
+    assert err[0].endswith("); pass --allow-large to run it anyway")
+    assert _snapshot(scratch) == before
+
+
+@pytest.mark.parametrize("argv", [a for a, _, _ in SIZES if a[0] in ("train", "evaluate")],
+                         ids=lambda a: " ".join(a))
+def test_allow_large_lets_a_size_past_its_limit(scratch, no_heavy_work, capsys, argv):
+    assert main([*argv, "--allow-large"]) == 2  # on to the next check: plain.csv is no dataset
+    err = capsys.readouterr().err
+    assert "plain.csv" in err and "limit" not in err
+
+
+def test_a_horizon_whose_solver_cannot_fit_in_memory_is_refused_even_when_allowed(scratch, no_heavy_work, capsys):
+    """acados 0.2 does not check its allocations: at H = 100 000 its condensed QP would need about a
+    terabyte, malloc fails and acados crashed (a segmentation fault, exit 139, nothing printed)."""
+    assert main([*VEL, "--horizon", "100000", "--allow-large"]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("usv-nmpc: error: --horizon 100000: an acados solver of 100000 stages")
+    assert "TB of memory, more than this machine's" in line and "choose a shorter horizon" in line
+
+
+def test_a_seed_out_of_range_is_refused_at_parse_time(scratch, capsys):
+    """One seed range for every command: torch.manual_seed takes nothing from 2**64 on (an error once
+    training has begun), and derived seeds (2s + 1, s + k) must stay below it."""
+    assert main(["collect", "--out", "d.csv", "--seed", str(2**64)]) == 2
+    assert "argument --seed: expected a seed in 0..4294967295" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("toml, key", [
+    ("[models]\nhorizons = [5, 5000]\n", "'models.horizons' 5000"),
+    ("[data]\ntrain_duration = 1e6\n", "'data.train_duration' 1e+06"),
+    ("[study]\npeer_updates = 100000\n", "'study.peer_updates' 100000"),
+    ("[robustness]\nfull_grid = true\nnoise_stds = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]\n"
+     "latencies_ms = [0.0, 50.0, 100.0, 150.0, 200.0]\ncurrents = [0.0, 0.1, 0.2, 0.3, 0.4]\n",
+     "'robustness grid (points x seeds)' 450"),
+])
+def test_a_study_file_size_past_its_limit_names_the_key(tmp_path, no_heavy_work, capsys, toml, key):
+    (tmp_path / "big.toml").write_text(toml if "robustness" not in toml else toml + "seeds = 5\n")
+    assert main(["reproduce", "--out", str(tmp_path / "s"), "--config", str(tmp_path / "big.toml")]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"usv-nmpc: error: {tmp_path / 'big.toml'}: {key.split(' ')[0]}") and "above its limit" in line
+    assert not (tmp_path / "s").exists()
+
+
 def test_messages_name_the_argument_and_say_what_is_wrong(scratch, no_heavy_work, capsys):
     cases = {
         ("dataset", "check", "emptydir"): "emptydir is a folder, expected a file",
@@ -441,6 +511,61 @@ def test_a_killed_studys_partial_is_removed_by_the_next_run(tmp_path):
     assert not partial.exists()
     assert f"removed {partial.name}" in err
     assert [p.name.startswith("slow-") for p in (tmp_path / "study" / "stages").iterdir()] == [True]
+
+
+_GRID_STUDY = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, sys.argv[3])
+    import usv_nmpc.experiments.reproduce as rep
+    from usv_nmpc.engine import Job
+    from usv_nmpc.engine.cache import run_cached
+    from usv_nmpc.experiments.pipeline import Stage
+
+    def grid(ctx, folder):  # six jobs in this order; from the fourth on each waits at the gate until it opens
+        jobs = [Job(f"point {i}", "engine_jobs:ran" if i < 3 else "engine_jobs:wait_at_gate",
+                    {"gate": sys.argv[2], "name": str(i)}, cost=10.0 - i) for i in range(6)]
+        res = run_cached(ctx.engine, jobs, ctx.job_cache("grid"), progress=ctx.progress, desc="grid")
+        return {"points": sorted(r["name"] for r in res.values())}
+
+    rep.stages = lambda: [Stage("grid", "a grid of jobs", run=grid)]
+    rep.build_report = lambda ctx, stages, results: "# report\\n"
+    from usv_nmpc.cli import main
+    sys.exit(main(["reproduce", "--out", sys.argv[1], "--no-progress", "--workers", "1"]))
+""")
+
+
+def test_an_interrupted_study_reruns_only_its_unfinished_jobs(tmp_path):
+    """Ctrl-C while the fourth of six jobs runs (held at a gate, so it surely runs), then the same
+    command: the three finished jobs are not run again, the other three are."""
+    import engine_jobs
+
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    script = tmp_path / "grid_study.py"
+    script.write_text(_GRID_STUDY)
+    argv = [sys.executable, str(script), str(tmp_path / "study"), str(gate), str(Path(__file__).resolve().parent)]
+    env = dict(os.environ, PYTHONPATH=SRC)
+    proc = subprocess.Popen(argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    for _ in range(6000):  # a guard against a hang, not a timing: the job signals when it runs
+        if engine_jobs.started(gate, "3"):
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted; rerun to resume" in err
+    assert len(list((tmp_path / "study" / "jobs").glob("grid-*/*.json"))) == 3  # the finished jobs are kept
+    engine_jobs.open_gate(gate)
+    rerun = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert rerun.returncode == 0, rerun.stderr
+    ran = sorted(f.name.split("-")[1] for f in gate.glob("ran-*"))
+    started = sorted(f.name.split("-")[1] for f in gate.glob("started-*"))
+    assert ran == ["0", "1", "2"]  # once each: not again in the rerun
+    assert started == ["3", "3", "4", "5"]  # the interrupted job again, the others once
+    (result,) = (tmp_path / "study" / "stages").glob("grid-*/result.json")
+    assert json.loads(result.read_text())["points"] == ["0", "1", "2", "3", "4", "5"]
 
 
 def test_serve_sim_on_a_host_it_cannot_bind_is_one_clear_line(tmp_path):

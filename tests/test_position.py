@@ -394,6 +394,23 @@ def test_cli_flies_a_user_mission_file(controller, tmp_path, capsys):
         assert (out / fig).stat().st_size > 10_000
 
 
+def test_cli_exits_3_when_the_mission_is_not_completed(controller, tmp_path, capsys):
+    """A waypoint out of reach in the time limit: the run is written, marked and the command exits 3."""
+    from usv_nmpc.cli import main
+    from usv_nmpc.utils.io import OUTPUT_MARKER
+
+    f = tmp_path / "far.json"
+    f.write_text(json.dumps({"type": "waypoints", "name": "far", "waypoints": [[300, 0]], "time_limit_s": 3}))
+    out = tmp_path / "run"
+    rc = main(["control", "position", "--map", str(f), "--model", "fossen", "--noise-std", "0", "--out", str(out),
+               "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 3, captured
+    doc = json.loads((out / "far_metrics.json").read_text())
+    assert doc["metrics"]["fossen"]["status"] == "timeout" and doc["metrics"]["fossen"]["completion_s"] is None
+    assert "far / fossen: timeout (" in captured.out and (out / OUTPUT_MARKER).is_file()
+
+
 def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):
     """Table 4.10's "x plain acados": the plain-acados position OCP flown beside ours on the star map,
     interleaved; the same first thrust (same OCP), the cold first update left out, recursive models only."""

@@ -78,7 +78,7 @@ class _Gatekeeper(io.StringIO):
 def test_jobs_that_report_nothing_still_get_their_line_a_minute(tmp_path, monkeypatch, workers):
     """The jobs wait at a gate that only a line printed by the ticker opens: they end only if the
     bar spoke while they were silent (in this process, or in pool workers)."""
-    monkeypatch.setattr(progress, "_now", FakeClock(step=61.0))
+    monkeypatch.setattr(progress, "_now", FakeClock(step=61.0), raising=False)
     err = _Gatekeeper(tmp_path)
     monkeypatch.setattr(sys, "stderr", err)
     jobs = [Job(f"silent {i}", "engine_jobs:wait_at_gate", {"gate": str(tmp_path), "name": str(i), "guard_s": 120.0})
@@ -116,7 +116,7 @@ def test_reproduce_in_a_log_prints_its_stages_progress(tmp_path, monkeypatch, ca
     exec(GRID_STUDY, space)
     monkeypatch.setattr(rep, "stages", lambda: [space["Stage"]("grid", "a grid of jobs", run=space["grid"])])
     monkeypatch.setattr(rep, "build_report", lambda ctx, stages, results: "# report\n")
-    monkeypatch.setattr(progress, "_now", FakeClock(step=61.0))
+    monkeypatch.setattr(progress, "_now", FakeClock(step=61.0), raising=False)
     assert main(["reproduce", "--out", str(tmp_path / "study"), "--workers", "1", *flag]) == 0
     lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("grid points: ")]
     if flag:

@@ -291,45 +291,62 @@ def test_velocity_nmpc_over_serve_sim_matches_in_process(fossen_controller):
     np.testing.assert_allclose(np.array(rec.sent), thrust_to_command(remote.tau), atol=1e-12)
 
 
-def test_stale_odometry_and_lost_connection_give_zero_thrust(fossen_controller, caplog):
-    """In lockstep no odometry comes unless a command asks for it, so SIGSTOP stops it at once and
-    every step of the outage is stale; the outages' lengths do not depend on the machine's speed."""
+def _outage_run(fossen_controller, caplog, events, duration: float):
+    """A lockstep serve-sim, the NMPC on it for `duration` with events[k](proc) before step k;
+    returns (stale flags, loop log, warnings, sent commands)."""
     import signal
 
-    from usv_nmpc.control.loop import STALE_STATUS, run_closed_loop
+    from usv_nmpc.control.loop import run_closed_loop
     from usv_nmpc.plant.rosbridge import RosbridgePlant
 
     proc, port = _start_serve_sim("--lockstep")
     plant = RosbridgePlant(port=port, stale_after=2.0)  # longer than any pause between two steps here
-    rec = _Events(plant, {
-        10: lambda: os.kill(proc.pid, signal.SIGSTOP),  # odometry stops, the connection stays
-        22: lambda: os.kill(proc.pid, signal.SIGCONT),  # data returns
-        40: lambda: _stop(proc),  # the simulator dies
-    })
+    rec = _Events(plant, {k: (lambda f=f: f(proc)) for k, f in events.items()})
     try:
         with caplog.at_level("WARNING", logger="usv_nmpc.plant.rosbridge"):
-            log = run_closed_loop(rec, fossen_controller, _surge_step(), 4.8)
+            log = run_closed_loop(rec, fossen_controller, _surge_step(), duration)
     finally:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGCONT)
             _stop(proc)
         plant.close()
-    stale = np.array(rec.stale)  # flag of the observation step k returned (= the loop's input k + 1)
-    (stop, back), (lost, end) = _runs(stale)  # two outages, nothing stale before, between or after them
-    assert (stop, lost, end) == (10, 40, len(stale)), _runs(stale)  # each starts with its event, the last lasts
-    assert 22 <= back < 40, "did not recover when odometry returned"  # the first command after SIGCONT answers
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    return np.array(rec.stale), log, warnings, np.array(rec.sent)
+
+
+def _assert_zero_thrust_while_stale(stale, log, sent) -> None:
+    from usv_nmpc.control.loop import STALE_STATUS
+
     # The loop skips the solver and applies zero thrust on every stale observation ...
-    skipped = np.flatnonzero(stale[:-1]) + 1
+    skipped = np.flatnonzero(stale[:-1]) + 1  # flag of the observation step k returned = the loop's input k + 1
     assert log.stale_steps == len(skipped)
     np.testing.assert_array_equal(log.tau[skipped], 0.0)
     assert np.all(log.status[skipped] == STALE_STATUS)
     # ... and the plant sent zero thrust while stale, whatever it was asked for.
-    np.testing.assert_array_equal(np.array(rec.sent)[stale], 0.0)
+    np.testing.assert_array_equal(sent[stale], 0.0)
     assert np.any(np.abs(log.tau[:10]) > 1.0)  # it did drive before
-    warnings = [r for r in caplog.records if r.levelname == "WARNING"]
-    assert len(warnings) == 2, [r.getMessage() for r in warnings]  # once per outage
-    assert "no odometry" in warnings[0].getMessage()
-    assert "connection lost" in warnings[1].getMessage()
+
+
+def test_stale_odometry_gives_zero_thrust_until_it_returns(fossen_controller, caplog):
+    """In lockstep odometry comes only as the answer to a command, so SIGSTOP before step 10 stops
+    it from step 10 on, whatever the machine's speed; after SIGCONT control resumes."""
+    import signal
+
+    stale, log, warnings, sent = _outage_run(fossen_controller, caplog, {
+        10: lambda proc: os.kill(proc.pid, signal.SIGSTOP),  # odometry stops, the connection stays
+        22: lambda proc: os.kill(proc.pid, signal.SIGCONT),  # data returns
+    }, 6.0)
+    ((stop, back),) = _runs(stale)  # one outage, nothing stale before or after it
+    assert stop == 10 and 22 <= back < len(stale), _runs(stale)  # it ends once the simulator answers again
+    _assert_zero_thrust_while_stale(stale, log, sent)
+    assert len(warnings) == 1 and "no odometry" in warnings[0], warnings  # one warning per outage
+
+
+def test_a_lost_connection_gives_zero_thrust_to_the_end(fossen_controller, caplog):
+    stale, log, warnings, sent = _outage_run(fossen_controller, caplog, {10: _stop}, 2.0)  # the simulator dies
+    assert _runs(stale) == [(10, len(stale))]
+    _assert_zero_thrust_while_stale(stale, log, sent)
+    assert len(warnings) == 1 and "connection lost" in warnings[0], warnings
 
 
 def test_serve_sim_protocol_checks_types_and_messages():

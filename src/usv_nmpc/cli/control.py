@@ -18,7 +18,7 @@ from ..models import available_models
 from ..models.metrics import fit_defined, fit_note, format_fit
 from ..utils.errors import UsageError
 from ..utils.io import atomic_directory, atomic_write_json, read_json
-from ..utils.limits import HORIZON, RUN_S, check_size
+from ..utils.limits import LIMITS, check_size
 from .args import (EXIT_DEGRADED, add_allow_large, add_force, add_plant, check_sizes, existing_dir, fraction,
                    nonneg_float, output_dir, positive_float, positive_int, require_output, seed)
 from .modelpaths import default_model, find_model, load_model
@@ -66,7 +66,7 @@ def _check_run(args: argparse.Namespace) -> Path:
     from ..control.acados_env import check_solver_fits
     from ..plant.factory import parse_plant_args
 
-    check_sizes(args, {"--horizon": HORIZON, "--duration": RUN_S})
+    check_sizes(args, {"--horizon": LIMITS["horizon"], "--duration": LIMITS["run_s"]})
     # Even with --allow-large: a horizon whose solver cannot fit in memory (acados would crash). The
     # smallest model (3 states) needs the least; the build checks again with the model's own size.
     check_solver_fits(args.horizon, 3, 2, what=f"--horizon {args.horizon}")
@@ -163,10 +163,8 @@ def _run_velocity(args: argparse.Namespace) -> int:
 
 def _add_position(sub) -> None:
     p = sub.add_parser("position", help="position NMPC on a map (thesis 4.6): star, s, or a mission JSON file",
-                       description="Fly a mission (waypoints or a path) with the position NMPC around one or more "
-                                   "models, on the built-in Heron or the boat --plant names. Writes "
-                                   "DIR/<map>_metrics.json, a CSV log per model and the figures; exit 3 when the "
-                                   "mission is not completed.")
+                       description="Fly a mission with the position NMPC around one or more models, on the built-in "
+                                   "Heron or the boat --plant names; exit 3 when it is not completed.")
     p.add_argument("--map", default="star", help="'star', 's' or a mission JSON file (waypoints or a path; the "
                                                  "format is in control/missions.py)")
     p.add_argument("--model", default=None, choices=available_models(), action="append", dest="models",
@@ -191,7 +189,7 @@ def _run_position(args: argparse.Namespace) -> int:
 
     out = _check_run(args)
     mission = get_mission(args.map)  # a bad mission file fails here, before any model or solver
-    check_size(mission.limits.time_limit_s, RUN_S, f"--map {args.map}: time_limit_s", args.allow_large)
+    check_size(mission.limits.time_limit_s, LIMITS["run_s"], f"--map {args.map}: time_limit_s", args.allow_large)
     names = list(dict.fromkeys(args.models or [default_model()]))
     models = {}
     for n in names:

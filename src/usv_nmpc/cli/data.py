@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from ..config import NU_MAX, NU_MIN, NU_NAMES, TS
-from ..utils.limits import RECORD_S
+from ..utils.limits import LIMITS
 from .args import (add_allow_large, add_force, add_plant, check_sizes, existing_file, nonneg_float, output_csv,
                    positive_float, seed)
 
@@ -51,7 +51,7 @@ def cmd_collect(args) -> int:
     from ..plant.factory import parse_plant_args
 
     # Before any work: a record too long, an --out that is a folder or holds a user's file (not our dataset).
-    check_sizes(args, {"--duration": RECORD_S})
+    check_sizes(args, {"--duration": LIMITS["record_s"]})
     out = check_output(Path(args.out), force=args.force)
     if args.from_bag is not None:
         return _collect_from_bag(args, out)

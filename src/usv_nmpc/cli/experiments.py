@@ -7,11 +7,12 @@ from pathlib import Path
 
 from ..utils.errors import OutputError
 from ..utils.io import check_output_dir
-from ..utils.limits import EPOCHS_SCALE, SEEDS, WORKERS
+from ..utils.limits import LIMITS
 from .args import (add_allow_large, add_force, add_plant, check_sizes, existing_dir, output_dir, plant_spec,
                    positive_float, positive_int, seed)
 
-FLAG_SIZES = {"--seeds": SEEDS, "--epochs-scale": EPOCHS_SCALE, "--workers": WORKERS}  # study sizes: study.py
+# The flags' sizes; the study file's are checked in experiments/study.py.
+FLAG_SIZES = {"--seeds": LIMITS["seeds"], "--epochs-scale": LIMITS["epochs_scale"], "--workers": LIMITS["workers"]}
 
 
 def _check_study_dir(out: Path, force: bool) -> None:
@@ -98,12 +99,11 @@ def _register_study(sub) -> None:
     p = sub.add_parser("study", help="a study of its own (robustness: noise x latency x current in closed loop)",
                        description="A study beside the thesis's, with its own folder and cache.")
     group = p.add_subparsers(dest="study", metavar="STUDY", required=True, parser_class=type(p))
-    r = group.add_parser("robustness", help="closed-loop fit and S-map distance of every model over a grid of "
-                                            "measurement noise, actuation latency and water current",
-                         description="At each grid point and seed: collect data at the point's latency, identify "
-                                     "and train every model on it, and fly the noisy velocity tasks and the S map "
-                                     "with the point's noise, latency and current. Finished points are cached: a "
-                                     "rerun, or a larger grid, runs only the new ones.")
+    what = "measurement noise, actuation latency and water current"
+    r = group.add_parser("robustness",
+                         help=f"closed-loop fit and S-map distance of every model over a grid of {what}",
+                         description=f"Train and fly every model at each point and seed of a grid of {what}; "
+                                     "finished points are cached, so a rerun or a larger grid runs only the new ones.")
     r.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, cache/)")
     add_force(r)
     r.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",
@@ -154,10 +154,8 @@ def _report(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("reproduce", help="run the whole study (cached, resumable) on the built-in Heron or your boat",
-                       description="Run the thesis's study (Chapter 4) as cached stages: collect data, identify "
-                                   "and train every model, sweep architectures, fly the velocity and position "
-                                   "NMPC, the robustness grid, and write results.json, report.md and report.html. "
-                                   "An interrupted run resumes where it stopped when rerun with the same command.")
+                       description="Run the thesis's study (Chapter 4) as cached stages into results.json and "
+                                   "report.html; the same command resumes an interrupted run.")
     p.add_argument("--out", required=True, type=output_dir, help="output folder (results.json, report.md, stages/)")
     add_force(p)
     p.add_argument("--config", type=Path, default=None, metavar="STUDY.toml",

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..config import HORIZONS
 from ..models import network_models
 from ..utils.io import atomic_directory, atomic_write_json, check_output_dir
-from ..utils.limits import EPOCHS, HORIZON, LAYERS, THREADS, WIDTH
+from ..utils.limits import LIMITS
 from .args import (add_allow_large, add_force, check_sizes, existing_dir, existing_file, nonneg_float, output_dir,
                    positive_int, require_output, seed)
 
@@ -137,8 +137,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from ..experiments.evaluation import evaluate_horizon
     from ..experiments.jobs import train_model
 
-    check_sizes(args, {"--horizon": HORIZON, "--layers": LAYERS, "--width": WIDTH, "--epochs": EPOCHS,
-                       "--threads": THREADS})
+    check_sizes(args, {"--horizon": LIMITS["horizon"], "--layers": LIMITS["layers"], "--width": LIMITS["width"],
+                       "--epochs": LIMITS["epochs"], "--threads": LIMITS["threads"]})
     out = require_output(args.out, args.force)  # before a long training run, not after it
     train = read_dataset(args.train)
     val = read_dataset(args.val) if args.val is not None else None
@@ -187,7 +187,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from ..experiments.evaluate import evaluate_folders
     from ..experiments.report.tables import format_mse_table
 
-    check_sizes(args, {"--horizons": HORIZON})
+    check_sizes(args, {"--horizons": LIMITS["horizon"]})
     if args.out is not None:
         require_output(args.out, args.force)
     val = read_dataset(args.val)

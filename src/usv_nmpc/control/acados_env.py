@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..utils.io import atomic_write_json, pid_alive, sha256_json
-from ..utils.limits import HORIZON, SizeError, format_bytes, physical_memory
+from ..utils.limits import LIMITS, SizeError, format_bytes, physical_memory
 
 PACKAGE = "comma-deps-acados"
 _LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
@@ -353,4 +353,4 @@ def _dims(directory: Path) -> tuple[int, int, int]:
 
 def _is_large(N: int, nx: int, nu: int) -> bool:
     """More inputs than an NMPC at the horizon limit has: create it where a crash is caught first."""
-    return N * nu > 2 * HORIZON.limit
+    return N * nu > 2 * LIMITS["horizon"].limit

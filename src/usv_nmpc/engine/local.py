@@ -103,8 +103,11 @@ class LocalEngine(Engine):
                     job = futures[fut]
                     try:
                         result = fut.result()
-                    except BrokenProcessPool as exc:
-                        raise JobError(f"job '{job.key}' failed: {_died(workers)}") from exc
+                    except BrokenProcessPool as exc:  # which of the unfinished jobs crashed is unknown
+                        left = [futures[f].key for f in futures if not f.done() or f.exception() is not None]
+                        names = ", ".join(f"'{k}'" for k in left[:3]) + (f" and {len(left) - 3} more" if len(left) > 3
+                                                                         else "")
+                        raise JobError(f"{_died(workers)}; unfinished: {names}") from exc
                     except Exception as exc:
                         raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
                     yield job, result
@@ -175,7 +178,16 @@ def _died(workers) -> str:
     """What ended a broken pool: the signal of the worker that died first (the pool then stops the
     others with SIGTERM), e.g. a segmentation fault in native code or the out-of-memory killer."""
     import signal
+    import time
+    from multiprocessing.connection import wait as ended
 
+    try:  # the pool's own thread may be reaping the dead ones right now: give it a moment
+        dead = set(ended([p.sentinel for p in workers], timeout=5.0))
+        deadline = time.monotonic() + 2.0
+        while any(p.exitcode is None for p in workers if p.sentinel in dead) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    except (ValueError, OSError):  # a process object already closed
+        pass
     codes = [p.exitcode for p in workers if p.exitcode is not None and p.exitcode < 0]
     codes = [c for c in codes if c != -signal.SIGTERM] or codes
     if not codes:

@@ -27,8 +27,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from ..config import HORIZONS, NOISE_STD
 from ..utils.errors import UsageError
-from ..utils.limits import (EPOCHS_SCALE, GRID_JOBS, HORIZON, PEER_UPDATES, RECORD_S, SEED_MAX, SEEDS, WORKERS,
-                            SizeError, check_size)
+from ..utils.limits import LIMITS, SEED_MAX, SizeError, check_size
 from .robustness.grid import RobustnessConfig, grid_size
 
 STUDY_FILE_NAME = "study.resolved.json"
@@ -213,19 +212,19 @@ def check_sizes(cfg: StudyConfig, where: str = "study", allow_large: bool = Fals
     for key, value in (("study.seed", s.seed), ("data.train_seed", d.train_seed), ("data.val_seed", d.val_seed)):
         if value > SEED_MAX:  # not a size: numpy and torch take no larger seed
             raise SizeError(f"{where}: '{key}' must be a seed in 0..{SEED_MAX}, got {value}")
-    size("study.seeds", s.seeds, SEEDS)
-    size("study.epochs_scale", s.epochs_scale, EPOCHS_SCALE)
-    size("study.workers", s.workers, WORKERS)
-    size("study.peer_updates", s.peer_updates, PEER_UPDATES)
+    size("study.seeds", s.seeds, LIMITS["seeds"])
+    size("study.epochs_scale", s.epochs_scale, LIMITS["epochs_scale"])
+    size("study.workers", s.workers, LIMITS["workers"])
+    size("study.peer_updates", s.peer_updates, LIMITS["peer_updates"])
     for k in ("train_duration", "val_duration", "quick_train_duration", "quick_val_duration"):
-        size(f"data.{k}", getattr(d, k), RECORD_S)
-        size(f"robustness.{k}", getattr(r, k), RECORD_S)
+        size(f"data.{k}", getattr(d, k), LIMITS["record_s"])
+        size(f"robustness.{k}", getattr(r, k), LIMITS["record_s"])
     for k in ("horizons", "quick_horizons"):
         for h in getattr(cfg.models, k):
-            size(f"models.{k}", h, HORIZON)
-    size("robustness.horizon", r.horizon, HORIZON)
-    size("robustness.seeds", r.seeds, SEEDS)
-    size("robustness grid (points x seeds)", grid_size(r) * r.seeds, GRID_JOBS)
+            size(f"models.{k}", h, LIMITS["horizon"])
+    size("robustness.horizon", r.horizon, LIMITS["horizon"])
+    size("robustness.seeds", r.seeds, LIMITS["seeds"])
+    size("robustness grid (points x seeds)", grid_size(r) * r.seeds, LIMITS["grid_jobs"])
 
 
 def check_config(cfg: StudyConfig, where: str = "study", allow_large: bool = False) -> StudyConfig:

@@ -5,8 +5,8 @@ size above its limit is refused with one line naming the argument, the limit and
 `--allow-large` runs it anyway. The estimates were measured on a 2-core x86_64 machine with
 23 GB of memory under a load of about 12 (so an unloaded core is faster; the ratios hold):
 - NMPC update (Fossen velocity OCP, FULL_CONDENSING_HPIPM): 0.5 ms at H = 20, 28 ms at H = 250,
-  1.5 s at H = 1000 (CPU); resident memory of the solver 18, 33 and 216 MB (its condensed QP
-  is dense in the 2H thrusts: time about H^3, memory about H^2). acados 0.2 does not check its
+  1.5 s at H = 1000 (CPU); creating the solver grew the process by 18, 33 and 216 MB (its
+  condensed QP is dense in the 2H thrusts: time about H^3, memory about H^2). acados 0.2 does not check its
   allocations: at H = 100 000 (about 1 TB) malloc fails and acados writes through NULL.
 - training: 0.45 s per Seq2Seq epoch at H = 20 (1 x 32), 0.03 s per MS-MLP epoch (2 x 64), one
   torch thread on the thesis's 7641-row record (docs/noise-training.md);
@@ -26,32 +26,30 @@ ALLOW_FLAG = "--allow-large"
 @dataclass(frozen=True)
 class Limit:
     limit: float
-    why: str  # the estimate behind it, in a few words
+    why: str  # the estimate behind it, in a few words (the measurements: the module docstring)
 
 
-HORIZON = Limit(1000, "one NMPC update at H = 1000 takes about 1.5 s of CPU, 15x the 0.1 s sample time, and "
-                      "grows as H^3, its solver's memory as H^2; the thesis's longest horizon is 20")
-RECORD_S = Limit(86_400.0, "a day of data: 864 000 rows, about 84 MB of CSV, and every fit and epoch reads "
-                           "all of it; the thesis's training record is 764.1 s")
-RUN_S = Limit(3_600.0, "36 000 NMPC updates whose every step the log, CSV and figure hold; the thesis's runs "
-                       "last 30-150 s")
-EPOCHS = Limit(20_000, "10x the thesis's longest training (2000 epochs); a Seq2Seq at H = 20 then trains "
-                       "for about 2.5 h (0.45 s per epoch on one core)")
-WIDTH = Limit(512, "a layer's cost grows as its width squared: a 512-wide Seq2Seq epoch takes about "
-                   "256 x 0.45 s, 2 min, on one core; the thesis's widest is 128")
-LAYERS = Limit(16, "time per epoch grows with the layers: 16 is 5x the thesis's deepest grid (3)")
-THREADS = Limit(256, "threads beyond the cores only add switching, and each reserves its own stack")
-SEEDS = Limit(20, "each seed repeats the study's training and closed-loop runs: about 0.9 core-hours of "
-                  "training per seed at the default epochs (docs/cluster.md)")
-EPOCHS_SCALE = Limit(100.0, "every epoch count times F: the default study's 0.9 core-hours of training "
-                            "becomes 90")
-WORKERS = Limit(64, "each local worker is a process of about 270 MB with torch loaded; more workers than "
-                    "cores only wait")
-PEER_UPDATES = Limit(10_000, "each timing flies our NMPC and plain acados that many updates per model and "
-                             "horizon, up to 4 ms each (docs/speed.md)")
-GRID_JOBS = Limit(500, "each robustness job (one point, one seed) trains every model and flies three tasks: "
-                       "about 7 min of one core (docs/robustness-notes.md), so 500 jobs are about 60 "
-                       "core-hours")
+# Against the thesis: H = 1000 is 50x its longest horizon; its training record is 764 s, its runs 30-64 s;
+# its most epochs 2000, its widest network 128 and its deepest 3.
+# horizon [steps]: control, train, evaluate, the study file; record_s: a collected record; run_s: a closed
+# loop run (control --duration, a mission's time limit); threads: torch's; seeds: how many a study repeats;
+# workers: local engine processes; peer_updates: per controller when plain acados is timed beside ours;
+# grid_jobs: robustness points x seeds.
+LIMITS: dict[str, Limit] = {
+    "horizon": Limit(1000, "an NMPC update takes about 1.5 s there (15x Ts), growing as H^3, its memory as H^2"),
+    "record_s": Limit(86_400.0, "a day of data: 864 000 rows (84 MB of CSV) that every fit and epoch reads"),
+    "run_s": Limit(3_600.0, "36 000 NMPC updates, every step held in the log, the CSV and the figure"),
+    "epochs": Limit(20_000, "10x the thesis's longest training: 2.5 h for a Seq2Seq at H = 20 on one core"),
+    "width": Limit(512, "cost grows as the width squared: a 512-wide Seq2Seq epoch takes about 2 min on one core"),
+    "layers": Limit(16, "time per epoch grows with the layers; 5x the thesis's deepest grid"),
+    "threads": Limit(256, "threads beyond the cores only add switching, each with its own stack"),
+    "seeds": Limit(20, "each seed repeats the study's training: about 0.9 core-hours a seed (docs/cluster.md)"),
+    "epochs_scale": Limit(100.0, "the default study's 0.9 core-hours of training become 90"),
+    "workers": Limit(64, "each local worker is a process of about 270 MB with torch loaded"),
+    "peer_updates": Limit(10_000, "our NMPC and plain acados fly that many updates each, up to 4 ms an update"),
+    "grid_jobs": Limit(500, "a robustness job takes about 7 min of one core: 500 are about 60 core-hours"),
+}
+
 SEED_MAX = 2**32 - 1  # numpy's and torch's seeds take it; derived seeds (2s + 1, s + k) stay in 64 bits
 
 
@@ -82,6 +80,5 @@ def format_bytes(n: float) -> str:
     return f"{n:.3g} TB"
 
 
-__all__ = ["ALLOW_FLAG", "EPOCHS", "EPOCHS_SCALE", "GRID_JOBS", "HORIZON", "LAYERS", "Limit", "PEER_UPDATES",
-           "RECORD_S", "RUN_S", "SEEDS", "SEED_MAX", "SizeError", "THREADS", "WIDTH", "WORKERS", "check_size",
-           "format_bytes", "physical_memory"]
+__all__ = ["ALLOW_FLAG", "LIMITS", "Limit", "SEED_MAX", "SizeError", "check_size", "format_bytes",
+           "physical_memory"]
