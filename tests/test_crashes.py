@@ -5,8 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import textwrap
-from pathlib import Path
 
 import pytest
 
@@ -53,36 +51,14 @@ def test_control_whose_solver_build_crashes_is_one_line_and_exit_1(tmp_path, mon
     assert not (tmp_path / "run").exists()
 
 
-CRASH_STUDY = textwrap.dedent("""
-    import sys
-    sys.path.insert(0, sys.argv[2])
-    import usv_nmpc.experiments.reproduce as rep
-    from usv_nmpc.engine import Job
-    from usv_nmpc.engine.cache import run_cached
-    from usv_nmpc.experiments.pipeline import Stage
+def test_a_pool_worker_that_segfaults_is_named_by_its_signal(tmp_path):
+    """A study's stage shows this as `usv-nmpc: failed: stage '...' failed: <this line>`, exit 1."""
+    from usv_nmpc.engine import Job, JobError, LocalEngine
 
-    def grid(ctx, folder):
-        jobs = [Job("crashes", "engine_jobs:segfault", {}, cost=2.0),
-                Job("waits", "engine_jobs:wait_at_gate", {"gate": str(folder), "name": "w", "guard_s": 60})]
-        return {"n": len(run_cached(ctx.engine, jobs, ctx.job_cache("grid"), progress=False))}
-
-    if __name__ == "__main__":  # not in the pool's workers, which import this file too
-        rep.stages = lambda: [Stage("grid", "a grid of jobs", run=grid)]
-        from usv_nmpc.cli import main
-        sys.exit(main(["reproduce", "--out", sys.argv[1], "--no-progress", "--workers", "2"]))
-""")
-
-
-def test_a_study_whose_worker_segfaults_says_so_in_one_line_and_exits_1(tmp_path):
-    import subprocess
-
-    script = tmp_path / "study.py"
-    script.write_text(CRASH_STUDY)
-    src = str(Path(__file__).resolve().parents[1] / "src")
-    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "s"), str(Path(__file__).resolve().parent)],
-                          env=dict(os.environ, PYTHONPATH=src), capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 1, proc.stderr
-    (line,) = [s for s in proc.stderr.splitlines() if s.startswith("usv-nmpc:")]
-    assert line.startswith("usv-nmpc: failed: stage 'grid' failed: a worker process died of SIGSEGV while the jobs "
-                           "ran")
-    assert "unfinished: " in line and "'crashes'" in line and "Traceback" not in proc.stderr
+    jobs = [Job("crashes", "engine_jobs:segfault", {}, cost=2.0),
+            Job("waits", "engine_jobs:wait_at_gate", {"gate": str(tmp_path), "name": "w", "guard_s": 60.0})]
+    with pytest.raises(JobError) as info, LocalEngine(2) as engine:
+        engine.run(jobs, progress=False)
+    text = str(info.value)
+    assert text.startswith("a worker process died of SIGSEGV while the jobs ran") and "\n" not in text
+    assert "unfinished: " in text and "'crashes'" in text

@@ -87,6 +87,9 @@ def crash_guard(fn: Callable[[], object], what: str) -> None:
         return
     pid = os.fork()
     if pid == 0:  # the child: only the native call, then leave without Python's clean-up
+        import faulthandler
+
+        faulthandler.disable()  # a crash here is reported by the parent, in one line
         code = 0
         try:
             fn()
