@@ -1,4 +1,4 @@
-"""The command line against a new user's bad input (issue 16): every bad argument gets exit 2 and one
+"""The command line against a new user's bad input: every bad argument gets exit 2 and one
 `usv-nmpc: error:` line, no traceback, nothing written; nothing the user owns is replaced; degraded
 runs exit 3; an interrupted study exits 130/143 and cleans up. No solver is built and nothing is
 trained here: validation comes first, and the few runs that pass it use stand-ins."""

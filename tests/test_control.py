@@ -155,7 +155,7 @@ def test_nan_measurements_in_closed_loop_are_counted(fossen, fossen_controller):
 
     plant = NaNEvery10(fossen)
     log = run_closed_loop(plant, fossen_controller, refs.constant(u=1.0), 5.0)
-    # #12 bad input: the loop checks every observation; a NaN one gets zero thrust and a counted plant fault
+    # bad input: the loop checks every observation; a NaN one gets zero thrust and a counted plant fault
     assert log.failures["plant_fault"] == 5 and log.failures["bad_measurement"] == 0
     bad = ~np.isfinite(log.nu[:, 0])
     assert bad.sum() == 5 and np.all(log.tau[bad] == 0.0)

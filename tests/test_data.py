@@ -296,7 +296,7 @@ def test_dataset_roundtrip(tmp_path):
 @pytest.mark.parametrize("row, column, value, message", [
     (7, "u", "nan", "not finite"),
     (12, "v", "", "empty value"),
-    (5, "r", "abc", "value 'abc' is not a number"),  # text is not "not finite" (issue 16.5)
+    (5, "r", "abc", "value 'abc' is not a number"),  # text is not "not finite"
     (9, "t", "0.3", "time step"),  # row 9 repeats an earlier time: not monotonic
     (20, "F_right", "50", "outside the physical range"),
 ])
@@ -369,7 +369,7 @@ def test_dataset_reader_accepts_bom_and_crlf(tmp_path):
     np.testing.assert_array_equal(ds.table(), ref.table())
 
 
-# ---------------------------------------------------------------- excitation checks (issue 16.2)
+# ---------------------------------------------------------------- excitation checks
 
 def _record(tau, nu):
     n = len(tau)

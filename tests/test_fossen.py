@@ -136,7 +136,7 @@ def test_fit_reports_validation_and_rejects_bad_data(synthetic):
         FossenModel().fit(bad, progress=False)
 
 
-# ---- excitation (issue 16.2) -------------------------------------------------------------------------
+# ---- excitation --------------------------------------------------------------------------------------
 
 
 def _record(tau, nu=None) -> Dataset:

@@ -52,7 +52,7 @@ def test_model_mission_dataset_and_results_readers_refuse_broken_json(tmp_path):
         rebuild_report(out)
 
 
-# ---- output safety (issue 16.1, 16.7, 16.8) ---------------------------------------------------
+# ---- output safety ---------------------------------------------------------------------------
 import json
 import os
 import subprocess

@@ -1,4 +1,4 @@
-"""Property-based tests (hypothesis, issue 16.9): whatever a user or a client sends, the dataset
+"""Property-based tests (hypothesis): whatever a user or a client sends, the dataset
 reader, the mission loader, serve-sim's rosbridge handler and check_thrust either work or say
 what is wrong with one of our errors; they never raise anything else.
 

@@ -148,7 +148,7 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
-# The robustness grid (#15) trains and flies every model again at each point: tested on its own in
+# The robustness grid trains and flies every model again at each point: tested on its own in
 # tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):

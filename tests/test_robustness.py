@@ -1,4 +1,4 @@
-"""The closed-loop robustness stage (#15): its grid, its cache by (point, seed), its reading."""
+"""The closed-loop robustness stage: its grid, its cache by (point, seed), its reading."""
 import copy
 import math
 

@@ -1,4 +1,4 @@
-"""Your own boat downstream (#12 items 2, 4, 5, bad input): the study file, the boat a model records,
+"""Your own boat downstream (and its bad input): the study file, the boat a model records,
 NMPC bounds, task and mission scaling, reports, plant faults in the loop, and the whole study on the
 example boat (examples/twinboat)."""
 from __future__ import annotations
