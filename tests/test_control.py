@@ -92,13 +92,17 @@ def test_fossen_nmpc_tracks_surge_on_its_own_model(fossen, fossen_controller):
     assert abs(log.true_nu[-20:, 0].mean() - 1.5) < 0.03
 
 
-def test_cached_solver_is_reused_without_rebuilding(fossen, fossen_controller):
+def test_cached_solver_is_reused_without_rebuilding(fossen, fossen_controller, monkeypatch):
+    def no_compiler(cmd, *a, **k):
+        raise AssertionError(f"a cached solver ran {cmd}")
+
+    monkeypatch.setattr(acados_env.subprocess, "run", no_compiler)  # no make, no gcc: nothing is compiled
+    monkeypatch.setattr(acados_env, "check_toolchain", lambda: no_compiler(["check_toolchain"]))
     before = acados_env.BUILD_COUNT
     again = RtiController(fossen, VelocityOcpOptions(horizon=H))
     assert acados_env.BUILD_COUNT == before
     assert not again.ocp.handle.built
     assert again.ocp.handle.directory == fossen_controller.ocp.handle.directory
-    assert again.build_seconds < 2.0
     # the cached solver works: same first move as the original from the same state
     w = refs.constant(u=1.0).window(0.0, H)
     fossen_controller.reset()
@@ -152,7 +156,7 @@ def test_nan_measurements_in_closed_loop_are_counted(fossen, fossen_controller):
 
     plant = NaNEvery10(fossen)
     log = run_closed_loop(plant, fossen_controller, refs.constant(u=1.0), 5.0)
-    # #12 bad input: the loop checks every observation; a NaN one gets zero thrust and a counted plant fault
+    # bad input: the loop checks every observation; a NaN one gets zero thrust and a counted plant fault
     assert log.failures["plant_fault"] == 5 and log.failures["bad_measurement"] == 0
     bad = ~np.isfinite(log.nu[:, 0])
     assert bad.sum() == 5 and np.all(log.tau[bad] == 0.0)
