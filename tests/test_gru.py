@@ -79,6 +79,38 @@ def test_save_load_round_trips_predictions_exactly(gru, data, tmp_path):
     np.testing.assert_array_equal(np.array(fa(x, args[2][0, 0])), np.array(fb(x, args[2][0, 0])))
 
 
+
+def _grads_of(net, batches, weights):
+    """Output and the grads of sum_k <weights_k, net(batch_k)> w.r.t. the parameters and the first batch's inputs."""
+    net.zero_grad(set_to_none=True)
+    inputs = [[x.clone().requires_grad_(i == 0) for x in b] for i, b in enumerate(batches)]
+    outs = [net(*x) for x in inputs]
+    sum((o * w).sum() for o, w in zip(outs, weights)).backward()
+    return [o.detach() for o in outs], [p.grad.clone() for p in net.parameters()] + [x.grad for x in inputs[0]]
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_training_pass_is_torch_gru_to_rounding(layers):
+    """Training runs a hand-written backward through time (models/gru_training.py); in float64 its
+    outputs and gradients (weights and inputs) equal nn.GRU's autograd, which evaluation uses."""
+    cls = predictor_class("gru")
+    torch.manual_seed(layers)
+    net = cls.build_net(cls(layers=layers, width=6, head_hidden=5).architecture()).double()
+    g = torch.Generator().manual_seed(0)
+
+    def batch(b, h):
+        return [torch.randn(b, 5, 3, generator=g, dtype=torch.float64), torch.randn(b, 5, 2, generator=g, dtype=torch.float64),
+                torch.randn(b, h, 2, generator=g, dtype=torch.float64)]
+
+    batches = [batch(9, 7), batch(4, 3)]
+    weights = [torch.randn(9, 7, 3, generator=g, dtype=torch.float64), torch.randn(4, 3, 3, generator=g, dtype=torch.float64)]
+    # two graphs alive before one backward: the training pass must not reuse a buffer the first still needs
+    out_t, grad_t = _grads_of(net.train(), batches, weights)
+    out_e, grad_e = _grads_of(net.eval(), batches, weights)  # nn.GRU
+    for a, b in zip(out_t + grad_t, out_e + grad_e):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.slow
 def test_velocity_nmpc_tracks_a_surge_step_with_the_gru(gru):
     from usv_nmpc.control import references as refs

@@ -64,6 +64,8 @@ def _net_class(cell: str):
     import torch
     from torch import nn
 
+    from . import gru_training
+
     rnn = getattr(nn, cell)
 
     class Seq2SeqNet(nn.Module):
@@ -74,12 +76,20 @@ def _net_class(cell: str):
             self.encoder = rnn(5, width, layers, batch_first=True)
             self.decoder = rnn(2, width, layers, batch_first=True)
             self.head = nn.Sequential(nn.Linear(width, head_hidden), nn.Tanh(), nn.Linear(head_hidden, 3))
+            self._workspace = gru_training.Workspace() if cell == "GRU" else None
+
+        def train(self, mode: bool = True):
+            if not mode and self._workspace is not None:
+                self._workspace.clear()  # the training buffers live only in train mode
+            return super().train(mode)
 
         def encode(self, nu_hist, tau_hist):
             _, state = self.encoder(torch.cat([nu_hist, tau_hist], dim=-1))
             return state  # LSTM (h, c), GRU h: (layers, B, width) each
 
         def forward(self, nu_hist, tau_hist, tau_future):
+            if cell == "GRU" and self.training and torch.is_grad_enabled():  # nn.GRU has no fused CPU kernel
+                return gru_training.seq2seq_gru_forward(self, nu_hist, tau_hist, tau_future, self._workspace)
             out, _ = self.decoder(tau_future, self.encode(nu_hist, tau_hist))
             return self.head(out)  # eq. (3.18), absolute
 
