@@ -64,9 +64,9 @@ def _net_class(cell: str):
     import torch
     from torch import nn
 
-    from . import gru_training
-
     rnn = getattr(nn, cell)
+    if cell == "GRU":
+        from . import gru_training
 
     class Seq2SeqNet(nn.Module):
         """Normalized (B,Hh,3), (B,Hh,2), (B,H,2) -> normalized absolute nu_hat (B,H,3)."""
