@@ -23,17 +23,23 @@ from .registry import ModelInfo, available_models, predictor_class, register  # 
 ARTIFACT_META = "model.json"  # every saved model folder has this file, with at least {"model": name}
 
 
-def load_predictor(path: str | Path) -> "Predictor":
-    """Load any saved model folder; the folder's model.json says which class reads it."""
-    path = Path(path)
-    meta_file = path / ARTIFACT_META
+def read_model_meta(path: str | Path, expected: str | None = None) -> tuple[Path, dict]:
+    """A model folder's model.json as (file, dict); `expected` is the model name a loader reads."""
+    meta_file = Path(path) / ARTIFACT_META
     if not meta_file.is_file():
         raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
     meta = read_json(meta_file, "model metadata")
     if not isinstance(meta, dict) or "model" not in meta:
         raise ValueError(f"{meta_file}: corrupt model metadata (no 'model' field)")
-    name = meta["model"]
-    return predictor_class(name).load(path)
+    if expected is not None and meta["model"] != expected:
+        raise ValueError(f"{meta_file}: model is {meta['model']!r}, expected '{expected}'")
+    return meta_file, meta
+
+
+def load_predictor(path: str | Path) -> "Predictor":
+    """Load any saved model folder; the folder's model.json says which class reads it."""
+    _, meta = read_model_meta(path)
+    return predictor_class(meta["model"]).load(Path(path))
 
 
 @dataclass(frozen=True, eq=False)

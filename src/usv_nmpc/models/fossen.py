@@ -21,9 +21,9 @@ import numpy as np
 
 from .. import __version__
 from ..config import NU_NAMES, THESIS_FOSSEN_FIT, THESIS_FOSSEN_MSE, THESIS_FOSSEN_PARAMS
-from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
+from ..utils.io import atomic_directory, dumps_json, sha256_json
 from .registry import ModelInfo
-from .base import ARTIFACT_META, Predictor, Transition, register
+from .base import ARTIFACT_META, Predictor, Transition, read_model_meta, register
 from .boat import BoatRecord, boat_from_data, check_data_boat
 from .fossen_dynamics import (
     N_PARAMS, PARAM_NAMES, check_params, one_step_least_squares, params_to_vector, simulate_theta, state_bound,
@@ -235,13 +235,7 @@ class FossenModel(Predictor):
     @classmethod
     def load(cls, path) -> "FossenModel":
         path = Path(path)
-        meta_file = path / ARTIFACT_META
-        if not meta_file.is_file():
-            raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
-        meta = read_json(meta_file, "model metadata")
-        if not isinstance(meta, dict) or meta.get("model") != cls.name:
-            found = meta.get("model") if isinstance(meta, dict) else meta
-            raise ValueError(f"{meta_file}: model is {found!r}, expected '{cls.name}'")
+        meta_file, meta = read_model_meta(path, cls.name)
         if "params" not in meta:
             raise ValueError(f"{meta_file}: no 'params' entry")
         model = cls(check_params(meta["params"], str(meta_file)))

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..utils.io import atomic_directory, dumps_json, read_json, sha256_json
-from .base import ARTIFACT_META, Predictor, Transition, register
+from ..utils.io import atomic_directory, dumps_json, sha256_json
+from .base import ARTIFACT_META, Predictor, Transition, read_model_meta, register
 from .registry import ModelInfo
 from .truth_equations import EQUATIONS_VERSION, HeronEquations
 
@@ -208,13 +208,7 @@ class TruthModel(Predictor):
         from .boat import BoatRecord
 
         path = Path(path)
-        meta_file = path / ARTIFACT_META
-        if not meta_file.is_file():
-            raise FileNotFoundError(f"{path}: not a model folder (no {ARTIFACT_META})")
-        meta = read_json(meta_file, "model metadata")
-        if not isinstance(meta, dict) or meta.get("model") != cls.name:
-            raise ValueError(f"{meta_file}: model is {meta.get('model') if isinstance(meta, dict) else meta!r}, "
-                             f"expected '{cls.name}'")
+        meta_file, meta = read_model_meta(path, cls.name)
         if "delegate" in meta:
             mod, _, qual = str(meta["delegate"]["class"]).partition(":")
             try:

@@ -11,23 +11,16 @@ import math
 
 import numpy as np
 
-from .base import Observation, plant_limits
+from .base import Observation
+from .wrappers import _Wrapper
 
 
-class MissionFramePlant:
+class MissionFramePlant(_Wrapper):
     def __init__(self, plant, start):
-        self.plant = plant
+        super().__init__(plant)
         self.start = np.asarray(start, dtype=float).reshape(3)
         self._p0 = np.zeros(2)
         self._dpsi = 0.0
-
-    @property
-    def ts(self) -> float:
-        return self.plant.ts
-
-    @property
-    def limits(self):
-        return plant_limits(self.plant)
 
     def _map(self, eta) -> np.ndarray:
         eta = np.asarray(eta, dtype=float).reshape(3)
@@ -52,5 +45,5 @@ class MissionFramePlant:
     def step(self, tau) -> Observation:
         return self._obs(self.plant.step(tau))
 
-    def close(self) -> None:
-        getattr(self.plant, "close", lambda: None)()
+    def describe(self) -> dict:
+        return {"wrapper": "MissionFramePlant", "start": [float(v) for v in self.start]}
