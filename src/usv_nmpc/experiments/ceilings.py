@@ -240,11 +240,34 @@ def _relaxed_states(eq, thrusts: np.ndarray, h_target: float | None = None) -> n
     return np.vstack([np.zeros((1, 3)), xs])
 
 
+
+def thrust_search(cost, Fs, lo, hi):
+    """search(start, iterations): L-BFGS-B on a CasADi cost of the (2, N-1) thrusts Fs within [lo, hi]
+    per thruster, from a (N-1, 2) start; scipy's result, its x row-major (N-1, 2)."""
+    import casadi as ca
+    from scipy.optimize import minimize
+
+    flat = ca.vec(Fs)
+    fg = ca.Function("fg", [flat], [cost, ca.gradient(cost, flat)])
+    lo2 = np.broadcast_to(np.asarray(lo, float), (2,))
+    hi2 = np.broadcast_to(np.asarray(hi, float), (2,))
+    bounds = [(float(lo2[k % 2]), float(hi2[k % 2])) for k in range(flat.numel())]
+
+    def fun(z):
+        c, g = fg(z)
+        return float(c), np.asarray(g, float).ravel()
+
+    def search(start, iterations: int):
+        z0 = np.clip(np.asarray(start, float), lo2, hi2).ravel()  # column-major vec of (2, N-1) = row-major (N-1, 2)
+        return minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
+                        options={"maxiter": int(iterations), "maxfun": 4 * int(iterations)})
+
+    return search
+
 def two_thruster_search(eq, targets, weights, axis: int, lo, hi, starts: list[np.ndarray], *,
                         iterations: int = SEARCH_ITER) -> tuple[np.ndarray, dict]:
     """L-BFGS-B over both thrusters from each start (N-1, 2); the best sequence and what the search did."""
     import casadi as ca
-    from scipy.optimize import minimize
 
     N = len(targets)
     roll = _relaxed_rollout_function(eq, N, SEARCH_SUBSTEP)
@@ -252,21 +275,10 @@ def two_thruster_search(eq, targets, weights, axis: int, lo, hi, starts: list[np
     xs = roll(ca.DM.zeros(3), Fs)
     err = xs[axis, :].T - ca.DM(targets[1:])
     cost = ca.sum1(ca.DM(weights[1:]) * err ** 2)
-    flat = ca.vec(Fs)
-    fg = ca.Function("fg", [flat], [cost, ca.gradient(cost, flat)])
-    lo2 = np.broadcast_to(np.asarray(lo, float), (2,))
-    hi2 = np.broadcast_to(np.asarray(hi, float), (2,))
-    bounds = [(float(lo2[i % 2]), float(hi2[i % 2])) for i in range(2 * (N - 1))]
-
-    def fun(z):
-        c, g = fg(z)
-        return float(c), np.asarray(g, float).ravel()
-
+    search = thrust_search(cost, Fs, lo, hi)
     best, best_c, runs = None, math.inf, []
     for s in starts:
-        z0 = np.clip(np.asarray(s, float), lo2, hi2).ravel()  # column-major vec of (2, N-1) = row-major (N-1, 2)
-        res = minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": int(iterations), "maxfun": 4 * int(iterations)})
+        res = search(s, iterations)
         runs.append({"cost": float(res.fun), "iterations": int(res.nit)})
         if res.fun < best_c:
             best, best_c = res.x.reshape(N - 1, 2), float(res.fun)

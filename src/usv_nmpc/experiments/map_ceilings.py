@@ -145,7 +145,8 @@ def path_ceiling(mission, eq, lo, hi, guess: np.ndarray, *, iterations: int = SE
     """The path map's best found mean distance for a boat reaching the track's end within len(guess) + 1
     samples, from the thrust guess (N-1, 2) (the truth NMPC's); see the module docstring."""
     import casadi as ca
-    from scipy.optimize import minimize
+
+    from .ceilings import thrust_search
 
     t0 = time.perf_counter()
     guess = np.asarray(guess, float).reshape(-1, 2)
@@ -159,18 +160,7 @@ def path_ceiling(mission, eq, lo, hi, guess: np.ndarray, *, iterations: int = SE
     d0 = float(mission.track.distances(np.asarray(mission.start[:2])[None])[0])
     cost = (ca.sum1(ca.sqrt(dist2 + SMOOTH)) + d0) / N \
         + END_WEIGHT * ((zs[3, N - 2] - end[0]) ** 2 + (zs[4, N - 2] - end[1]) ** 2)
-    flat = ca.vec(Fs)
-    fg = ca.Function("fg", [flat], [cost, ca.gradient(cost, flat)])
-    lo2 = np.broadcast_to(np.asarray(lo, float), (2,))
-    hi2 = np.broadcast_to(np.asarray(hi, float), (2,))
-    bounds = [(float(lo2[i % 2]), float(hi2[i % 2])) for i in range(2 * (N - 1))]
-
-    def fun(z):
-        c, g = fg(z)
-        return float(c), np.asarray(g, float).ravel()
-
-    res = minimize(fun, np.clip(guess, lo2, hi2).ravel(), jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"maxiter": int(iterations), "maxfun": 4 * int(iterations)})
+    res = thrust_search(cost, Fs, lo, hi)(guess, iterations)
     best = res.x.reshape(N - 1, 2)
     fine = _pose_rollout(eq, N, min(h for h, _ in eq.segments))
     pts = np.vstack([mission.start[:2], np.asarray(fine(ca.DM(start), best.T))[3:5].T])
