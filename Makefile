@@ -26,7 +26,7 @@ quick: $(VENV)
 	$(BIN)/usv-nmpc reproduce --out $(OUT)-quick --quick $(ARGS)
 
 test: $(VENV)
-	$(BIN)/python -m pytest -q $(ARGS)
+	$(BIN)/python -m pytest -q --durations=20 $(ARGS)
 
 bench: $(VENV)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
