@@ -324,6 +324,10 @@ def test_fossen_completes_a_three_waypoint_mission(controller):
     assert np.all(np.diff(run.target) >= 0)  # waypoints in order
     assert run.failures["qp_status"] == 0
     assert np.all(run.tau >= -19.88 - 1e-9) and np.all(run.tau <= 33.6 + 1e-9)
+    # the run's saturation: its updates (all rows but the final sample) with a thruster within 1 % of a bound
+    near = (run.tau[:-1] <= -19.88 + 0.5348) | (run.tau[:-1] >= 33.6 - 0.5348)
+    assert run.saturation["updates"] == len(run.tau) - 1
+    assert run.saturation["share"] == pytest.approx(near.any(axis=1).mean()) and 0.0 < run.saturation["share"] < 1.0
 
 
 def test_repeated_flights_pool_the_timing_and_keep_the_first_trajectory(fossen, controller):
@@ -416,6 +420,23 @@ def test_cli_flies_a_user_mission_file(controller, tmp_path, capsys):
     assert doc["metrics"]["fossen"]["completion_s"] > 0
     for fig in doc["figures"]:
         assert (out / fig).stat().st_size > 10_000
+
+
+def test_cli_exits_3_when_the_mission_is_not_completed(controller, tmp_path, capsys):
+    """A waypoint out of reach in the time limit: the run is written, marked and the command exits 3."""
+    from usv_nmpc.cli import main
+    from usv_nmpc.utils.io import OUTPUT_MARKER
+
+    f = tmp_path / "far.json"
+    f.write_text(json.dumps({"type": "waypoints", "name": "far", "waypoints": [[300, 0]], "time_limit_s": 3}))
+    out = tmp_path / "run"
+    rc = main(["control", "position", "--map", str(f), "--model", "fossen", "--noise-std", "0", "--out", str(out),
+               "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 3, captured
+    doc = json.loads((out / "far_metrics.json").read_text())
+    assert doc["metrics"]["fossen"]["status"] == "timeout" and doc["metrics"]["fossen"]["completion_s"] is None
+    assert "far / fossen: timeout (" in captured.out and (out / OUTPUT_MARKER).is_file()
 
 
 def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):

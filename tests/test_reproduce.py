@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from golden_study import STUDY_ARGS
 from usv_nmpc.cli import main
 
 
@@ -81,8 +82,8 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
         vel = {"timing_ms": {"20": {"plugin_net": t, "fossen": t}}, "fit": {"yaw": {"20": {"plugin_net": 88.0}}},
                "noisy_fit": {"surge": {"plugin_net": 81.5, "fossen": 77.0}}}
         md = format_velocity_tables(vel)
-        assert "| Plugin Net | 20 | 1.000 |" in md and "| Plugin Net | 81.50 | – |" in md  # no thesis value
-        assert "| Fossen | 77.00 | 77.32 |" in md  # the thesis's beside ours
+        assert "| Plugin Net | 20 | 1.000 |" in md and "| Plugin Net | 81.50 | – | – |" in md  # no saturation, thesis
+        assert "| Fossen | 77.00 | – | 77.32 |" in md  # the thesis's beside ours
         assert md.index("| Plugin Net | 20") < md.index("| Fossen | 20")  # registry order
         pos = {"star": {"status": {"plugin_net": "completed"}, "completion_s": {"plugin_net": 60.0},
                         "timing_ms": {"plugin_net": {"mean": 3.0, "max": 5.0}}},
@@ -90,8 +91,8 @@ def test_velocity_and_position_tables_show_any_registered_model_by_its_label():
                      "max_dist": {"plugin_net": 0.9}, "fit": {"plugin_net": None},
                      "timing_ms": {"plugin_net": {"mean": 3.0}}}}
         md = format_tables(pos)
-        assert "| Plugin Net | 60.0 | completed | - |" in md
-        assert "| Plugin Net | 0.3000 | 0.9000 | undefined | completed | - | - | - |" in md
+        assert "| Plugin Net | 60.0 | completed | - | - |" in md
+        assert "| Plugin Net | 0.3000 | 0.9000 | undefined | completed | - | - | - | - |" in md
     finally:
         unregister("plugin_net")
 
@@ -148,13 +149,10 @@ def test_readme_figures_are_small_pngs_of_what_the_readme_links(tmp_path, capsys
     assert "results.json not found" in capsys.readouterr().err and not (tmp_path / "out").exists()
 
 
-# The robustness grid (#15) trains and flies every model again at each point: tested on its own in
-# tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study")
-    assert main(["reproduce", "--out", str(out), "--quick", "--no-progress", "--no-robustness"]) == 0
-    return out
+def quick_run(quick_study):
+    """The session's quick study (conftest.py), shared with test_golden.py: one study run per suite."""
+    return quick_study.out
 
 
 @pytest.mark.slow
@@ -187,7 +185,7 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
 @pytest.mark.slow
 def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
-    assert main(["reproduce", "--out", str(quick_run), "--quick", "--no-progress", "--no-robustness"]) == 0
+    assert main([*STUDY_ARGS, "--out", str(quick_run)]) == 0  # the fixture's command, in this process
     after = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
     assert before == after  # no stage ran again
     (quick_run / "report.md").unlink()

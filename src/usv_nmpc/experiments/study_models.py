@@ -22,9 +22,25 @@ def select_models(names) -> None:
 
 
 def study_models() -> list[str]:
-    """The study's models (every registered one unless the study selects), in table order (Table 4.5 columns)."""
+    """The study's models (every registered one unless the study selects; the references always), in table
+    order (Table 4.5 columns)."""
     order = registry.available_models()
-    return [m for m in order if m in _SELECTED] if _SELECTED else order
+    return [m for m in order if m in _SELECTED or registry.model_info(m).reference] if _SELECTED else order
+
+
+def references() -> list[str]:
+    """The study's reference models (ModelInfo.reference, e.g. the plant's own equations): ceiling rows."""
+    return [m for m in study_models() if registry.model_info(m).reference]
+
+
+def is_reference(name: str) -> bool:
+    """A reference model's name ("<name> noisy" too); any other name, registered or not, is a competitor."""
+    return registry.is_reference(name)
+
+
+def competitors(names) -> list[str]:
+    """`names` without the reference models, in the study's order: what comparisons of models count."""
+    return [n for n in in_study_order(names) if not is_reference(n)]
 
 
 def in_study_order(names) -> list[str]:
@@ -80,15 +96,34 @@ def study_horizons(ctx) -> list[int]:
     return [int(h) for h in ctx.options.get("horizons") or HORIZONS]
 
 
-def load_identified(ctx) -> dict[str, Predictor]:
-    """{name: model} of every identified (non-network) model whose stage ran."""
+def identified_paths(ctx) -> dict:
+    """{name: model folder} of every identified (non-network) model whose stage ran and built one (a
+    reference model not available on this boat has none)."""
     out = {}
     for m in identified_models():
         try:
-            out[m] = load_predictor(ctx.path(m, "model_dir"))
-        except KeyError:  # its stage is not part of this run
+            out[m] = ctx.path(m, "model_dir")
+        except KeyError:  # its stage is not part of this run, or it wrote no model
             continue
     return out
+
+
+def unavailable_references(ctx) -> dict[str, str]:
+    """{name: why} of the reference models whose stage ran but could not build the model for this boat."""
+    out = {}
+    for m in references():
+        try:
+            res = ctx.result(m)
+        except KeyError:
+            continue
+        if "model_dir" not in res:
+            out[m] = str((res.get(m) or {}).get("note") or "not available")
+    return out
+
+
+def load_identified(ctx) -> dict[str, Predictor]:
+    """{name: model} of every identified (non-network) model whose stage ran."""
+    return {m: load_predictor(p) for m, p in identified_paths(ctx).items()}
 
 
 def load_networks(ctx, noisy: bool = False) -> dict[str, dict[str, Predictor]]:

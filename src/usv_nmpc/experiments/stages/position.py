@@ -30,12 +30,14 @@ from ...control.missions import Mission, PathMission, WaypointMission, get_missi
 from ...models.metrics import format_fit
 from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
+from ...utils.progress import progress_bar
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
 from .position_fit import fit_lines, fit_to_boat, study_capability
 from ..peers.timing import peer_setting
-from ..study_models import identified_models, in_study_order, network_dirs
+from ..study_models import identified_models, identified_paths, in_study_order, is_reference, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
+MAP_CEILINGS_VERSION = 2  # bump when the maps' open-loop ceilings change (it keys the stage's cache)
 S_SNAPSHOTS = (0.0, 5.0, 7.5, 12.5, 15.0, 20.0)  # Figs. 4.28-4.30
 
 
@@ -74,7 +76,8 @@ def run_metrics(mission: Mission, run) -> dict:
     out = {"status": run.status, "completion_s": run.completion_s, "message": run.message,
            "timing_ms": {k: [float(x) for x in v] if isinstance(v, list) else float(v)
                          for k, v in run.timing_ms.items()}, "failures": run.failures,
-           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0, "weights": run.weights}
+           "duration_s": float(run.t[-1] - run.t[0]) if len(run.t) else 0.0, "weights": run.weights,
+           "saturation": run.saturation}
     if isinstance(mission, PathMission):
         out.update(path_metrics(mission, run.true_eta[:, :2]))
     else:
@@ -124,11 +127,11 @@ def pooled_timing(runs) -> dict:
 
 def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float = NOISE_STD, seed: int = 0,
         progress: bool = False, controllers: dict | None = None, plant: str = "builtin",
-        timing_flights: int = 1, plant_args=None) -> dict:
+        timing_flights: int = 1, plant_args=None, on_flight=None) -> dict:
     """Run the mission with each model on a fresh built-in Heron (or the boat behind a ws:// plant
     address, which must be placed at the mission's start by the user); returns {name: MissionRun}.
     timing_flights > 1 (built-in plant only) flies it again that many times in all and pools the
-    time per update of every flight into the first run's timing_ms."""
+    time per update of every flight into the first run's timing_ms. on_flight(name) after each model."""
     from ...control.mission_run import run_mission
     from ...models.boat import check_same_boat, model_boat
     from ...plant.base import plant_limits
@@ -166,6 +169,8 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
             r = runs[name]
             print(f"  {mission.name} / {name}: {r.status} at t = {r.t[-1]:.1f} s, "
                   f"{r.timing_ms.get('mean', float('nan')):.3f} ms per update", file=sys.stderr)
+        if on_flight is not None:
+            on_flight(name)
     return runs
 
 
@@ -173,12 +178,14 @@ def fly(mission: Mission, models: dict, *, horizon: int = 20, noise_std: float =
 
 def run_scenario(mission: Mission, models: dict, out: Path, *, horizon: int = 20, noise_std: float = NOISE_STD,
                  seed: int = 0, gif: bool = False, progress: bool = False, controllers: dict | None = None,
-                 plant: str = "builtin", timing_flights: int = 1, plant_args=None, hull=None) -> dict:
+                 plant: str = "builtin", timing_flights: int = 1, plant_args=None, hull=None,
+                 on_flight=None) -> dict:
     """Fly, write per-model CSV logs, figures (and a GIF), return {"metrics": {...}, "figures": [...]}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = fly(mission, models, horizon=horizon, noise_std=noise_std, seed=seed, progress=progress,
-               controllers=controllers, plant=plant, timing_flights=timing_flights, plant_args=plant_args)
+               controllers=controllers, plant=plant, timing_flights=timing_flights, plant_args=plant_args,
+               on_flight=on_flight)
     tag = mission.name
     metrics = {name: run_metrics(mission, run) for name, run in runs.items()}
     files = {}
@@ -211,6 +218,7 @@ def summarize(docs: dict) -> dict:
                                for k, v in m.items()},
                  "horizon": doc["horizon"]}
         block["completion_s"] = {k: v["completion_s"] for k, v in m.items()}
+        block["saturation"] = {k: (v.get("saturation") or {}).get("share") for k, v in m.items()}
         if any("mean_dist" in v for v in m.values()):  # a path mission
             for key in ("mean_dist", "max_dist", "fit"):
                 block[key] = {k: v.get(key) for k, v in m.items()}
@@ -233,6 +241,20 @@ def _drop_columns(rows: list[str], cols: set[int]) -> list[str]:
     return out
 
 
+def _sat(block: dict, m: str) -> str:
+    v = (block.get("saturation") or {}).get(m)
+    return "-" if v is None else f"{100.0 * v:.0f}"
+
+
+def _ceiling_rows(block: dict, tag: str, n_cols: int) -> list[str]:
+    """The map's open-loop ceiling as rows of its table (value in the first number column)."""
+    rows = []
+    for c in (block.get("ceilings") or {}).get("open_loop", []):
+        value = "not available" if not c.get("available", True) else _f(c.get("value"), c.get("format", ".2f"))
+        rows.append(f"| {c.get('label', 'open-loop ceiling')} | {value} |" + " |" * (n_cols - 2))
+    return rows
+
+
 def format_tables(pos: dict, thesis: bool = True) -> str:
     """Markdown Tables 4.9-4.11, ours beside the thesis's ("-" where the thesis has no such model);
     thesis=False (another boat, or another setting): our columns only."""
@@ -240,15 +262,17 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
     keep = (lambda rows, cols: rows) if thesis else _drop_columns
     star = pos.get("star")
     if star:
-        rows = ["| Model | ours | status | thesis |", "|---|---:|---|---:|"]
+        rows = ["| Model | ours | status | saturated [%] | thesis |", "|---|---:|---|---:|---:|"]
         for m in in_study_order(star["status"]):
             rows.append(f"| {label(m)} | {_f(star['completion_s'].get(m))} | {star['status'][m]} | "
-                        f"{THESIS_STAR_COMPLETION_S.get(m, '-')} |")
-        lines += ["Table 4.9 (star map): mission completion time [s].", ""] + keep(rows, {3})
+                        f"{_sat(star, m)} | {THESIS_STAR_COMPLETION_S.get(m, '-')} |")
+        rows += _ceiling_rows(star, "star", 5)
+        lines += ["Table 4.9 (star map): mission completion time [s]; saturated: the share of updates with a "
+                  "thruster within 1 % of its range from a bound.", ""] + keep(rows, {4})
         from ..peers.timing import ratio_cell, ratio_note
 
-        rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | thesis mean | thesis max |",
-                "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        rows = ["| Model | mean | median | max | CPU mean | CPU max | × plain acados | saturated [%] | thesis mean | "
+                "thesis max |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         peers = []
         for m in in_study_order(star["timing_ms"]):
             t = star["timing_ms"][m]
@@ -258,10 +282,10 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
                 rows.append(f"| {label(m)} | {_f(t['mean'], '.3f')} | {_f(t.get('median'), '.3f')} | "
                             f"{_f(t['max'], '.3f')} | "
                             f"{_f(t.get('cpu_mean'), '.3f')} | {_f(t.get('cpu_max'), '.3f')} | "
-                            f"{ratio_cell(t.get('peer'))} | {th[0]} | {th[1]} |")
+                            f"{ratio_cell(t.get('peer'))} | {_sat(star, m)} | {th[0]} | {th[1]} |")
         note = ratio_note(peers).replace("noiseless, built-in Heron", "star map, noiseless, built-in Heron")
         lines += ["", "Table 4.10 (star map): time per NMPC update [ms] (x0 incl. encoder pass + preparation + "
-                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {7, 8}) + [
+                  "SQP_RTI solve; wall clock, and CPU time of the update).", ""] + keep(rows, {8, 9}) + [
                   "", "Statistics: mean / median / max are wall clock (time.perf_counter) over the stage's noisy "
                   "flights, CPU mean / max the calling thread's CPU time (time.thread_time), first update of each "
                   "flight left out" + ("; the thesis's columns are wall-clock mean / max on its machine. " if thesis
@@ -270,16 +294,21 @@ def format_tables(pos: dict, thesis: bool = True) -> str:
                      "models only) or not timed." if note else ""), ""]
     s = pos.get("s")
     if s:
-        rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | thesis mean | thesis max | "
-                "thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+        rows = ["| Model | mean dist [m] | max dist [m] | fit [%] | status | saturated [%] | thesis mean | "
+                "thesis max | thesis fit | time/update mean [ms] |", "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
         for m in in_study_order(s["status"]):
             th = THESIS_S_MAP.get(m, {"mean_dist": "-", "max_dist": "-", "fit": "-"})
             rows.append(f"| {label(m)} | {_f(s['mean_dist'][m], '.4f')} | {_f(s['max_dist'][m], '.4f')} | "
-                        f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {th['mean_dist']} | "
-                        f"{th['max_dist']} | "
+                        f"{format_fit(s['fit'].get(m), '.2f', '')} | {s['status'][m]} | {_sat(s, m)} | "
+                        f"{th['mean_dist']} | {th['max_dist']} | "
                         f"{th['fit']} | {_f(s['timing_ms'][m]['mean'], '.3f')} |")
+        rows += _ceiling_rows(s, "s", 10)
         lines += ["Table 4.11 (S map): distance of the true position to the closest track point and fit (eq. 4.8).",
-                  ""] + keep(rows, {5, 6, 7}) + [""]
+                  ""] + keep(rows, {6, 7, 8}) + [""]
+    for tag, block in pos.items():
+        if isinstance(block, dict) and (block.get("ceilings") or {}).get("measures_the_thrusters"):
+            lines += [f"**{tag} map: the truth NMPC saturates in more than half of the updates: this map measures "
+                      "the thrusters, not the model.**", ""]
     return "\n".join(lines)
 
 
@@ -302,13 +331,14 @@ def position_settings(ctx) -> dict:
     d["plant_args"] = dict(ctx.options.get("plant_args") or {})
     d["speeds"] = dict(ctx.options.get("mission_speeds") or {})  # the study file's [missions.*]
     d["peers"] = peer_setting(ctx)  # plain acados timed beside ours on the star map (Table 4.10)
+    d["ceilings"] = MAP_CEILINGS_VERSION
     return d
 
 
 def _model_paths(ctx) -> tuple[dict, int, str]:
     """Model folders for the position runs, the horizon, and a note on what was used."""
     noisy = network_dirs(ctx, noisy=True)
-    paths = {m: ctx.path(m, "model_dir") for m in identified_models()}
+    paths = identified_paths(ctx)
     hs = sorted({int(h) for hm in noisy.values() for h in hm})
     H = 20 if 20 in hs else (max(hs) if hs else None)
     note = f"noise-trained networks (sigma = {NOISE_STD}), H = 20 (thesis 4.6)"
@@ -358,34 +388,49 @@ def _run(ctx, folder: Path) -> dict:
     if top is None and boat is not None and boat.velocity_source == "data" and not s["plant"].startswith("ws://"):
         top = float(boat.nu_max[0])  # no thrust limits to go full ahead with: the fastest surge in the training data
     cap = study_capability(ctx, boat)
-    docs, controllers, speeds, checks, skipped = {}, {}, {}, {}, {}
-    for tag in s["maps"]:
-        mission = get_mission(tag)
-        u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
-        if u_ref != mission.u_ref:
-            mission = replace(mission, u_ref=u_ref)
-        speeds[tag] = {"u_ref": u_ref, "chosen": how}
-        mission, check = fit_to_boat(tag, mission, cap)
-        if check is not None:
-            checks[tag] = check.to_dict() | {"message": check.message(boat.name if boat else "the boat")}
-            if not check.ok:  # one line saying why, instead of a "stuck" run
-                skipped[tag] = checks[tag]["message"]
-                continue
-        docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
-                                 seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
-                                 timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
-                                 hull=None if boat is None else boat.hull)
-    pos = summarize(docs)
-    for tag, doc in docs.items():
-        first = next(iter(doc["metrics"].values()), {})
-        if first.get("weights"):
-            pos[tag]["weights"] = first["weights"]  # the boat's, the same for every model
-        if tag in checks:
-            pos[tag]["turn_check"] = checks[tag]
-    for tag, why in skipped.items():
-        pos[tag] = {"skipped": why, "turn_check": checks[tag]}
-    if s["peers"]["enabled"] and "star" in docs:
-        _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
+    docs, controllers, speeds, checks, skipped, flown = {}, {}, {}, {}, {}, {}
+    # One bar over the stage's flights: in a log it prints its line a minute through solver builds too.
+    bar = progress_bar(total=len(s["maps"]) * len(models), desc="position NMPC flights", unit="flight",
+                       enabled=ctx.progress, leave=True)
+    try:
+        for tag in s["maps"]:
+            mission = get_mission(tag)
+            u_ref, how = mission_speed(mission, s["speeds"].get(tag), top, heron)
+            if u_ref != mission.u_ref:
+                mission = replace(mission, u_ref=u_ref)
+            speeds[tag] = {"u_ref": u_ref, "chosen": how}
+            mission, check = fit_to_boat(tag, mission, cap)
+            if check is not None:
+                checks[tag] = check.to_dict() | {"message": check.message(boat.name if boat else "the boat")}
+                if not check.ok:  # one line saying why, instead of a "stuck" run
+                    skipped[tag] = checks[tag]["message"]
+                    bar.update(len(models))
+                    continue
+            flown[tag] = mission
+            bar.set_postfix_str(tag)
+            docs[tag] = run_scenario(mission, models, folder, horizon=H, noise_std=s["noise_std"],
+                                     seed=s["seed"], gif=s["gif"], progress=ctx.progress, controllers=controllers,
+                                     timing_flights=s["timing_flights"], plant=s["plant"], plant_args=s["plant_args"],
+                                     hull=None if boat is None else boat.hull, on_flight=lambda name: bar.update(1))
+        pos = summarize(docs)
+        for tag, doc in docs.items():
+            first = next(iter(doc["metrics"].values()), {})
+            if first.get("weights"):
+                pos[tag]["weights"] = first["weights"]  # the boat's, the same for every model
+            if tag in checks:
+                pos[tag]["turn_check"] = checks[tag]
+        for tag, why in skipped.items():
+            pos[tag] = {"skipped": why, "turn_check": checks[tag]}
+        from .position_ceilings import map_ceilings
+
+        for tag in docs:
+            bar.set_postfix_str(f"{tag}: open-loop ceiling")
+            pos[tag]["ceilings"] = map_ceilings(flown[tag], docs[tag], folder, models, ctx, s)
+        if s["peers"]["enabled"] and "star" in docs:
+            bar.set_postfix_str("star: plain acados timed beside ours")
+            _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
+    finally:
+        bar.close()
     return {"position": pos, "horizon": H, "note": note,
             "figures": {tag: d["figures"] for tag, d in docs.items()},
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
@@ -412,6 +457,9 @@ def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, pro
         model = models[name]
         if name not in star["timing_ms"]:
             continue
+        if is_reference(name):
+            star["timing_ms"][name]["peer"] = {"skipped": "a reference model: not timed against plain acados"}
+            continue
         if s["plant"] != "builtin" or s["plant_args"] or not model_boat(model).is_heron:
             star["timing_ms"][name]["peer"] = {"skipped": "plain acados is timed on the built-in Heron only"}
             continue
@@ -435,6 +483,9 @@ def _timing_flights(res: dict) -> int:
 
 def _publish(results: dict, res: dict) -> None:
     results["position"] = {**res["position"], "horizon": res["horizon"], "note": res["note"]}
+    maps = {tag: b["ceilings"] for tag, b in res["position"].items() if isinstance(b, dict) and "ceilings" in b}
+    if maps:
+        results.setdefault("ceilings", {})["maps"] = maps
 
 
 def _report(ctx, res: dict) -> str:
