@@ -104,8 +104,9 @@ def test_condensed_outputs_stack_stages_and_end_on_the_last_pose():
     np.testing.assert_allclose(y[NY * H:], np.r_[eta[:2], math.cos(eta[2]), math.sin(eta[2]), nu], atol=1e-10)
 
 
-def _compiled_step(src: str, name: str, tmp_path):
-    """Build a CasADi-ABI function (x, u, p) -> (x_next, J^T) with its workspace; caller -> (x_next, d x_next / d [u; x])."""
+def _compiled_step(src: str, name: str, tmp_path, weights: np.ndarray):
+    """Build a CasADi-ABI function (x, u, W) -> (x_next, J^T) with its workspace (W: the model's weight block);
+    caller -> (x_next, d x_next / d [u; x])."""
     import ctypes
     import subprocess
 
@@ -122,10 +123,12 @@ def _compiled_step(src: str, name: str, tmp_path):
     def call(x, u):
         x, u = np.ascontiguousarray(x, float), np.ascontiguousarray(u, float)
         xn, jac = np.zeros(x.size), np.zeros((x.size, x.size + u.size))  # row i = column i of J^T
-        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), None),
+        assert fun((P * 3)(x.ctypes.data_as(P), u.ctypes.data_as(P), W.ctypes.data_as(P)),
                    (P * 2)(xn.ctypes.data_as(P), jac.ctypes.data_as(P)),
                    iw.ctypes.data_as(ctypes.POINTER(ctypes.c_int)), w.ctypes.data_as(P), 0) == 0
         return xn, jac
+
+    W = np.ascontiguousarray(weights, float)
 
     return call
 
@@ -137,6 +140,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     model C step that writes its Jacobian in place (jac_layout) and one that does not (copied)."""
     import casadi as ca
 
+    from usv_nmpc.codegen.sources import model_code
     from usv_nmpc.control.pose import NP, pose_model
     from doubles import random_seq2seq
 
@@ -146,7 +150,7 @@ def test_c_position_step_and_jacobian_equal_the_mx_ones(source, tmp_path):
     assert pm.c_fun_jac is not None and pm.jac_xu is not None
     src = pm.c_fun_jac("pstep")
     assert ("memcpy(col + " not in src) == direct  # in place: no copy of the model's Jacobian columns
-    call = _compiled_step(src, "pstep", tmp_path)
+    call = _compiled_step(src, "pstep", tmp_path, model_code(tr.hooks).weights)
     n = pm.x.shape[0]
     ux = ca.vertcat(pm.u, pm.x)
     f = ca.Function("f", [pm.x, pm.u], [pm.x_next, ca.horzcat(pm.jac_xu[:, n:], pm.jac_xu[:, :n]),
@@ -172,8 +176,9 @@ def test_models_without_a_c_step_keep_the_mx_path(fossen):
 
 
 def test_c_position_solver_gives_the_mx_closed_loop():
-    """Seq2Seq position NMPC with the C stage function, C encoder and N3-nx2 condensing gives the thrusts
-    of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's own condensing."""
+    """Seq2Seq position NMPC with the C stage function, C encoder and the step condensed on the outputs
+    gives the thrusts of the MX dynamics (chained analytic Jacobian), the NumPy encoder and acados's
+    own condensing."""
     from usv_nmpc.codegen.x0 import CInitialState
     from usv_nmpc.control.missions import STAR_Q, STAR_R
     from usv_nmpc.control.options import PositionOcpOptions
@@ -189,6 +194,7 @@ def test_c_position_solver_gives_the_mx_closed_loop():
     assert key_fast.get("c_fun_jac") and key_fast.get("c_initial_state") and "c_fun_jac" not in key_plain
     assert isinstance(fast.ocp.compiled_x0, CInitialState) and plain.ocp.compiled_x0 is None
     assert fast.ocp.io is not None and plain.ocp.io is None  # one C call vs the Python set/get path
+    assert fast.ocp.io.step_kind() == 2  # the RTI step condensed on the outputs (codegen/output_condensing.py)
     fast.reset()
     plain.reset()
     ref = np.tile([6.0, 3.0, math.cos(0.8), math.sin(0.8), 1.0, 0.0, 0.0], (H + 1, 1))
