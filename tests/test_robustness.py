@@ -5,7 +5,7 @@ import math
 import pytest
 
 from usv_nmpc.experiments.pipeline import RunContext
-from usv_nmpc.experiments.robustness.stage import (GridPoint, RobustnessConfig, default_point, grid_points,
+from usv_nmpc.experiments.robustness.stage import (GridPoint, RobustnessConfig, default_point, grid_points, job_key,
                                              robustness_settings, run_robustness)
 from usv_nmpc.experiments.robustness.stats import aggregate
 from usv_nmpc.experiments.robustness.tables import format_table, reading
@@ -234,12 +234,23 @@ TINY = {"tasks": ["noisy-surge"], "quick_train_duration": 80.0, "quick_val_durat
 
 @pytest.fixture(scope="module")
 def tiny_grid(tmp_path_factory):
+    """The tiny grid (2 points, 1 seed) on 2 workers from an empty solver cache (so its builds are counted)."""
+    import os
+
     out = tmp_path_factory.mktemp("robustness")
-    ctx = RunContext(out=out, quick=True, options={"robustness": TINY, "progress": False})
-    settings = robustness_settings(ctx)
-    settings["job"]["durations_s"] = {"noisy-surge": 6.0}
-    assert len(settings["points"]) == 2
-    return out, settings, run_robustness(out, settings, workers=1, progress=False)
+    old = os.environ.get("USV_NMPC_CACHE")
+    os.environ["USV_NMPC_CACHE"] = str(tmp_path_factory.mktemp("grid-solvers"))
+    try:
+        ctx = RunContext(out=out, quick=True, options={"robustness": TINY, "progress": False})
+        settings = robustness_settings(ctx)
+        settings["job"]["durations_s"] = {"noisy-surge": 6.0}
+        assert len(settings["points"]) == 2
+        yield out, settings, run_robustness(out, settings, workers=2, progress=False)
+    finally:
+        if old is None:
+            os.environ.pop("USV_NMPC_CACHE", None)
+        else:
+            os.environ["USV_NMPC_CACHE"] = old
 
 
 @pytest.mark.slow
@@ -262,25 +273,49 @@ def test_tiny_grid_table_has_both_points_and_every_registered_model(tiny_grid):
 
 
 @pytest.mark.slow
+def test_tiny_grid_builds_no_more_solvers_than_one_point(tiny_grid):
+    """Every model's solver is built for the first point flown; the second point (and the seeds) load them."""
+    out, settings, res = tiny_grid
+    built = [b for r in res["jobs"].values() for b in r["builds"]]
+    # the two points ran side by side on two workers, each asking for every model's solver
+    assert len(built) == len({b["key"] for b in built})  # none compiled twice
+    assert 0 < len(built) <= len(available_models())  # one velocity solver per model at most
+
+
+@pytest.mark.slow
 def test_adding_a_point_runs_only_that_point(tiny_grid):
     out, settings, res = tiny_grid
+    assert res["networks_trained"] == 2 * len(res["settings"]["job"]["networks"])  # two sigmas, one seed
     more = copy.deepcopy(settings)
-    # a current point: the current acts in closed loop only, so its data and weights are the default
-    # point's and its solvers come from the cache (keeps the test to training and flights)
-    more["points"].append(GridPoint(0.1, 50.0, 0.4).as_dict())
+    # a current point: the current acts in closed loop only, so its data and networks are the default
+    # point's: the data job and the trainings come from the caches, only its flights run
+    current = GridPoint(0.1, 50.0, 0.4).as_dict()
+    more["points"].append(current)
     res2 = run_robustness(out, more, workers=1, progress=False)
     assert res2["jobs_run"] == 1 and res2["jobs_cached"] == 2
+    assert res2["data_jobs_run"] == 0 and res2["networks_trained"] == 0
+    assert res2["networks_from_store"] == len(settings["job"]["networks"])
     for key, r in res["jobs"].items():  # the cached points come back with the same numbers
         assert res2["jobs"][key]["fit"] == r["fit"]
+    seed = settings["seeds"][0]
+    default = res2["jobs"][job_key(default_point(RobustnessConfig(**TINY)).as_dict(), seed)]
+    new = res2["jobs"][job_key(current, seed)]
+    # the same networks on the same windows: the open loop is the default point's to the bit
+    assert new["open_loop_mse"] == default["open_loop_mse"]
+    assert new["training"] == default["training"]
 
 
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_numbers(tiny_grid):
-    from usv_nmpc.experiments.robustness.stage import make_jobs
+    from usv_nmpc.engine.cache import JobCache
     from usv_nmpc.experiments.robustness.job import robustness_job
+    from usv_nmpc.experiments.robustness.stage import cache_folder, data_jobs, make_jobs, network_jobs, network_store
 
     out, settings, res = tiny_grid
-    job = make_jobs(settings)[0]
+    cache, store = JobCache(cache_folder(out, settings)), network_store(out)
+    data = {j.key: cache.get(j.key) for j in data_jobs(settings)}
+    trained = {tk: store.get(tk) for _, _, tk, _ in network_jobs(settings, data)}
+    job = make_jobs(settings, data, trained)[0]
     again = robustness_job(job.payload)
     cached = res["jobs"][job.key]
     assert again["fit"] == cached["fit"]

@@ -127,6 +127,10 @@ def _print_summary(doc: dict, out: Path) -> None:
     print(f"results: {out / 'results.json'}\nreport:  {out / 'report.html'} (and report.md)")
     if doc.get("wall_time_s") is not None:
         print(f"wall time: {doc['wall_time_s']} s")
+    if doc.get("timing") is not None:
+        from ..experiments.builds import describe
+
+        print(describe(doc["timing"]))
 
 
 def _report(args: argparse.Namespace) -> int:

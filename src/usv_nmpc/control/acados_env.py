@@ -14,7 +14,9 @@ Solver cache: <cache>/solvers/<key> is a symlink to builds/<key>-<random>; the b
 and compiled in that real folder (generated code holds absolute paths, so it never moves), and
 the symlink is made by an atomic rename only after the build succeeded: a half-built solver is
 never loaded. While building, the folder holds BUILDING with our PID; a later build removes the
-folders of builds whose process is gone (SIGKILL mid-compile).
+folders of builds whose process is gone (SIGKILL mid-compile). One process at a time builds a key
+(`build_lock`): parallel workers asking for one solver compile it once. Each compile is logged in
+BUILDS (`record_build`), which a run sums over its processes.
 """
 from __future__ import annotations
 
@@ -28,10 +30,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from ..utils.io import atomic_write_json, pid_alive, sha256_json
 
@@ -39,6 +42,33 @@ PACKAGE = "comma-deps-acados"
 _LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
 _loaded: list[ctypes.CDLL] = []
 BUILD_COUNT = 0  # solvers compiled by this process (tests check that a cached one is reused)
+BUILDS: list[dict] = []  # every solver compiled by this process: {"id", "key", "kind", "seconds"}
+
+
+def record_build(key: str, kind: str, seconds: float) -> dict:
+    """Log one compiled solver (a run sums its processes' logs: experiments/builds.py)."""
+    global BUILD_COUNT
+    import uuid
+
+    BUILD_COUNT += 1
+    rec = {"id": uuid.uuid4().hex, "key": str(key), "kind": str(kind), "seconds": round(float(seconds), 3)}
+    BUILDS.append(rec)
+    return rec
+
+
+@contextmanager
+def build_lock(folder: Path, key: str) -> Iterator[None]:
+    """One process at a time builds `key` in `folder` (two workers asking for one solver: the second
+    waits and loads the first's build instead of compiling it again)."""
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f".{key}.lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 class AcadosBuildError(RuntimeError):
@@ -180,14 +210,15 @@ def _build_env(cc: str) -> dict:
     return env
 
 
-def _add_cython(real: Path) -> None:
+def _add_cython(real: Path) -> bool:
     try:
         _run(["make", "ocp_cython"], real, _build_env(check_toolchain()), real / "build.log")
     except AcadosBuildError:
-        return  # keep using the ctypes wrapper
+        return False  # keep using the ctypes wrapper
     meta = json.loads((real / "meta.json").read_text())
     meta["cython"] = True
     atomic_write_json(real / "meta.json", meta)
+    return True
 
 
 BUILDING = ".building-pid"  # in a build folder while it is generated and compiled
@@ -218,18 +249,30 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     make_ocp(model_name) returns the AcadosOcp; generate_hook(ocp, json_file) replaces
     AcadosOcpSolver.generate when given (e.g. to inject custom derivative code).
     """
-    global BUILD_COUNT
     key = sha256_json({"acados": acados_version(), "python": sys.version_info[:2], **key_obj})[:20]
     solvers = cache_root() / "solvers"
     link = solvers / key
     t0 = time.perf_counter()
-    if link.is_symlink() and (link / "meta.json").is_file():
-        real = link.resolve()
-        if use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
-            _add_cython(real)  # built earlier without the Cython wrapper: add it (additive, the C lib is kept)
-        solver, cy, meta = _load(real, use_cython)
-        return SolverHandle(solver, real, key, False, time.perf_counter() - t0, cy, meta)
+    built = False
+    if not (link.is_symlink() and (link / "meta.json").is_file()):
+        with build_lock(solvers, key):  # another process that built it meanwhile: its build is loaded
+            if not (link.is_symlink() and (link / "meta.json").is_file()):
+                _build(key, key_obj, make_ocp, use_cython, generate_hook, solvers, link, t0)
+                built = True
+    real = link.resolve()
+    if not built and use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
+        with build_lock(solvers, key):
+            if not json.loads((real / "meta.json").read_text()).get("cython"):
+                t1 = time.perf_counter()
+                if _add_cython(real):  # built earlier without the Cython wrapper: add it (the C lib is kept)
+                    record_build(key, "cython wrapper", time.perf_counter() - t1)
+    solver, cy, meta = _load(real, use_cython)
+    return SolverHandle(solver, real, key, built, time.perf_counter() - t0, cy, meta)
 
+
+def _build(key: str, key_obj: dict, make_ocp, use_cython: bool, generate_hook, solvers: Path, link: Path,
+           t0: float) -> None:
+    """Generate and compile the solver of `key` and publish it at `link` (get_solver holds the lock)."""
     cc = check_toolchain()
     at = template()
     builds = solvers / "builds"
@@ -270,6 +313,4 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     os.symlink(real.relative_to(solvers), tmp)
     (real / BUILDING).unlink()  # complete: from here on it is never cleaned as a killed build
     os.replace(tmp, link)  # publish the complete build atomically
-    BUILD_COUNT += 1
-    solver, cy, meta = _load(real, use_cython)
-    return SolverHandle(solver, real, key, True, time.perf_counter() - t0, cy, meta)
+    record_build(key, "solver", time.perf_counter() - t0)

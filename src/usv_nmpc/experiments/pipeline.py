@@ -51,6 +51,13 @@ class RunContext:
 
         return JobCache(self.out / "jobs" / f"{name}-{self._keys[name]}")
 
+    def network_cache(self):
+        """The run's trained networks, DIR/cache/networks, by train key (jobs.train_key): a network two
+        stages (or two runs) ask for is trained once."""
+        from ..engine.cache import JobCache
+
+        return JobCache(self.out / "cache" / "networks")
+
     def path(self, name: str, key: str) -> Path:
         """A file a finished stage wrote: its result[key] is relative to its folder."""
         return self.stage_dir(name) / self.result(name)[key]

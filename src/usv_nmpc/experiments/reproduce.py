@@ -273,7 +273,11 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
     submitted to the engine at once; the report shows mean ± std over the seeds."""
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    from . import builds
+    from .jobs import training_mark
+
     t0 = time.perf_counter()
+    built_at = (*builds.mark(), training_mark())
     opts = dict(options or {}, seed=int((options or {}).get("seed", 0)))
     select_models(opts.get("models"))  # the study file's [models] compare; empty = every registered model
     own = engine is None
@@ -283,14 +287,17 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
 
             engine = make_engine(str(opts.get("engine") or "local"), opts.get("ray_address") or None,
                                  opts.get("workers"))
-        return _reproduce_seeds(Path(out), quick, opts, only, seeds, t0, engine)
+        return _reproduce_seeds(Path(out), quick, opts, only, seeds, t0, engine, built_at)
     finally:
         select_models(None)
         if own and engine is not None:
             engine.close()
 
 
-def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: float, engine) -> dict:
+def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: float, engine,
+                     built_at: tuple) -> dict:
+    from . import builds
+    from .jobs import training_since
     from .seeds import submit_seed_jobs
 
     runs = [_plan(out, quick, opts, only, engine)]
@@ -310,8 +317,10 @@ def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: f
     if len(runs) > 1:
         seed_stats = seed_statistics([build_results(c, s, r) for (c, s), r in zip(runs, results)])
         seed_results = merge_seeds(ctx, results)
-    return write_outputs(ctx, all_stages, results[0], wall_time_s=round(time.perf_counter() - t0, 1),
-                         seed_stats=seed_stats, seed_results=seed_results)
+    timing = {"wall_time_s": round(time.perf_counter() - t0, 1), **builds.tally(builds.since(built_at[:2])),
+              "training": training_since(built_at[2])}
+    return write_outputs(ctx, all_stages, results[0], wall_time_s=timing["wall_time_s"],
+                         seed_stats=seed_stats, seed_results=seed_results, timing=timing)
 
 
 def merge_seeds(ctx: RunContext, results: list[dict]) -> dict:
@@ -347,13 +356,16 @@ def _plan(out: Path, quick: bool, opts: dict, only, engine) -> tuple[RunContext,
 
 
 def write_outputs(ctx: RunContext, all_stages: list[Stage], results: dict, wall_time_s: float | None,
-                  seed_stats: dict | None = None, seed_results: dict | None = None) -> dict:
-    """results.json (the first seed's numbers, plus "seeds": mean/std/values per quantity), report.md
-    and report.html (with seed_results: every seeded stage's tables as mean ± std over the seeds)."""
+                  seed_stats: dict | None = None, seed_results: dict | None = None, timing: dict | None = None) -> dict:
+    """results.json (the first seed's numbers, plus "seeds": mean/std/values per quantity; "timing": this
+    run's wall time and solver builds), report.md and report.html (with seed_results: every seeded
+    stage's tables as mean ± std over the seeds)."""
     from .report.html import markdown_to_html
 
     doc = build_results(ctx, all_stages, results)
     doc["wall_time_s"] = wall_time_s
+    if timing is not None:
+        doc["timing"] = timing
     doc["summary"] = [f"{s.title}: {s.summary(results[s.name])}" for s in all_stages
                       if s.summary and s.name in results]
     if seed_stats:
@@ -393,6 +405,6 @@ def rebuild_report(out: str | Path) -> dict:
                                for k in range(1, n)]
             seed_results = merge_seeds(ctx, per)
         return write_outputs(ctx, all_stages, results, wall_time_s=old.get("wall_time_s"),
-                             seed_stats=old.get("seeds"), seed_results=seed_results)
+                             seed_stats=old.get("seeds"), seed_results=seed_results, timing=old.get("timing"))
     finally:
         select_models(None)

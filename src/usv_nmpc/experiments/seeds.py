@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .jobs import engine_jobs
+from .jobs import plan
 from .pipeline import RunContext, Stage, pending_jobs
 
 _SPEC = re.compile(r"^(?P<head>(?:.?[<>=^])?[-+ ]?z?#?0?\d*[,_]?)(?P<prec>\.\d+)?(?P<type>[a-zA-Z%]?)$")
@@ -84,30 +84,44 @@ def merge_results(values: Sequence[Any]) -> Any:
 def submit_seed_jobs(runs: Sequence[tuple[RunContext, list[Stage]]], seeded: Sequence[str], engine, *,
                      progress: bool = True) -> int:
     """Run the training jobs of every seeded stage of every seed's run on `engine` in one go, each
-    result stored in its stage's job cache as it returns (the stages then find them there). The
-    stages those jobs need (the data) run first, seed by seed. Returns the number of jobs run."""
-    tasks, where, shared = [], {}, {}
+    result stored in its stage's job cache as it returns (the stages then find them there); jobs of
+    one network, in any stage or seed, are one training (jobs.plan, with the run's network store).
+    The stages those jobs need (the data) run first, seed by seed. Returns the number of jobs run."""
+    entries = []
     for ctx, stages in runs:
         for stage in stages:
             if stage.name not in seeded or stage.jobs is None:
                 continue
             jobs = pending_jobs(ctx, stages, stage.name)
-            if not jobs:
-                continue
             cache = ctx.job_cache(stage.name)
             prefix = f"seed {ctx.options.get('seed', 0)} {stage.name}: "
-            for task in engine_jobs(jobs, prefix=prefix, shared=shared):
-                key = task.key[len(prefix):]
-                if not cache.done(key):
-                    tasks.append(task)
-                    where[task.key] = (cache, key)
-    if tasks:
-        def store(job, result):
-            cache, key = where[job.key]
-            cache.put(key, result)
+            entries += [(str(job.get("key", i)), job, cache, prefix) for i, job in enumerate(jobs or [])]
+    if not entries:
+        return 0
+    p = plan([(prefix + key, job, _Prefixed(cache, prefix)) for key, job, cache, prefix in entries],
+             networks=runs[0][0].network_cache())
+    if p.tasks:
+        engine.run(p.tasks, on_result=p.store, progress=progress, desc=f"training jobs of {len(runs)} seeds")
+    return len(p.tasks)
 
-        engine.run(tasks, on_result=store, progress=progress, desc=f"training jobs of {len(runs)} seeds")
-    return len(tasks)
+
+class _Prefixed:
+    """A stage's JobCache under keys made unique across stages and seeds (plan's task keys) by a prefix."""
+
+    def __init__(self, cache, prefix: str):
+        self.cache, self.prefix = cache, prefix
+
+    def done(self, key: str) -> bool:
+        return self.cache.done(self._key(key))
+
+    def put(self, key: str, result) -> None:
+        self.cache.put(self._key(key), result)
+
+    def get(self, key: str) -> dict:
+        return self.cache.get(self._key(key))
+
+    def _key(self, key: str) -> str:
+        return key[len(self.prefix):] if key.startswith(self.prefix) else key
 
 
 def spread_figures(merged: dict, folder: Path, n: int) -> dict:

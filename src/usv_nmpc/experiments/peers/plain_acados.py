@@ -154,30 +154,12 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     t0 = time.perf_counter()
     built = False
     if not (link.is_symlink() and (link / "done").is_file()):
-        builds = root / "builds"
-        builds.mkdir(parents=True, exist_ok=True)
-        real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
-        cwd = os.getcwd()
-        try:
-            name = f"plain_{key[:12]}"
-            ocp = _make_ocp(tr, H, opts, name, Ts) if make_ocp is None else make_ocp(name)
-            ocp.code_export_directory = str(real)
-            with quiet_fd(real / "build.log", (1, 2)):
-                at.AcadosOcpSolver.generate(ocp, json_file=str(real / "acados_ocp.json"))
-                at.AcadosOcpSolver.build(str(real), with_cython=False, verbose=True)
-            if not any(real.glob("libacados_ocp_solver_*.so")):
-                raise RuntimeError(f"plain acados build failed: see {real / 'build.log'}")
-            (real / "done").write_text("ok\n")
-        except BaseException:
-            os.chdir(cwd)
-            shutil.rmtree(real, ignore_errors=True)
-            raise
-        os.chdir(cwd)
-        tmp = root / f".{key}.{os.getpid()}.lnk"
-        tmp.unlink(missing_ok=True)
-        os.symlink(real.relative_to(root), tmp)
-        os.replace(tmp, link)  # publish complete builds only
-        built = True
+        with acados_env.build_lock(root, key):  # a parallel worker's build of the same key: loaded below
+            if not (link.is_symlink() and (link / "done").is_file()):
+                _build(key, root, link, lambda name: _make_ocp(tr, H, opts, name, Ts) if make_ocp is None
+                       else make_ocp(name))
+                acados_env.record_build(key, "plain acados", time.perf_counter() - t0)
+                built = True
     cwd = os.getcwd()
     try:
         with quiet_fd():
@@ -186,6 +168,35 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     finally:
         os.chdir(cwd)
     return solver, time.perf_counter() - t0, built
+
+
+def _build(key: str, root: Path, link: Path, make_ocp) -> None:
+    """Generate and compile the plain OCP of `key` into its own folder and publish it at `link`."""
+    from ...control import acados_env
+
+    at = acados_env.template()
+    builds = root / "builds"
+    builds.mkdir(parents=True, exist_ok=True)
+    real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
+    cwd = os.getcwd()
+    try:
+        ocp = make_ocp(f"plain_{key[:12]}")
+        ocp.code_export_directory = str(real)
+        with quiet_fd(real / "build.log", (1, 2)):
+            at.AcadosOcpSolver.generate(ocp, json_file=str(real / "acados_ocp.json"))
+            at.AcadosOcpSolver.build(str(real), with_cython=False, verbose=True)
+        if not any(real.glob("libacados_ocp_solver_*.so")):
+            raise RuntimeError(f"plain acados build failed: see {real / 'build.log'}")
+        (real / "done").write_text("ok\n")
+    except BaseException:
+        os.chdir(cwd)
+        shutil.rmtree(real, ignore_errors=True)
+        raise
+    os.chdir(cwd)
+    tmp = root / f".{key}.{os.getpid()}.lnk"
+    tmp.unlink(missing_ok=True)
+    os.symlink(real.relative_to(root), tmp)
+    os.replace(tmp, link)  # publish complete builds only
 
 
 def solver_stats(solver) -> dict:

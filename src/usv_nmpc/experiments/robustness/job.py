@@ -1,12 +1,16 @@
-"""One job of the robustness study: one grid point and one seed, everything from data to closed loop.
+"""The jobs of the robustness study, each in an engine worker (plain-data payloads, no file read).
 
-Runs in an engine worker (experiments/engine.py), so its payload is plain data and it reads no
-file: it collects its own data on the study's boat (the built-in Heron by default) at the point's
-actuation latency, identifies every non-network model and trains every network on it (noise
-augmentation matched to the point's sigma), then flies the velocity tasks and the S map (fitted to
-the boat, control/mission_fit.py) on that boat with the point's measurement noise, latency and water
-current: the Heron's own settings, another boat's own or the wrappers of plant/wrappers.py. The current is in the closed loop only (unless the payload says
-otherwise): the models never saw it, which is the mismatch the study asks about.
+- `data_job`: one point's data on the study's boat (the built-in Heron by default) at the point's
+  actuation latency (and current, if the data has it), for one seed. Points whose data is the same
+  (e.g. the current points, whose current acts in the closed loop only) share one data job.
+- the networks: ordinary training jobs (experiments/jobs.py, noise augmentation matched to the point's
+  sigma), one per network, data and variant, so points sharing them train them once (stage.py).
+- `robustness_job`: one point and one seed: identifies every non-network model on the point's data,
+  loads the trained networks and flies the velocity tasks and the S map (fitted to the boat,
+  control/mission_fit.py) on that boat with the point's measurement noise, latency and water current:
+  the Heron's own settings, another boat's own or the wrappers of plant/wrappers.py. The current is in
+  the closed loop only (unless the payload says otherwise): the models never saw it, which is the
+  mismatch the study asks about.
 """
 from __future__ import annotations
 
@@ -60,29 +64,67 @@ def _plant(point: Mapping, seed: int, direction_deg: float, *, noisy: bool = Tru
     return MissionFramePlant(plant, initial_eta)
 
 
-def _models(p: Mapping, train, val) -> tuple[dict, dict]:
-    from ...engine import report_progress
-    from ...models.registry import is_reference, predictor_class
-    from ..jobs import train_model
+def data_job(payload: Mapping[str, Any]) -> dict:
+    """The engine's job function: a point's training and validation data for one seed (dataset payloads)."""
+    from ...data.collect import collect_dataset
+    from ..jobs import dataset_payload
 
-    point, seed = p["point"], int(p["seed"])
+    p = payload
+    point, seed, direction = p["point"], int(p["seed"]), float(p["current_direction_deg"])
+    args, spec = p.get("plant_args") or {}, p.get("plant_spec", "builtin")
+    t0, c0 = time.perf_counter(), time.process_time()
+    data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]),  # noqa: E731
+                                  plant_args=args, spec=spec)
+    train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
+    val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
+    return {"train": dataset_payload(train), "val": dataset_payload(val),
+            "seconds": {"data": time.perf_counter() - t0, "data_cpu": time.process_time() - c0}}
+
+
+def data_key(point: Mapping, seed: int, current_in_data: bool) -> str:
+    """The data a point trains on: its latency (and current, when the data has it) and the seed."""
+    cur = f" current={float(point['current']):g}" if current_in_data else ""
+    return f"data latency={float(point['latency_ms']):g}ms{cur} seed={int(seed)}"
+
+
+def network_config(p: Mapping, name: str, point: Mapping, seed: int) -> dict:
+    """A network's training config at a point (the point's sigma as augmentation under AUGMENT)."""
+    cfg = dict(p["architectures"][name], epochs=int(p["epochs"][name]), seed=int(seed), torch_threads=1)
+    if p["noise_training"] == AUGMENT and float(point["noise_std"]) > 0:
+        cfg["noise_std"] = float(point["noise_std"])
+    return cfg
+
+
+def _models(p: Mapping, train, val) -> tuple[dict, dict]:
+    """The identified models fitted here on the point's data; the networks loaded from the payload."""
+    import tempfile
+    from pathlib import Path
+
+    from ...engine import report_progress
+    from ...engine.payloads import unpack_folder
+    from ...models.base import load_predictor
+    from ...models.registry import is_reference, predictor_class
+
+    point = p["point"]
     variant = training_variant(float(point["noise_std"]), p["noise_training"])
     models, training = {}, {}
     names = list(p["identified"]) + list(p["networks"])
     for i, name in enumerate(names):
-        t0, c0 = time.perf_counter(), time.process_time()
         if name in p["identified"]:
+            t0, c0 = time.perf_counter(), time.process_time()
             models[name] = predictor_class(name)().fit(train, val, progress=False)
             training[name] = {"variant": "the plant's own equations (a reference)" if is_reference(name)
-                              else "identified on the clean data"}
+                              else "identified on the clean data",
+                              "fit_seconds": time.perf_counter() - t0, "fit_cpu_seconds": time.process_time() - c0}
         else:
-            cfg = dict(p["architectures"][name], epochs=int(p["epochs"][name]), seed=seed, torch_threads=1)
-            if p["noise_training"] == AUGMENT and float(point["noise_std"]) > 0:
-                cfg["noise_std"] = float(point["noise_std"])
-            models[name] = train_model(name, train, val, int(p["horizon"]), **cfg)
-            training[name] = {"variant": variant, "epochs": cfg["epochs"]}
-        # wall and CPU seconds (a shared machine: the wall includes waiting; the benchmark reads the CPU)
-        training[name].update(fit_seconds=time.perf_counter() - t0, fit_cpu_seconds=time.process_time() - c0)
+            rec = p["trained"][name]
+            with tempfile.TemporaryDirectory(prefix="usv-nmpc-grid-") as tmp:
+                models[name] = load_predictor(unpack_folder(rec["artifact"], Path(tmp) / name))
+            # wall and CPU seconds of the training (a shared machine: the wall includes waiting; the benchmark
+            # reads the CPU); a network shared with another point reports its one training
+            training[name] = {"variant": variant, "epochs": int(p["epochs"][name]),
+                              "fit_seconds": float(rec["fit_seconds"]),
+                              "fit_cpu_seconds": float(rec.get("fit_cpu_seconds", rec["fit_seconds"]))}
         report_progress(0.5 * (i + 1) / len(names))
     return models, training
 
@@ -103,7 +145,6 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     """The engine's job function (see the module docstring); returns the point's numbers per model."""
     from ...control.mission_run import run_mission
     from ...control.missions import get_mission
-    from ...data.collect import collect_dataset
     from ...engine import report_progress
     from ..evaluation import evaluate_horizon, noisy_input_mse
     from ..stages.position import controller_for, path_metrics
@@ -111,16 +152,17 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
 
     from dataclasses import replace
 
+    from .. import builds
+    from ..jobs import payload_dataset
+
     p = payload
+    built_at = builds.mark()[0]
     point, seed, H, direction = p["point"], int(p["seed"]), int(p["horizon"]), float(p["current_direction_deg"])
     args = p.get("plant_args") or {}
     spec = p.get("plant_spec", "builtin")
-    t0, c0 = time.perf_counter(), time.process_time()
-    data_plant = lambda s: _plant(point, s, direction, noisy=False, current=bool(p["current_in_data"]),  # noqa: E731
-                                  plant_args=args, spec=spec)
-    train = collect_dataset(float(p["train_duration"]), 2 * seed, plant=data_plant(2 * seed), progress=False)
-    val = collect_dataset(float(p["val_duration"]), 2 * seed + 1, plant=data_plant(2 * seed + 1), progress=False)
-    t_data, c_data = time.perf_counter() - t0, time.process_time() - c0
+    t0 = time.perf_counter()
+    train, val = payload_dataset(p["train"]), payload_dataset(p["val"])
+    t_data, c_data = float(p["data_seconds"]["data"]), float(p["data_seconds"]["data_cpu"])
     models, training = _models(p, train, val)
     open_loop = {k: float(v) for k, v in evaluate_horizon(models, val, H).mse.items()}
     # the same windows with the point's measurement noise on the inputs: the open loop the controller meets
@@ -129,7 +171,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
     s_fit: dict = {}
     s_map: dict = {}
     saturated: dict = {}  # task -> model -> share of updates with a thruster at a bound
-    build_s, loop_s, builds = {}, {}, 0
+    build_s, loop_s, compiled_here = {}, {}, 0
     runs = len(models) * len(p["tasks"])
     done = 0
     for name, model in models.items():
@@ -157,7 +199,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
                 fit[task][name] = float(met["fit"])
                 saturated.setdefault(task, {})[name] = met["saturation"]["share"]
             build_s[name] += b
-            builds += int(bool(compiled))
+            compiled_here += int(bool(compiled))
             loop_s[name] += time.perf_counter() - t1 - b
             done += 1
             report_progress(0.5 + 0.5 * done / runs)
@@ -166,11 +208,13 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
             "seconds": {"data": t_data, "data_cpu": c_data,
                         "training": {k: v["fit_seconds"] for k, v in training.items()},
                         "training_cpu": {k: v["fit_cpu_seconds"] for k, v in training.items()},
-                        "solver_builds": build_s, "solvers_compiled": builds, "closed_loop": loop_s,
-                        "total": time.perf_counter() - t0},
+                        "solver_builds": build_s, "solvers_compiled": compiled_here, "closed_loop": loop_s,
+                        "total": time.perf_counter() - t0 + t_data + sum(
+                            float(v["fit_seconds"]) for k, v in training.items() if k in p["networks"])},
+            "builds": builds.job_builds(built_at),
             "rows": {"train": len(train), "val": len(val)},
             **({"s_map_fit": s_fit["check"].to_dict()} if s_fit.get("check") is not None else {})}
 
 
-__all__ = ["AUGMENT", "GRID_SET", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "robustness_job",
-           "training_variant"]
+__all__ = ["AUGMENT", "GRID_SET", "NO_AUGMENT", "S_MAP", "TRAINING_VARIANTS", "current_vector", "data_job", "data_key",
+           "network_config", "robustness_job", "training_variant"]

@@ -1,12 +1,15 @@
 """Closed-loop robustness (issue #15): where learned predictors pay off under noise, latency and current.
 
 A grid over measurement noise sigma, actuation latency and a constant water current. At every
-point and seed one engine job (job.py) collects data at the point's latency, identifies
-and trains every registered model on it and flies the noisy velocity tasks and the S map on the
-study's boat with the point's noise, latency and current (a boat that takes no current setting
-skips the current points). Jobs are cached one per (point, seed) outside the stage
-folder, under settings that do not include the grid, so adding a point or a seed runs only the new
-jobs. Tables and the reading are in tables.py, the figures in figures.py.
+point and seed the data is collected at the point's latency, every network trained on it and every
+registered model flown on the noisy velocity tasks and the S map on the study's boat with the point's
+noise, latency and current (a boat that takes no current setting skips the current points). Three
+kinds of engine job (job.py), each done once for what determines it: one data job per (data, seed),
+one training per network, data and training variant (the run's network store: a current point, whose
+current acts in the closed loop only, flies the default point's networks), one flight job per (point,
+seed). Jobs are cached outside the stage folder, under settings that do not include the grid, so
+adding a point or a seed runs only the new jobs. Tables and the reading are in tables.py, the figures
+in figures.py.
 
 Default grid (coarse): the default point (sigma 0.1, 50 ms, no current: the thesis's) and each axis's
 extremes with the other axes at their defaults: 6 points; `full_grid` runs every combination (36).
@@ -22,7 +25,8 @@ from .grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOCITY_TASKS, 
 from ..study_models import budget_epochs, identified_models, networks, selected_architectures
 
 JOB_FUNCTION = "usv_nmpc.experiments.robustness.job:robustness_job"
-JOB_SCHEMA = 3  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
+DATA_FUNCTION = "usv_nmpc.experiments.robustness.job:data_job"
+JOB_SCHEMA = 4  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
 
 
 def robustness_config(ctx) -> RobustnessConfig:
@@ -108,21 +112,79 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
 
 
 
-def make_jobs(settings: dict) -> list:
-    """One engine Job per (point, seed), costed by the networks' training estimates."""
+def _train_cost(js: dict) -> float:
     from ...models.registry import predictor_class
+
+    return sum(predictor_class(m).estimate_train_seconds(js["horizon"], js["architectures"][m]["layers"],
+                                                         js["architectures"][m]["width"], js["epochs"][m])
+               for m in js["networks"]) if js["networks"] else 1.0
+
+
+def data_jobs(settings: dict) -> list:
+    """One engine Job per distinct (data, seed) of the grid's points."""
     from ...engine import Job
+    from .job import data_key
+
+    js, jobs, seen = settings["job"], [], set()
+    for point in settings["points"]:
+        for seed in settings["seeds"]:
+            key = data_key(point, seed, js["current_in_data"])
+            if key not in seen:
+                seen.add(key)
+                jobs.append(Job(key=key, fn=DATA_FUNCTION, payload={**js, "point": point, "seed": seed}, cost=5.0))
+    return jobs
+
+
+def network_jobs(settings: dict, data: dict) -> list[tuple[str, str, str, dict]]:
+    """(point key, network, train key, training-job dict) of every point, seed and network: jobs of one
+    train key are one training (jobs.plan). data: data key -> the data job's result."""
+    from ..jobs import payload_dataset, train_key
+    from .job import data_key, network_config
+
+    js, out, loaded, idents = settings["job"], [], {}, {}
+    for point in settings["points"]:
+        for seed in settings["seeds"]:
+            dk = data_key(point, seed, js["current_in_data"])
+            if dk not in loaded:
+                loaded[dk] = (payload_dataset(data[dk]["train"]), payload_dataset(data[dk]["val"]))
+            train, val = loaded[dk]
+            for name in js["networks"]:
+                job = {"key": f"{name} {dk} sigma={float(point['noise_std']):g}", "model": name,
+                       "horizon": int(js["horizon"]), "config": network_config(js, name, point, seed),
+                       "train": train, "val": val, "eval": {}}
+                out.append((job_key(point, seed), name, train_key(job, idents), job))
+    return out
+
+
+def make_jobs(settings: dict, data: dict | None = None, trained: dict | None = None) -> list:
+    """One flight Job per (point, seed), with its data (data key -> data job result) and its networks'
+    records (train key -> jobs.network_record); without them (None), the Jobs' keys and costs only."""
+    from ...engine import Job
+    from .job import data_key
 
     js = settings["job"]
-    train_cost = sum(predictor_class(m).estimate_train_seconds(js["horizon"], js["architectures"][m]["layers"],
-                                                               js["architectures"][m]["width"], js["epochs"][m])
-                     for m in js["networks"]) if js["networks"] else 1.0
+    nets: dict = {}
+    if data is not None:
+        for pk, name, tkey, _ in network_jobs(settings, data):
+            nets.setdefault(pk, {})[name] = tkey
     jobs = []
     for point in settings["points"]:
         for seed in settings["seeds"]:
-            jobs.append(Job(key=job_key(point, seed), fn=JOB_FUNCTION, payload={**js, "point": point, "seed": seed},
-                            cost=float(train_cost) + 30.0))  # + builds and flights, roughly
+            key = job_key(point, seed)
+            payload = {**js, "point": point, "seed": seed}
+            if data is not None:
+                d = data[data_key(point, seed, js["current_in_data"])]
+                payload.update(train=d["train"], val=d["val"], data_seconds=d["seconds"],
+                               trained={name: trained[tk] for name, tk in nets.get(key, {}).items()})
+            jobs.append(Job(key=key, fn=JOB_FUNCTION, payload=payload, cost=30.0))  # builds and flights, roughly
     return jobs
+
+
+def _as_arrays(d: dict) -> dict:
+    """A data job's result as read back from the cache (lists) with its datasets as arrays again."""
+    from ..jobs import dataset_payload, payload_dataset
+
+    return {**d, "train": dataset_payload(payload_dataset(d["train"])), "val": dataset_payload(payload_dataset(d["val"]))}
 
 
 def cache_folder(out: Path, settings: dict) -> Path:
@@ -130,26 +192,60 @@ def cache_folder(out: Path, settings: dict) -> Path:
     return Path(out) / "cache" / f"robustness-{sha256_json(settings['job'])[:12]}"
 
 
+def network_store(out: Path):
+    """The run's network store (RunContext.network_cache): the grid's networks beside the stages'."""
+    from ...engine.cache import JobCache
+
+    return JobCache(Path(out) / "cache" / "networks")
+
+
 def run_robustness(out: Path, settings: dict, *, engine=None, workers: int | None = None, progress: bool = True,
                    engine_name: str = "local", address: str | None = None) -> dict:
     """Run (or load from the cache) every job of `settings`; returns the stage's result."""
     from ...engine import make_engine
     from ...engine.cache import JobCache, run_cached
+    from .. import builds
+    from ..jobs import TRAINING, plan
 
-    jobs = make_jobs(settings)
     cache = JobCache(cache_folder(out, settings))
-    before = {j.key for j in jobs if cache.done(j.key)}
+    store = network_store(out)
+    flights = make_jobs(settings)
+    before = {j.key for j in flights if cache.done(j.key)}
     fresh: list[str] = []
+    counts = {"data_jobs_run": 0, "networks_trained": 0, "networks_from_store": 0, "network_jobs_shared": 0}
     own = engine is None
     engine = engine or make_engine(engine_name, address=address or None, workers=workers)
     try:
-        res = run_cached(engine, jobs, cache, progress=progress, desc="robustness grid",
-                         on_result=lambda job, r: fresh.append(job.key))
+        if len(before) < len(flights):
+            djobs = data_jobs(settings)
+            data = run_cached(engine, djobs, cache, progress=progress, desc="robustness grid: data",
+                              on_result=lambda job, r: counts.__setitem__("data_jobs_run", counts["data_jobs_run"] + 1))
+            data = {k: _as_arrays(d) for k, d in data.items()}
+            nets = network_jobs(settings, data)
+            todo = [(tk, job) for pk, _, tk, job in nets if pk not in before]
+            distinct = {tk for tk, _ in todo}
+            missing = {tk: job for tk, job in todo if not store.done(tk)}
+            counts["networks_from_store"] = len(distinct) - len(missing)
+            counts["network_jobs_shared"] = len(todo) - len(distinct)
+            TRAINING["from_store"] += counts["networks_from_store"]
+            TRAINING["merged"] += counts["network_jobs_shared"]
+            if missing:
+                p = plan([(job["key"], job, None) for job in missing.values()], networks=store)
+                counts["networks_trained"] = len(p.tasks)
+                engine.run(p.tasks, on_result=p.store, progress=progress, desc="robustness grid: training")
+            trained = {tk: store.get(tk) for tk in distinct}
+            flights = make_jobs(settings, data, trained)
+
+        def ran(job, r):
+            fresh.append(job.key)
+            builds.note(r.get("builds"))
+
+        res = run_cached(engine, flights, cache, progress=progress, desc="robustness grid", on_result=ran)
     finally:
         if own:
             engine.close()
-    return {"settings": settings, "jobs": {j.key: res[j.key] for j in jobs}, "jobs_run": len(fresh),
-            "jobs_cached": len(before), "cache": cache.folder.relative_to(out).as_posix()}
+    return {"settings": settings, "jobs": {j.key: res[j.key] for j in flights}, "jobs_run": len(fresh),
+            "jobs_cached": len(before), **counts, "cache": cache.folder.relative_to(out).as_posix()}
 
 
 # ---------------------------------------------------------------- the stage
@@ -190,8 +286,12 @@ def _summary(res: dict) -> str:
     if res.get("skipped"):
         return res["skipped"]
     lines = reading(res["table"])
+    nets = ""
+    if "networks_trained" in res:
+        nets = (f", networks {res['networks_trained']} trained, {res['networks_from_store']} from the store, "
+                f"{res['network_jobs_shared']} shared between points")
     return f"{len(res['settings']['points'])} points x {len(res['settings']['seeds'])} seeds " \
-           f"({res['jobs_run']} run, {res['jobs_cached']} cached); " + (lines[0] if lines else "")
+           f"({res['jobs_run']} run, {res['jobs_cached']} cached{nets}); " + (lines[0] if lines else "")
 
 
 def _publish(doc: dict, res: dict) -> None:

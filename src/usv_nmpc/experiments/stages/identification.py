@@ -139,7 +139,7 @@ def _neural_jobs(ctx, folder: Path | None = None) -> list[dict]:
 def _run_neural(ctx, folder: Path) -> dict:
     jobs = _neural_jobs(ctx, folder)
     res = run_jobs(jobs, workers=ctx.options.get("workers"), progress=ctx.progress, desc="neural models",
-                   engine=ctx.engine, cache=ctx.job_cache("neural"))
+                   engine=ctx.engine, cache=ctx.job_cache("neural"), networks=ctx.network_cache())
     out: dict = {"models": {}, "noisy_models": {}, "training": {}}
     for job, r in zip(jobs, res):
         key = job["key"]
@@ -273,7 +273,7 @@ def _run_sweep(ctx, folder: Path) -> dict:
     return run_sweep(train, val, horizons=s["horizons"], widths=s["widths"], layers=s["layers"],
                      models=list(s["epochs"]), epochs=s["epochs"], seed=s["seed"],
                      workers=ctx.options.get("workers"), progress=ctx.progress, out_dir=folder,
-                     engine=ctx.engine, cache=ctx.job_cache("sweep"))
+                     engine=ctx.engine, cache=ctx.job_cache("sweep"), networks=ctx.network_cache())
 
 
 def _sweep_jobs(ctx) -> list[dict]:
@@ -345,7 +345,7 @@ def _run_latency(ctx, folder: Path) -> dict:
     return latency_study(s["latencies"], s["train_duration"], s["val_duration"], s["epochs"], horizon=s["horizon"],
                          seed=s["seed"], models=list(s["epochs"]), workers=ctx.options.get("workers"),
                          progress=ctx.progress, out_dir=folder, engine=ctx.engine, cache=ctx.job_cache("latency"),
-                         plant_spec=spec, plant_args=args)
+                         plant_spec=spec, plant_args=args, networks=ctx.network_cache())
 
 
 def _latency_jobs(ctx) -> list[dict]:

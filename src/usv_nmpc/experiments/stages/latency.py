@@ -25,13 +25,13 @@ def latency_study(latencies: Sequence[float] = LATENCIES, train_duration: float 
                   epochs: Mapping[str, int] | int | None = None, *, horizon: int = 20, seed: int = 0,
                   val_seed: int | None = None, models: Sequence[str] | None = None, workers: int | None = None,
                   progress: bool = True, out_dir=None, engine=None, cache=None, plant_spec: str = "builtin",
-                  plant_args=None) -> dict:
+                  plant_args=None, networks=None) -> dict:
     """Validation MSE(H) of the identified models and the selected networks against the actuation latency [s].
 
     Every latency gets its own training and validation data (same excitation seeds for all
     latencies, so only the plant differs) and its own identification and training.
-    Returns {"latencies_ms", "horizon", "mse": {model: [per latency]}, "figure"}. engine, cache: as
-    jobs.run_jobs. plant_spec, plant_args: the boat (the built-in Heron by default).
+    Returns {"latencies_ms", "horizon", "mse": {model: [per latency]}, "figure"}. engine, cache, networks:
+    as jobs.run_jobs. plant_spec, plant_args: the boat (the built-in Heron by default).
     """
     models = networks() if models is None else list(models)
     val_seed = seed + 1 if val_seed is None else int(val_seed)
@@ -39,7 +39,8 @@ def latency_study(latencies: Sequence[float] = LATENCIES, train_duration: float 
     jobs, fixed_mse = latency_jobs(latencies, train_duration, val_duration, ep, horizon=horizon, seed=seed,
                                    val_seed=val_seed, models=models, plant_spec=plant_spec, plant_args=plant_args)
     lats = [float(x) for x in latencies]
-    res = run_jobs(jobs, workers=workers, progress=progress, desc="latency study", engine=engine, cache=cache)
+    res = run_jobs(jobs, workers=workers, progress=progress, desc="latency study", engine=engine, cache=cache,
+                   networks=networks)
     mse = dict(fixed_mse)
     for m in models:
         mse[m] = [float(r["mse"]["val"]) for j, r in zip(jobs, res) if j["model"] == m]

@@ -19,13 +19,13 @@ FULL_GRID = {"widths": (16, 32, 64, 128), "layers": (1, 2, 3)}  # thesis-like gr
 def run_sweep(train, val, *, horizons: Sequence[int] = HORIZONS, widths: Sequence[int] = SMALL_GRID["widths"],
               layers: Sequence[int] = SMALL_GRID["layers"], models: Sequence[str] | None = None,
               epochs: Mapping[str, int] | int | None = None, seed: int = 0, workers: int | None = None,
-              progress: bool = True, out_dir=None, engine=None, cache=None) -> dict:
+              progress: bool = True, out_dir=None, engine=None, cache=None, networks=None) -> dict:
     """Validation MSE(H) over widths x layers for each model and horizon; heatmaps in out_dir.
 
     models: network names (default: every registered network). epochs: per model ({name: 100, ...})
     or one number; None = the model's default (thesis).
     Returns {"widths", "layers", "horizons", "epochs", "seed", "mse": {model: {"H": [[layers x widths]]}},
-    "seconds": {...}, "figures": [file names in out_dir]}. engine, cache: as jobs.run_jobs.
+    "seconds": {...}, "figures": [file names in out_dir]}. engine, cache, networks: as jobs.run_jobs.
     """
     models = networks() if models is None else list(models)
     widths, layers, horizons = [int(w) for w in widths], [int(n) for n in layers], [int(h) for h in horizons]
@@ -34,7 +34,8 @@ def run_sweep(train, val, *, horizons: Sequence[int] = HORIZONS, widths: Sequenc
     ep = epochs_map(epochs, models)
     jobs = sweep_jobs(train, val, horizons=horizons, widths=widths, layers=layers, models=models, epochs=ep,
                       seed=seed)
-    res = run_jobs(jobs, workers=workers, progress=progress, desc="sweep", engine=engine, cache=cache)
+    res = run_jobs(jobs, workers=workers, progress=progress, desc="sweep", engine=engine, cache=cache,
+                   networks=networks)
     mse = {m: {str(H): [[math.nan] * len(widths) for _ in layers] for H in horizons} for m in models}
     secs = {m: {str(H): [[math.nan] * len(widths) for _ in layers] for H in horizons} for m in models}
     for job, r in zip(jobs, res):
