@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pytest
 
 from usv_nmpc.cli import main
@@ -46,3 +48,50 @@ def test_a_second_seed_builds_no_solver_and_the_summary_counts_them(tmp_path, mo
     # every network of both seeds trained (a new folder: nothing in its network store), none twice
     assert two["training"]["trained"] == 2 * one["training"]["trained"] > 0
     assert two["training"]["from_store"] == 0
+
+
+def _fly(peer, n: int = 25) -> np.ndarray:
+    """n updates of a peer on a fixed velocity sequence and a turning reference: its thrusts (n, 2)."""
+    rng = np.random.default_rng(3)
+    ref = np.tile([0.8, 0.0, 0.2], (peer.horizon + 1, 1))
+    out = []
+    for k in range(n):
+        nu = np.array([0.5 + 0.01 * k, 0.0, 0.05]) + 0.01 * rng.normal(size=3)
+        out.append(peer(nu, ref))
+    return np.array(out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("make", ["seq2seq", "msmlp"])
+def test_plain_acados_peers_share_one_solver_per_architecture_and_fly_their_own_numbers(make, tmp_path, monkeypatch):
+    """Two networks of one architecture: the second loads the first's plain-acados solver (their numbers
+    are parameters) and flies what the same peer with its numbers compiled in flies."""
+    import torch
+
+    from usv_nmpc.config import THRUST_MAX, THRUST_MIN, TS
+    from usv_nmpc.control.options import VelocityOcpOptions
+    from usv_nmpc.experiments.peers import plain_acados
+    from usv_nmpc.experiments.peers.timing import _velocity_options
+    from usv_nmpc.models.registry import predictor_class
+
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "cache"))
+    H = 3
+
+    def net(seed):
+        torch.manual_seed(seed)
+        kw = {"width": 8, "head_hidden": 6} if make == "seq2seq" else {"width": 8, "layers": 1, "horizon": H}
+        m = predictor_class(make)(epochs=1, **kw)
+        m._set_net(m.build_net(m.architecture()))
+        return m
+
+    opts = _velocity_options(VelocityOcpOptions(horizon=H, thrust_min=THRUST_MIN, thrust_max=THRUST_MAX))
+    a, b = net(0), net(1)
+    pa = plain_acados.PlainAcados(a, H, opts, TS)
+    pb = plain_acados.PlainAcados(b, H, opts, TS)
+    assert pa.built and not pb.built  # b flies a's compiled solver
+    ta, tb = _fly(pa), _fly(pb)
+    monkeypatch.setattr(plain_acados, "model_weights", lambda tr: None)  # the numbers compiled in
+    compiled = plain_acados.PlainAcados(b, H, opts, TS)
+    assert compiled.built
+    assert np.max(np.abs(tb - _fly(compiled))) <= 1e-9
+    assert np.max(np.abs(ta - tb)) > 1e-6  # b's numbers, not a's

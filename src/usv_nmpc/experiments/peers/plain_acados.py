@@ -10,8 +10,13 @@ written the plain way:
   the one-stage multi-step form (MS-MLP) with the histories as parameter p, as usv-nmpc;
 - the ctypes `AcadosOcpSolver`, per-stage `set` calls for x0, the references and the warm start
   (previous solution shifted by one), per-stage `get` calls for the plan and the states;
-- the encoder (x0 from the histories) in NumPy: `Transition.initial_state`.
-Built into its own folder <cache>/bench-peers/<key> (keyed by model, H and options).
+- the encoder (x0 from the histories) in NumPy: `Transition.initial_state`;
+- the model's numbers as acados parameters p (`model_weights`: a network declared as standard layers,
+  a parametric physics model), set once per stage when the solver is loaded: the compiled solver is the
+  architecture's, shared by every trained network of it (seeds, retrained networks). A model without
+  that form has its numbers compiled in.
+Built into its own folder <cache>/bench-peers/<key> (keyed by the architecture, or the model's artifact
+hash when its numbers are compiled in, H and options).
 """
 from __future__ import annotations
 
@@ -97,7 +102,36 @@ def nls_ocp(m, H: int, weights, nx: int, opts: dict, Ts: float):
     return ocp
 
 
-def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
+def model_weights(tr):
+    """(symbol, values, expression) of the model's numbers as an MX parameter column: x_next of a recursive
+    Transition, nu_horizon of a condensed one; None when the model has no such form (numbers compiled in)."""
+    from ...models.layers_mx import multistep_with_weights, step_with_weights
+
+    h = tr.hooks
+    if tr.structure == "recursive" and h.step is not None:
+        w = step_with_weights(h.step, tr.x, tr.u)
+        return w.symbol, w.values, w.expr
+    if tr.structure == "recursive" and h.parametric is not None:
+        return h.parametric.symbol, h.parametric.values, h.parametric.x_next
+    if tr.structure == "condensed" and h.multistep is not None:
+        w = multistep_with_weights(h.multistep, tr.x, tr.u)
+        return w.symbol, w.values, w.expr
+    return None
+
+
+def architecture_key(model, tr, weights) -> str:
+    """The solver's model identity: the CasADi graph with the numbers as an input (the same text for every
+    network of one architecture), else the artifact hash (numbers compiled in)."""
+    import casadi as ca
+
+    if weights is None:
+        return model.artifact_hash()
+    sym, _, expr = weights
+    graph = ca.Function("arch", [tr.x, tr.u, sym], [expr, tr.nu]).serialize()
+    return "graph " + hashlib.sha256(graph.encode()).hexdigest()
+
+
+def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float, weights=None):
     import casadi as ca
 
     from ...control import acados_env
@@ -108,18 +142,29 @@ def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
     Q, R, Qf = (np.asarray(opts[k], float) for k in ("Q", "R", "Qf"))
     if tr.structure == "recursive":
         m.x, m.u = tr.x, tr.u
-        m.disc_dyn_expr = tr.x_next
+        m.disc_dyn_expr = tr.x_next if weights is None else weights[2]
         m.cost_y_expr = ca.vertcat(tr.nu, tr.u)
         m.cost_y_expr_e = tr.nu
-        return nls_ocp(m, H, (Q, R, Qf), tr.x.shape[0], opts, Ts)
-    # one stage, u = the whole plan, histories as the parameter (eq. 3.20)
+        if weights is not None:
+            m.p = weights[0]
+        ocp = nls_ocp(m, H, (Q, R, Qf), tr.x.shape[0], opts, Ts)
+        if weights is not None:
+            ocp.parameter_values = np.asarray(weights[1], float)
+        return ocp
+    # one stage, u = the whole plan, histories (and the numbers) as the parameter (eq. 3.20)
     hist = ca.MX.sym("hist", tr.x.shape[0])
     plan = ca.MX.sym("plan", 2 * H)
-    f = ca.Function(f"{name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
+    if weights is None:
+        f = ca.Function(f"{name}_horizon", [tr.x, tr.u], [tr.nu_horizon])
+        nu_h, p = f(hist, plan), hist
+    else:
+        f = ca.Function(f"{name}_horizon", [tr.x, tr.u, weights[0]], [weights[2]])
+        w = ca.MX.sym("w", weights[0].shape[0])
+        nu_h, p = f(hist, plan, w), ca.vertcat(hist, w)
     dummy = ca.MX.sym("x", 1)
-    m.x, m.u, m.p = dummy, plan, hist
+    m.x, m.u, m.p = dummy, plan, p
     m.disc_dyn_expr = dummy
-    m.cost_y_expr = ca.vertcat(f(hist, plan), plan)
+    m.cost_y_expr = ca.vertcat(nu_h, plan)
     ocp = at.AcadosOcp()
     ocp.model = m
     ocp.dims.N = 1
@@ -132,22 +177,27 @@ def _make_ocp(tr, H: int, opts: dict, name: str, Ts: float):
     ocp.cost.Vx_e, ocp.cost.W_e, ocp.cost.yref_e = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1)
     _thrust_bounds(ocp, 2 * H, opts)
     ocp.constraints.x0 = np.zeros(1)
-    ocp.parameter_values = np.zeros(tr.x.shape[0])
+    ocp.parameter_values = np.zeros(tr.x.shape[0]) if weights is None else \
+        np.concatenate([np.zeros(tr.x.shape[0]), weights[1]])
     ocp.solver_options.tf = Ts
     _rti_options(ocp, opts)
     return ocp
 
 
-def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_extra: dict | None = None):
+def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_extra: dict | None = None,
+                 weights=None):
     """(ctypes AcadosOcpSolver, build seconds, built now?) from the cache, building it on first use.
-    make_ocp(name) -> AcadosOcp replaces the velocity OCP (key_extra then tells the builds apart)."""
+    make_ocp(name) -> AcadosOcp replaces the velocity OCP (key_extra then tells the builds apart).
+    weights: `model_weights(tr)` when the OCP reads the model's numbers as parameters (the key is then
+    the architecture's; the caller sets the parameters)."""
     from ...control import acados_env
 
     acados_env.setup()
     at = acados_env.template()
-    key = hashlib.sha256(json.dumps({"model": model.artifact_hash(), "H": H, "opts": opts, "Ts": Ts,
-                                     "structure": tr.structure, "acados": acados_env.acados_version(),
-                                     "peer": 1, **(key_extra or {})}, sort_keys=True,
+    key = hashlib.sha256(json.dumps({"model": architecture_key(model, tr, weights), "H": H, "opts": opts, "Ts": Ts,
+                                     "structure": tr.structure, "name": tr.name,
+                                     "acados": acados_env.acados_version(),
+                                     "peer": 2, **(key_extra or {})}, sort_keys=True,
                                     default=str).encode()).hexdigest()[:16]
     root = _cache_dir()
     link = root / key
@@ -156,7 +206,7 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     if not (link.is_symlink() and (link / "done").is_file()):
         with acados_env.build_lock(root, key):  # a parallel worker's build of the same key: loaded below
             if not (link.is_symlink() and (link / "done").is_file()):
-                _build(key, root, link, lambda name: _make_ocp(tr, H, opts, name, Ts) if make_ocp is None
+                _build(key, root, link, lambda name: _make_ocp(tr, H, opts, name, Ts, weights) if make_ocp is None
                        else make_ocp(name))
                 acados_env.record_build(key, "plain acados", time.perf_counter() - t0)
                 built = True
@@ -199,6 +249,25 @@ def _build(key: str, root: Path, link: Path, make_ocp) -> None:
     os.replace(tmp, link)  # publish complete builds only
 
 
+def _sparse_params(solver, stage: int, n: int):
+    """set(x): p[:n] = x at `stage` (AcadosOcpSolver.set_params_sparse's C call; that wrapper reads the
+    OCP object, which a solver loaded from its JSON does not have)."""
+    from ctypes import POINTER, c_double, c_int, c_void_p, cast
+
+    fn = getattr(solver.shared_lib, f"{solver.model_name}_acados_update_params_sparse")
+    fn.argtypes = [c_void_p, c_int, POINTER(c_int), POINTER(c_double), c_int]
+    fn.restype = c_int
+    idx = np.arange(n, dtype=np.intc)
+    idx_ptr = cast(idx.ctypes.data, POINTER(c_int))
+
+    def set_(x):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        fn(solver.capsule, stage, idx_ptr, cast(x.ctypes.data, POINTER(c_double)), n)
+
+    set_.keep = idx  # the index array lives as long as the setter
+    return set_
+
+
 def solver_stats(solver) -> dict:
     """The acados timers (STATS) of the solver's last update [s]."""
     return {k: float(np.ravel(solver.get_stats(k))[0]) for k in STATS}
@@ -216,8 +285,21 @@ class PlainPeer:
                             for k in ("thrust_min", "thrust_max"))
         self.reset()
 
+    def _set_weights(self) -> None:
+        """The model's numbers into the solver's parameters (recursive: every stage's p; condensed:
+        p = [histories; numbers], the histories set per update)."""
+        w = getattr(self, "weights", None)
+        if w is None:
+            return
+        if getattr(self, "recursive", True):
+            for i in range(self.horizon + 1):
+                self.solver.set(i, "p", w[1])
+        else:
+            self.solver.set(0, "p", np.concatenate([np.zeros(self.n_hist), w[1]]))
+
     def reset(self) -> None:
         self.solver.reset()
+        self._set_weights()
         self.nu_hist = None
         self.tau_hist = np.zeros((self.n_thr, 2))
         self.plan = self.x_traj = None
@@ -281,9 +363,13 @@ class PlainAcados(PlainPeer):
         self.model, self.horizon, self.opts = model, H, dict(opts)
         self.tr = model.transition(H)
         self.recursive = self.tr.structure == "recursive"
-        self.nx = self.tr.x.shape[0]
-        self.solver, self.build_seconds, self.built = build_solver(model, self.tr, H, self.opts, Ts)
+        self.nx = self.n_hist = self.tr.x.shape[0]
+        self.weights = model_weights(self.tr)
+        self.solver, self.build_seconds, self.built = build_solver(model, self.tr, H, self.opts, Ts,
+                                                                   weights=self.weights)
         self._histories(model, opts)
+        if self.weights is not None and not self.recursive:
+            self._set_histories = _sparse_params(self.solver, 0, self.n_hist)
 
     def __call__(self, nu, ref) -> np.ndarray:
         s, H = self.solver, self.horizon
@@ -301,7 +387,10 @@ class PlainAcados(PlainPeer):
                 else:
                     s.set(0, "x", x0)
         else:
-            s.set(0, "p", x0)
+            if self.weights is None:
+                s.set(0, "p", x0)
+            else:  # the histories only: the numbers stay set
+                self._set_histories(x0)
             s.set(0, "yref", np.concatenate([ref[1:].ravel(), np.zeros(2 * H)]))
             if guess is not None:
                 s.set(0, "u", guess.ravel())
@@ -311,5 +400,6 @@ class PlainAcados(PlainPeer):
             self.failures += 1
             plan = np.zeros((H, 2)) if guess is None else guess
             s.reset()
+            self._set_weights()
             self.x_traj = None
         return self._apply(plan)

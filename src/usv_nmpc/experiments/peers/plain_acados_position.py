@@ -16,12 +16,14 @@ import time
 
 import numpy as np
 
-from .plain_acados import PlainPeer, build_solver, nls_ocp
+from .plain_acados import PlainPeer, build_solver, model_weights, nls_ocp
 
 NP = 4  # (x, y, cos psi, sin psi)
 
 
-def _pose_ocp(tr, H: int, opts: dict, Q, R, Qf, name: str, Ts: float):
+def _pose_ocp(tr, H: int, opts: dict, Q, R, Qf, name: str, Ts: float, weights=None):
+    """The plain position OCP and its CasADi step (numbers in: for the rollout of the first guess).
+    weights: plain_acados.model_weights(tr): the model's numbers as the parameters p of every stage."""
     import casadi as ca
 
     from ...control import acados_env
@@ -29,28 +31,38 @@ def _pose_ocp(tr, H: int, opts: dict, Q, R, Qf, name: str, Ts: float):
 
     at = acados_env.template()
     nx = tr.x.shape[0]
-    f = ca.Function("f", [tr.x, tr.u], [tr.x_next])
     g = ca.Function("g", [tr.x], [tr.nu])
     X, U = ca.MX.sym("x_pos", NP + nx), ca.MX.sym("tau", 2)
     pose, xin = X[:NP], X[NP:]
-    x1 = f(xin, U)
+
+    def dynamics(x1):
+        return ca.vertcat(midpoint_pose_cs(pose, g(xin), g(x1), Ts), x1)
+
+    step = ca.Function("step", [X, U], [dynamics(ca.Function("f", [tr.x, tr.u], [tr.x_next])(xin, U))])
     m = at.AcadosModel()
     m.name = name
     m.x, m.u = X, U
-    m.disc_dyn_expr = ca.vertcat(midpoint_pose_cs(pose, g(xin), g(x1), Ts), x1)
+    if weights is None:
+        m.disc_dyn_expr = step(X, U)
+    else:
+        w = ca.MX.sym("w", weights[0].shape[0])
+        m.disc_dyn_expr = dynamics(ca.Function("f", [tr.x, tr.u, weights[0]], [weights[2]])(xin, U, w))
+        m.p = w
     m.cost_y_expr = ca.vertcat(pose, g(xin), U)
     m.cost_y_expr_e = ca.vertcat(pose, g(xin))
     ocp = nls_ocp(m, H, (Q, R, Qf), NP + nx, opts, Ts)
-    step = ca.Function("step", [X, U], [m.disc_dyn_expr])
+    if weights is not None:
+        ocp.parameter_values = np.asarray(weights[1], float)
     return ocp, step
 
 
-def _build(model, tr, H, opts, Q, R, Qf, Ts):
+def _build(model, tr, H, opts, Q, R, Qf, Ts, weights=None):
     """(solver, CasADi step) through plain_acados's cached build, with the position OCP."""
     _, step = _pose_ocp(tr, H, opts, Q, R, Qf, "ppos_step", Ts)
     solver, _, _ = build_solver(model, tr, H, opts, Ts,
-                                make_ocp=lambda name: _pose_ocp(tr, H, opts, Q, R, Qf, name, Ts)[0],
-                                key_extra={"position": 1, "Q": list(Q), "R": list(R), "Qf": list(Qf)})
+                                make_ocp=lambda name: _pose_ocp(tr, H, opts, Q, R, Qf, name, Ts, weights)[0],
+                                key_extra={"position": 1, "Q": list(Q), "R": list(R), "Qf": list(Qf)},
+                                weights=weights)
     return solver, step
 
 
@@ -65,7 +77,9 @@ class PlainAcadosPosition(PlainPeer):
         self.nx = NP + self.tr.x.shape[0]
         Q, R, Qf = (np.asarray(w, float) for w in weights)
         t0 = time.perf_counter()
-        self.solver, self.step = _build(model, self.tr, H, dict(opts), Q, R, Qf, Ts)
+        self.recursive = True
+        self.weights = model_weights(self.tr)
+        self.solver, self.step = _build(model, self.tr, H, dict(opts), Q, R, Qf, Ts, self.weights)
         self.build_seconds = time.perf_counter() - t0
         self._histories(model, opts)
 
@@ -98,5 +112,6 @@ class PlainAcadosPosition(PlainPeer):
             self.failures += 1
             plan = guess
             s.reset()
+            self._set_weights()
             self.x_traj = None
         return self._apply(plan)
