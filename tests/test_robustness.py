@@ -302,7 +302,8 @@ def test_adding_a_point_runs_only_that_point(tiny_grid):
     new = res2["jobs"][job_key(current, seed)]
     # the same networks on the same windows: the open loop is the default point's to the bit
     assert new["open_loop_mse"] == default["open_loop_mse"]
-    assert new["training"] == default["training"]
+    nets = settings["job"]["networks"]  # their one training, reported by both points
+    assert {n: new["training"][n] for n in nets} == {n: default["training"][n] for n in nets}
 
 
 @pytest.mark.slow

@@ -172,7 +172,7 @@ def make_jobs(settings: dict, data: dict | None = None, trained: dict | None = N
         for seed in settings["seeds"]:
             key = job_key(point, seed)
             payload = {**js, "point": point, "seed": seed}
-            if data is not None:
+            if data is not None and all(tk in trained for tk in nets.get(key, {}).values()):  # else cached: not run
                 d = data[data_key(point, seed, js["current_in_data"])]
                 payload.update(train=d["train"], val=d["val"], data_seconds=d["seconds"],
                                trained={name: trained[tk] for name, tk in nets.get(key, {}).items()})
