@@ -1,6 +1,6 @@
 """Core-seconds of one robustness grid point (#15), and what the grids cost on one machine and on Ray.
 
-Measures one job of the robustness stage (experiments/robustness/job.py) in this process on a small
+Measures one point of the robustness stage (its data, training and flight jobs, experiments/robustness/) in this process on a small
 point: the thesis's point (sigma 0.1, 50 ms, no current), short data (--train-s / --val-s), the
 quick epoch budget, but H = 20 and the full task durations (30 s noisy surge and yaw, the S map), so
 the flights and the solver builds are what a real point runs. CPU time is this process's plus its
@@ -26,11 +26,11 @@ import math
 import platform
 import resource
 import time
+from pathlib import Path
 
 from usv_nmpc.engine import single_thread_torch, usable_cores
 from usv_nmpc.experiments.pipeline import RunContext
-from usv_nmpc.experiments.robustness.stage import RobustnessConfig, grid_points, make_jobs, robustness_settings
-from usv_nmpc.experiments.robustness.job import robustness_job
+from usv_nmpc.experiments.robustness.stage import RobustnessConfig, grid_points, robustness_settings, run_robustness
 from usv_nmpc.experiments.study_models import budget_epochs
 from usv_nmpc.models import registry
 
@@ -40,7 +40,7 @@ def cpu_seconds() -> float:
     return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
 
-def point_payload(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
+def point_settings(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
     from usv_nmpc.experiments.stages.velocity import TASKS
 
     cfg = RobustnessConfig()
@@ -50,7 +50,7 @@ def point_payload(seed: int, train_s: float, val_s: float) -> tuple[dict, dict]:
     job = small["job"]
     job.update(horizon=cfg.horizon, train_duration=train_s, val_duration=val_s,
                durations_s={t: TASKS[t].duration for t in job["durations_s"]})
-    return make_jobs(small)[0].payload, job
+    return small, job
 
 
 def peer_seconds(seed: int) -> float:
@@ -114,10 +114,14 @@ def main() -> None:
     if a.from_run:
         return from_run(a.from_run)
     single_thread_torch()
-    payload, job = point_payload(a.seed, a.train_s, a.val_s)
-    c0, w0 = cpu_seconds(), time.perf_counter()
-    res = robustness_job(payload)
-    core, wall = cpu_seconds() - c0, time.perf_counter() - w0
+    small, job = point_settings(a.seed, a.train_s, a.val_s)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="bench-robustness-") as tmp:
+        c0, w0 = cpu_seconds(), time.perf_counter()
+        # the point's data, training and flight jobs, all in this process (one worker)
+        res = next(iter(run_robustness(Path(tmp), small, workers=1, progress=False)["jobs"].values()))
+        core, wall = cpu_seconds() - c0, time.perf_counter() - w0
     sec = res["seconds"]
     train_s, data_s = sum(sec["training_cpu"].values()), sec["data_cpu"]  # CPU: the machine may be shared
     build_s, fly_s = sum(sec["solver_builds"].values()), sum(sec["closed_loop"].values())
