@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from typing import Iterator, Mapping
 
@@ -93,6 +94,7 @@ class LocalEngine(Engine):
         try:
             with _child_env(THREAD_ENV):  # the pool spawns its workers inside submit()
                 futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
+            workers = list((getattr(pool, "_processes", None) or {}).values())  # to name a crash's signal
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -101,6 +103,11 @@ class LocalEngine(Engine):
                     job = futures[fut]
                     try:
                         result = fut.result()
+                    except BrokenProcessPool as exc:  # which of the unfinished jobs crashed is unknown
+                        left = [futures[f].key for f in futures if not f.done() or f.exception() is not None]
+                        names = ", ".join(f"'{k}'" for k in left[:3]) + (f" and {len(left) - 3} more" if len(left) > 3
+                                                                         else "")
+                        raise JobError(f"{_died(workers)}; unfinished: {names}") from exc
                     except Exception as exc:
                         raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
                     yield job, result
@@ -165,6 +172,32 @@ class LocalEngine(Engine):
         finally:
             torch.set_num_threads(before)
             set_progress_sink(sink)
+
+
+def _died(workers) -> str:
+    """What ended a broken pool: the signal of the worker that died first (the pool then stops the
+    others with SIGTERM), e.g. a segmentation fault in native code or the out-of-memory killer."""
+    import signal
+    import time
+    from multiprocessing.connection import wait as ended
+
+    try:  # the pool's own thread may be reaping the dead ones right now: give it a moment
+        dead = set(ended([p.sentinel for p in workers], timeout=5.0))
+        deadline = time.monotonic() + 2.0
+        while any(p.exitcode is None for p in workers if p.sentinel in dead) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    except (ValueError, OSError):  # a process object already closed
+        pass
+    codes = [p.exitcode for p in workers if p.exitcode is not None and p.exitcode < 0]
+    codes = [c for c in codes if c != -signal.SIGTERM] or codes
+    if not codes:
+        return "a worker process ended abruptly while the jobs ran"
+    try:
+        name = signal.Signals(-codes[0]).name
+    except ValueError:
+        name = f"signal {-codes[0]}"
+    return (f"a worker process died of {name} while the jobs ran (a crash in native code such as acados or "
+            f"torch, or the out-of-memory killer)")
 
 
 def make_engine(name: str = "local", address: str | None = None, workers: int | None = None) -> Engine:
