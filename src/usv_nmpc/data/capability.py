@@ -7,7 +7,8 @@ noise-free velocities (the measured ones where the plant has no truth) until the
   acceleration;
 - astern: from the top speed, both at their lower bound: the largest deceleration and the top
   speed astern;
-- spin: from rest, opposed thrusts with zero net surge force: the largest yaw rate at rest;
+- spin: from rest, opposed thrusts with zero net surge force: the largest yaw rate at rest and the
+  largest yaw acceleration (spinning up counter-clockwise from rest);
 - turns: from the top speed, one thruster at its upper bound and the other stepped down to its
   lower bound: the steady (surge, sway, yaw rate) of ever harder turns. `yaw_rate_at(u)` and
   `turning_radius_at(u)` read the largest yaw rate at a surge speed, and the radius there, off it.
@@ -36,7 +37,7 @@ MAX_TEST_S = 40.0  # [s] longest test; the Heron settles in ~15 s, a slow boat g
 TURN_STEPS = 8  # inner-thruster levels of the turn curve, upper to lower bound
 SYMMETRY_TOL = 0.01  # clockwise hardest turn within 1 % of the mirrored counter-clockwise one: symmetric
 MEASURED, DATA, GIVEN = "step tests", "data", "given"
-CAPABILITY_TESTS = 1  # version of the step tests above: bump when they change (it keys the study's data stage)
+CAPABILITY_TESTS = 2  # version of the step tests above: bump when they change (it keys the study's data stage)
 _SOURCES = (MEASURED, DATA, GIVEN)
 
 
@@ -82,6 +83,7 @@ class BoatCapability:
     max_acceleration: float  # [m/s^2] largest surge acceleration, full ahead from rest
     max_deceleration: float  # [m/s^2] largest surge deceleration (magnitude), full astern from the top speed
     yaw_rate_at_rest: float  # [rad/s] spinning on the spot, the slower of the two directions
+    max_yaw_acceleration: float | None = None  # [rad/s^2] spinning up from rest (None: not measured)
     turns_left: tuple[TurnPoint, ...] = ()  # steady counter-clockwise turns, from gentle to hardest
     turns_right: tuple[TurnPoint, ...] = ()  # clockwise (r < 0)
     source: str = MEASURED  # "step tests", "data" or "given"
@@ -95,6 +97,11 @@ class BoatCapability:
             if not (math.isfinite(val) and val >= 0.0):
                 raise ValueError(f"capability: {name} must be a finite magnitude >= 0, got {val}")
             object.__setattr__(self, name, val)
+        if self.max_yaw_acceleration is not None:
+            val = float(self.max_yaw_acceleration)
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ValueError(f"capability: max_yaw_acceleration must be a finite magnitude >= 0, got {val}")
+            object.__setattr__(self, "max_yaw_acceleration", val)
         if self.source not in _SOURCES:
             raise ValueError(f"capability: source must be one of {list(_SOURCES)}, got {self.source!r}")
         object.__setattr__(self, "turns_left", tuple(self.turns_left))
@@ -149,6 +156,7 @@ class BoatCapability:
         return {"top_speed_ahead": self.top_speed_ahead, "top_speed_astern": self.top_speed_astern,
                 "max_acceleration": self.max_acceleration, "max_deceleration": self.max_deceleration,
                 "yaw_rate_at_rest": self.yaw_rate_at_rest,
+                **({} if self.max_yaw_acceleration is None else {"max_yaw_acceleration": self.max_yaw_acceleration}),
                 "turns_left": [t.to_dict() for t in self.turns_left],
                 "turns_right": [t.to_dict() for t in self.turns_right],
                 "source": self.source, "notes": list(self.notes), "tests": dict(self.tests)}
@@ -161,7 +169,7 @@ class BoatCapability:
         if not isinstance(d, dict):
             raise ValueError(f"capability must be a JSON object, got {type(d).__name__}")
         scalars = ("top_speed_ahead", "top_speed_astern", "max_acceleration", "max_deceleration", "yaw_rate_at_rest")
-        known = set(scalars) | {"turns_left", "turns_right", "source", "notes", "tests"}
+        known = set(scalars) | {"max_yaw_acceleration", "turns_left", "turns_right", "source", "notes", "tests"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"capability: unknown key(s) {unknown}; expected {sorted(known)}")
@@ -172,10 +180,15 @@ class BoatCapability:
             vals = {k: float(d[k]) for k in scalars}
         except (TypeError, ValueError):
             raise ValueError(f"capability: {', '.join(scalars)} must be numbers") from None
+        yaw_acc = d.get("max_yaw_acceleration")
+        try:
+            yaw_acc = None if yaw_acc is None else float(yaw_acc)
+        except (TypeError, ValueError):
+            raise ValueError(f"capability: max_yaw_acceleration must be a number, got {yaw_acc!r}") from None
         notes = d.get("notes", ())
         if isinstance(notes, str) or not isinstance(notes, (list, tuple)):
             raise ValueError("capability: 'notes' must be a list of strings")
-        return cls(**vals, turns_left=_turns(d.get("turns_left", []), "turns_left"),
+        return cls(**vals, max_yaw_acceleration=yaw_acc, turns_left=_turns(d.get("turns_left", []), "turns_left"),
                    turns_right=_turns(d.get("turns_right", []), "turns_right"), source=d.get("source", GIVEN),
                    notes=tuple(notes), tests=dict(d.get("tests") or {}))
 
@@ -277,8 +290,11 @@ def measure_capability(plant, *, top_speed_s: float = 30.0) -> BoatCapability:
     a = min(hi[1], -lo[0])
     b = min(hi[0], -lo[1])
     t.reset()
-    spin_ccw = t.steady(t.hold((-a, a), "spin counter-clockwise"))
-    spin_cw = t.steady(t.hold((b, -b), "spin clockwise"))
+    rows_ccw = t.hold((-a, a), "spin counter-clockwise")
+    rows_cw = t.hold((b, -b), "spin clockwise")
+    spin_ccw, spin_cw = t.steady(rows_ccw), t.steady(rows_cw)
+    # the spin-up from rest (the clockwise spin starts from the counter-clockwise one: a reversal, not a spin-up)
+    yaw_acc = float(np.max(np.diff(np.concatenate([[0.0], rows_ccw[:, 2]])))) / t.ts
     left = _turn_curve(t, 1, lo, hi)
     t.reset()
     cw = t.steady(t.hold((hi[0], lo[1]), "hardest clockwise turn"))
@@ -296,6 +312,7 @@ def measure_capability(plant, *, top_speed_s: float = 30.0) -> BoatCapability:
     return BoatCapability(top_speed_ahead=top, top_speed_astern=max(0.0, top_astern), max_acceleration=max(0.0, accel),
                           max_deceleration=max(0.0, decel),
                           yaw_rate_at_rest=float(min(abs(spin_ccw[2]), abs(spin_cw[2]))),
+                          max_yaw_acceleration=max(0.0, yaw_acc),
                           turns_left=tuple(left), turns_right=right, source=MEASURED, notes=tuple(notes),
                           tests={"thrust_min": lo.tolist(), "thrust_max": hi.tolist(), "ahead_s": top_speed_s,
                                  "spin_thrust": [float(a), float(b)], "turn_steps": TURN_STEPS,
@@ -340,8 +357,10 @@ def capability_from_data(datasets, ts: float | None = None) -> BoatCapability:
                 i = sel[np.argmax(sign * nu[sel, 2])]
                 turns[sign].append(TurnPoint(float(nu[i, 0]), float(nu[i, 1]), float(nu[i, 2]),
                                              float(tau[i, 0]), float(tau[i, 1])))
+    dr = np.concatenate([np.abs(np.diff(x[:, 2])) / ts for x in nus if len(x) > 1] or [np.zeros(1)])
     return BoatCapability(top_speed_ahead=top, top_speed_astern=astern, max_acceleration=float(max(du.max(), 0.0)),
                           max_deceleration=float(max(-du.min(), 0.0)), yaw_rate_at_rest=rest,
+                          max_yaw_acceleration=float(dr.max()),
                           turns_left=tuple(turns[1.0]), turns_right=tuple(turns[-1.0]), source=DATA,
                           notes=(f"from {len(nu)} rows of data (velocities averaged over {SMOOTH_S:g} s): what the "
                                  "record shows, a lower bound of what the boat can do",),
