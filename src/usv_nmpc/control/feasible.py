@@ -12,8 +12,10 @@ The rule, the same for every task and boat (nothing is tuned per task):
   sin(...). Bias and amplitude (every piece of the task by one factor, so the halves keep their ratio)
   are scaled down until that command stays within RANGE_FRACTION of the boat's range on each side
   (top speed ahead / astern, yaw rate at rest); a task already within it is kept.
-- Maps: the speed u_ref is scaled down to RANGE_FRACTION of the top speed when above it, and the
-  geometry is then fitted to the boat's yaw rate as every map is (control/mission_fit.py).
+- Maps: the speed u_ref is scaled down to MAP_SPEED_FRACTION of the top speed when above it, and the
+  geometry is then fitted to the boat's yaw rate as every map is (control/mission_fit.py). The
+  position NMPC does not hold u_ref: on the S map it runs up to 1.5-1.7 x u_ref (measured on the
+  Heron), so u_ref at a quarter of the top speed keeps the boat near RANGE_FRACTION of it.
 
 On the built-in Heron, T is 1.28 s in surge and 0.93 s in yaw; docs/ceilings.md has the variants
 this gives and the saturation shares they were measured at.
@@ -29,13 +31,14 @@ from dataclasses import dataclass, replace
 from .references import Reference, Sinusoid
 
 RANGE_FRACTION = 0.5  # the largest share of the boat's range (each side) a feasible reference may ask for
+MAP_SPEED_FRACTION = 0.25  # a map's u_ref at most this share of the top speed (module docstring)
 CORNER = 1.0  # omega T at most 1: no faster than the boat's corner frequency
 FEASIBLE = "feasible"  # the variant's name: "<task>-feasible", "<map>-feasible"
 RADPS = "0.2rad"  # the 0.2 rad/s reading of the noisy tasks: "<task>-0.2rad"
 RADPS_FREQUENCY = 0.2 / (2.0 * math.pi)  # [Hz] 0.2 rad/s
 RULE = (f"first-order lag per axis with the measured time constant T; omega T <= {CORNER:g}; "
         f"bias + amplitude sqrt(1 + (omega T)^2) within {RANGE_FRACTION:.0%} of the boat's range each side; "
-        f"map speed at most {RANGE_FRACTION:.0%} of the top speed")
+        f"map speed at most {MAP_SPEED_FRACTION:.0%} of the top speed")
 
 
 def variant_name(name: str, variant: str = FEASIBLE) -> str:
@@ -119,8 +122,8 @@ def radps_reading(ref: Reference) -> Reference:
 
 
 def feasible_speed(u_ref: float, capability) -> tuple[float, float]:
-    """(speed, factor): a map's u_ref at most RANGE_FRACTION of the boat's top speed."""
-    cap = RANGE_FRACTION * capability.top_speed_ahead
+    """(speed, factor): a map's u_ref at most MAP_SPEED_FRACTION of the boat's top speed."""
+    cap = MAP_SPEED_FRACTION * capability.top_speed_ahead
     k = min(1.0, cap / u_ref) if u_ref > 0 else 1.0
     return u_ref * k, k
 
@@ -138,6 +141,6 @@ def feasible_mission(mission, capability):
                     "turn_check": None if check is None else check.to_dict()}
 
 
-__all__ = ["CORNER", "FEASIBLE", "RADPS", "RADPS_FREQUENCY", "RANGE_FRACTION", "RULE", "AxisCapability",
+__all__ = ["CORNER", "FEASIBLE", "MAP_SPEED_FRACTION", "RADPS", "RADPS_FREQUENCY", "RANGE_FRACTION", "RULE", "AxisCapability",
            "axis_capability", "base_name", "feasible_mission", "feasible_reference", "feasible_speed", "is_variant",
            "radps_reading", "variant_name"]
