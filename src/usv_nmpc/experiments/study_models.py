@@ -33,6 +33,13 @@ def references() -> list[str]:
     return [m for m in study_models() if registry.model_info(m).reference]
 
 
+def baseline() -> str | None:
+    """The study's baseline model (ModelInfo.baseline, the physics model), the one learned models are
+    compared against; None when the study does not run it."""
+    b = registry.baseline_model()
+    return b if b in study_models() else None
+
+
 def is_reference(name: str) -> bool:
     """A reference model's name ("<name> noisy" too); any other name, registered or not, is a competitor."""
     return registry.is_reference(name)

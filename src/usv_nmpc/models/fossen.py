@@ -73,7 +73,7 @@ class FossenModel(Predictor):
     """Discrete Fossen model (thesis eq. 3.1), a one-step predictor rolled out recursively."""
 
     name = "fossen"
-    info = ModelInfo(label="Fossen", color="tab:red", order=30, horizon_free=True)
+    info = ModelInfo(label="Fossen", color="tab:red", order=30, horizon_free=True, baseline=True)
     vel_history = 1
     thrust_history = 0
     trained_horizon = None

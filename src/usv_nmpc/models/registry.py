@@ -33,6 +33,9 @@ class ModelInfo:
     # A reference, not a competitor (e.g. the plant's own equations): tables show it as a ceiling row;
     # no comparison of models (who wins, paired comparisons, the best learned model) counts it.
     reference: bool = False
+    # The model the learned ones are compared against (the thesis's physics model): paired comparisons
+    # "against the baseline" read it from here. At most one registered model sets it.
+    baseline: bool = False
 
 
 _REGISTRY: dict[str, type["Predictor"]] = {}
@@ -99,6 +102,11 @@ def reference_models() -> list[str]:
 def competitor_models() -> list[str]:
     """Registered models that compete in comparisons (every one but the references), in table order."""
     return [n for n in available_models() if not _REGISTRY[n].info.reference]
+
+
+def baseline_model() -> str | None:
+    """The registered baseline (ModelInfo.baseline; the first in table order if several claim it), else None."""
+    return next((n for n in available_models() if _REGISTRY[n].info.baseline), None)
 
 
 def is_reference(name: str) -> bool:

@@ -40,6 +40,8 @@ from ..study_models import (identified_models, in_study_order, is_reference, loa
 from .velocity_ceilings import CEILINGS_VERSION, ceiling_block, open_loop_ceilings
 from .velocity_figures import plot_velocity
 from .velocity_tables import format_velocity_tables
+from .velocity_variants import VARIANT_SEEDS
+from ...control.feasible import RULE
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,7 @@ class VelocityTask:
     noise_std: float  # on measured (u, v, r)
     axis: int  # 0 surge, 2 yaw rate: the commanded component scored by the fit
     fit_from: float  # [s] start of the fit window (Tables 4.7/4.8)
+    boat_units: bool = False  # the reference is already in the boat's units (a feasible variant): not rescaled
 
 
 TASKS = {
@@ -102,7 +105,7 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
     if controller is None:
         opts = options or VelocityOcpOptions(horizon=horizon)
         controller = RtiController(model, opts)
-    scale = refs.boat_scale(boat.nu_min, boat.nu_max)
+    scale = np.ones(3) if task.boat_units else refs.boat_scale(boat.nu_min, boat.nu_max)
     log = run_closed_loop(plant, controller, refs.scaled(task.reference(duration), scale), duration,
                           progress=progress)
     metrics = {"task": task.name, "model": getattr(model, "name", "model"), "horizon": controller.horizon,
@@ -228,7 +231,8 @@ def velocity_settings(ctx) -> dict:
             "seed": int(ctx.options.get("seed", 0)), "Q": THESIS_VELOCITY_Q, "R": THESIS_VELOCITY_R,
             "tasks": list(ctx.options.get("velocity_tasks") or TASKS),
             "noise_std": float(ctx.options.get("noise_std", NOISE_STD)), "peers": peer_setting(ctx),
-            "ceilings": CEILINGS_VERSION}
+            "ceilings": CEILINGS_VERSION,
+            "variants": {"enabled": bool(ctx.options.get("variants", True)), "seeds": VARIANT_SEEDS, "rule": RULE}}
 
 
 def _run_velocity(ctx, folder: Path) -> dict:
@@ -245,6 +249,13 @@ def _run_velocity(ctx, folder: Path) -> dict:
                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"], plant_spec=spec,
                              plant_args=args, tasks=s["tasks"], noise_std=s["noise_std"], peers=s["peers"])
     res["ceilings"] = _ceilings(ctx, s, res, fixed, folder)
+    if s["variants"]["enabled"]:
+        from .velocity_variant_stage import run_variants
+
+        res["variants"] = run_variants(ctx, s, models, noisy_models, fixed, folder)
+    from .velocity_variant_stage import thesis_comparison
+
+    res["comparison"] = thesis_comparison(res, s["noise_std"])
     atomic_write_json(folder / "velocity.json", res)
     return res
 
@@ -273,8 +284,11 @@ def _report_velocity(ctx, res: dict) -> str:
 
     rel = f"stages/{ctx.stage_dir('velocity').name}"
     figs = "\n".join(figure_md(f"{rel}/{f}") for f in res.get("figures", []))
+    from .velocity_variant_stage import variants_report
+
+    vfigs = "\n".join(figure_md(f"{rel}/{f}") for f in (res.get("variants") or {}).get("figures", []))
     return ("## Velocity NMPC (thesis 4.5, Tables 4.6-4.8, Figs. 4.14-4.23)\n\n" + weights_line(res.get("weights"))
-            + format_velocity_tables(res) + "\n" + figs)
+            + format_velocity_tables(res) + "\n" + figs + "\n\n" + variants_report(res) + "\n" + vfigs)
 
 
 def weights_line(w: dict | None) -> str:
@@ -302,8 +316,8 @@ def _summary_velocity(res: dict) -> str:
 
 def _publish_velocity(doc: dict, res: dict) -> None:
     doc["velocity"] = {k: res[k] for k in ("timing_ms", "fit", "noisy_fit", "qp_failures", "boat", "thrust_bounds",
-                                           "reference_scale", "weights", "saturation", "ceilings")
-                         if k in res}
+                                           "reference_scale", "weights", "saturation", "ceilings", "variants",
+                                           "comparison") if k in res}
     if "ceilings" in res:
         doc.setdefault("ceilings", {})["velocity"] = res["ceilings"]
 

@@ -47,7 +47,8 @@ def open_loop_ceilings(tasks: dict, durations: dict, scale, bounds, *, plant_spe
             out[name] = {"available": False, "note": why}
             continue
         dur = float(durations[name])
-        c = velocity_ceiling(eq, refs.scaled(task.reference(dur), scale), dur, task.axis, task.fit_from,
+        k = 1.0 if getattr(task, "boat_units", False) else scale  # a feasible variant is in the boat's units
+        c = velocity_ceiling(eq, refs.scaled(task.reference(dur), k), dur, task.axis, task.fit_from,
                              bounds[0], bounds[1], seed=seed)
         thrusts = c.pop("thrusts")
         if folder is not None:
@@ -62,7 +63,7 @@ def ceiling_block(res: dict, open_loop: dict, references: list[str], missing: di
     {"available": False, "note"}}, "measures_the_thrusters": a reference NMPC saturated > 50 % at its longest H}."""
     out = {}
     for task, ol in open_loop.items():
-        noisy = task.startswith("noisy")
+        noisy = task.startswith("noisy") and task not in res.get("fit", {})  # a variant keeps every fit in "fit"
         block = {"open_loop": ol, "truth_nmpc": {}, "measures_the_thrusters": False}
         for m in references:
             if m in missing:

@@ -1,0 +1,133 @@
+"""The velocity tasks' variants, flown beside the thesis's tasks as written in the velocity stage.
+
+- "<task>-feasible" (control/feasible.py): every thesis task scaled to the boat's measured capability,
+  noiseless, at the horizons the task has in the thesis (yaw and surge: every horizon; the noisy
+  tasks: the noisy horizon with the noise-trained networks). The feasible noisy tasks fly also at the
+  study's sigma over VARIANT_SEEDS plant seeds: the loss from sigma = 0 to sigma, with seeds.
+- "<noisy task>-0.2rad": the thesis's noisy tasks with "0.2 Hz" read as 0.2 rad/s (amplitudes as
+  written), at the study's sigma over the same seeds, beside the thesis's numbers.
+
+The results keep the thesis stage's shape (fit and saturation by task, horizon, model; the noiseless
+run for a feasible task, the mean over seeds for a seeded one) plus the seeded values ("seeded":
+task -> sigma -> model -> stats), so the ceilings and comparisons read both alike.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ...control import feasible as fz
+from ...control import references as refs
+from ...utils.io import atomic_write_bytes
+from ...utils.progress import progress_bar
+from ..robustness.stats import stats
+from ..study_models import in_study_order
+
+VARIANT_SEEDS = 3  # plant seeds of the seeded variants: seed, seed + 1, seed + 2
+NOISY = ("noisy-surge", "noisy-yaw")
+
+
+def variant_tasks(capability, tasks, durations: dict) -> dict[str, dict]:
+    """{name: {"task": VelocityTask, "base", "variant", "noisy_base", "record"}} for the thesis `tasks`;
+    feasible variants need a capability (None: only the 0.2 rad/s reading)."""
+    from .velocity import TASKS, VelocityTask
+
+    out = {}
+    for t in tasks:
+        base = TASKS[t]
+        if capability is not None:
+            _, rec = fz.feasible_reference(base.reference(durations[t]), capability)
+            name = fz.variant_name(t)
+            out[name] = {"task": VelocityTask(name, _feasible(base, capability), durations[t], 0.0, base.axis,
+                                              base.fit_from, boat_units=True),
+                         "base": t, "variant": fz.FEASIBLE, "noisy_base": t in NOISY, "record": rec}
+        if t in NOISY:
+            name = fz.variant_name(t, fz.RADPS)
+            out[name] = {"task": VelocityTask(name, _radps(base), durations[t], base.noise_std, base.axis,
+                                              base.fit_from),
+                         "base": t, "variant": fz.RADPS, "noisy_base": True,
+                         "record": {"frequency_hz": fz.RADPS_FREQUENCY, "note": "the thesis's 0.2 Hz read as 0.2 rad/s"}}
+    return out
+
+
+def _feasible(base, capability):
+    return lambda d: fz.feasible_reference(base.reference(d), capability)[0]
+
+
+def _radps(base):
+    return lambda d: fz.radps_reading(base.reference(d))
+
+
+def _sigmas(spec: dict, noise_std: float) -> list[float]:
+    if spec["variant"] == fz.RADPS:
+        return [noise_std]
+    return [0.0, noise_std] if spec["noisy_base"] and noise_std > 0 else [0.0]
+
+
+def run_variant_study(models: dict, noisy_models: dict, specs: dict, out_dir, *, horizons, noisy_horizon: int,
+                      seed: int = 0, noise_std: float, plant_spec: str = "builtin", plant_args=None,
+                      progress: bool = True) -> dict:
+    """Fly every variant of `specs` (variant_tasks); see the module docstring for the result's shape."""
+    from ...config import TS
+    from .velocity import run_velocity_task, write_run
+    from .velocity_figures import plot_velocity
+
+    out = Path(out_dir)
+    seeds = [seed + k for k in range(VARIANT_SEEDS)]
+    jobs = []
+    for name, sp in specs.items():
+        for H in ([noisy_horizon] if sp["noisy_base"] else list(horizons)):
+            hm = noisy_models if sp["noisy_base"] else models.get(H, models.get(str(H), {}))
+            for m in in_study_order(hm):
+                for sigma in _sigmas(sp, noise_std):
+                    for s in ([seed] if sigma == 0 else seeds):  # a noiseless plant: every seed flies alike
+                        jobs.append((name, H, m, hm[m], sigma, s))
+    res = {"tasks": {n: {k: sp[k] for k in ("base", "variant", "record")} | {"noise_std": _sigmas(sp, noise_std),
+                                                                              "duration_s": sp["task"].duration}
+                     for n, sp in specs.items()},
+           "fit": {}, "saturation": {}, "seeded": {}, "seeded_saturation": {}, "qp_failures": {}, "seeds": seeds,
+           "noise_std": noise_std, "rule": fz.RULE, "figures": []}
+    raw: dict = {}
+    figs: dict = {}
+    bar = progress_bar(total=len(jobs), desc="velocity variants", unit="run", enabled=progress, leave=True)
+    for name, H, m, model, sigma, s in jobs:
+        bar.set_postfix_str(f"{name} H={H} {m} sigma={sigma:g} seed={s}")
+        log, met = run_velocity_task(model, specs[name]["task"], H, seed=s, noise_std=sigma, plant_spec=plant_spec,
+                                     plant_args=plant_args)
+        write_run(out / "variants" / f"{name}_H{H}" / f"sigma{sigma:g}_seed{s}" / m, log, met)
+        raw.setdefault((name, str(H), sigma), {}).setdefault(m, {})[s] = (met["fit"], met["saturation"]["share"])
+        res["qp_failures"].setdefault(name, {}).setdefault(str(H), {})[m] = (
+            res["qp_failures"].get(name, {}).get(str(H), {}).get(m, 0) + met["qp_failures"])
+        if s == seed and (sigma == 0 or specs[name]["variant"] == fz.RADPS):
+            figs.setdefault((name, H), {})[m] = log
+        bar.update(1)
+    bar.close()
+    for (name, h, sigma), per_model in raw.items():
+        for m, by_seed in per_model.items():
+            fit = stats({k: v[0] for k, v in by_seed.items()})
+            sat = stats({k: v[1] for k, v in by_seed.items()})
+            res["seeded"].setdefault(name, {}).setdefault(f"{sigma:g}", {})[m] = fit
+            res["seeded_saturation"].setdefault(name, {}).setdefault(f"{sigma:g}", {})[m] = sat
+            if sigma == min(_sigmas(specs[name], noise_std)):  # the table's value: noiseless, or the seeds' mean
+                res["fit"].setdefault(name, {}).setdefault(h, {})[m] = fit["mean"]
+                res["saturation"].setdefault(name, {}).setdefault(h, {})[m] = sat["mean"]
+    for (name, H), logs in figs.items():
+        rel = f"variants/fig_{name}_H{H}.png"
+        atomic_write_bytes(out / rel, plot_velocity(logs, f"{name} tracking, H = {H} ({H * TS:.1f} s)",
+                                                    noisy=specs[name]["variant"] == fz.RADPS))
+        res["figures"].append(rel)
+    return res
+
+
+def variant_ceilings(specs: dict, res: dict, boat, references: list[str], missing: dict, *, plant_spec: str,
+                     plant_args, seed: int, folder: Path) -> dict:
+    """The variants' open-loop ceilings and truth-NMPC rows (velocity_ceilings), keyed by variant name."""
+    from .velocity_ceilings import ceiling_block, open_loop_ceilings
+
+    scale = refs.boat_scale(boat.nu_min, boat.nu_max)  # the 0.2 rad/s reading scales like the thesis's tasks
+    ol = open_loop_ceilings({n: sp["task"] for n, sp in specs.items()}, {n: sp["task"].duration for n, sp in specs.items()},
+                            scale, boat.thrust_bounds, plant_spec=plant_spec, plant_args=plant_args, seed=seed,
+                            folder=Path(folder) / "variants")
+    return ceiling_block(res, ol, references, missing)
+
+
+__all__ = ["VARIANT_SEEDS", "run_variant_study", "variant_ceilings", "variant_tasks"]
