@@ -74,7 +74,7 @@ def comparison_table(rows: dict, unit: str = "%", spec: str = ".2f", what: str =
 
     loss = any("noise_loss" in r for r in rows.values())
     base = next((r["vs_baseline"]["baseline"] for r in rows.values() if r.get("vs_baseline")), baseline())
-    head = (f"| Model | {what} [{unit}] | saturated [%] | below truth NMPC [{unit}] | below open-loop ceiling [{unit}] | "
+    head = (f"| Model | {what} [{unit}] | saturated [%] | short of truth NMPC [{unit}] | short of open-loop ceiling [{unit}] | "
             f"vs {label(base) if base else 'baseline'} (paired, 95 %) |" + (" loss sigma 0 → noisy (vs baseline) |" if loss else ""))
     out = [head, "|---|---:|---:|---:|---:|---|" + ("---|" if loss else "")]
     for m, r in rows.items():

@@ -32,6 +32,8 @@ from ...models.registry import label
 from ...utils.io import atomic_write_json, atomic_write_text
 from .position_figures import animate, plot_snapshots, plot_time_series, plot_trajectories
 from .position_fit import fit_lines, fit_to_boat, study_capability
+from .position_variants import comparison_md
+from ...control.feasible import RULE
 from ..peers.timing import peer_setting
 from ..study_models import identified_models, identified_paths, in_study_order, is_reference, network_dirs
 
@@ -327,6 +329,7 @@ def position_settings(ctx) -> dict:
     d["speeds"] = dict(ctx.options.get("mission_speeds") or {})  # the study file's [missions.*]
     d["peers"] = peer_setting(ctx)  # plain acados timed beside ours on the star map (Table 4.10)
     d["ceilings"] = MAP_CEILINGS_VERSION
+    d["feasible_maps"] = RULE if ctx.options.get("variants", True) else None  # position_variants.py
     return d
 
 
@@ -414,10 +417,14 @@ def _run(ctx, folder: Path) -> dict:
 
     for tag in docs:
         pos[tag]["ceilings"] = map_ceilings(flown[tag], docs[tag], folder, models, ctx, s)
+    from .position_variants import add_feasible_maps, fly_feasible_maps
+
+    feasible = fly_feasible_maps(ctx, s, models, cap, boat, folder, H, controllers) if s["feasible_maps"] else {}
+    feasible_figures = add_feasible_maps(pos, feasible, folder, models, ctx, s)
     if s["peers"]["enabled"] and "star" in docs:
         _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
     return {"position": pos, "horizon": H, "note": note,
-            "figures": {tag: d["figures"] for tag, d in docs.items()},
+            "figures": {tag: d["figures"] for tag, d in docs.items()} | feasible_figures,
             "missions": {tag: f"{tag}_mission.json" for tag in docs}, "speeds": speeds,
             "boat": None if boat is None else boat.name, "boat_is_heron": heron,
             "boat_limits": None if boat is None else boat.describe(),
@@ -495,7 +502,7 @@ def _report(ctx, res: dict) -> str:
              f"{_timing_flights(res)} flight(s) of each map and model pooled (the trajectories are the first's).", "",
              *fit_lines(res["position"]),
              format_tables({t: b for t, b in res["position"].items() if not (isinstance(b, dict) and "skipped" in b)},
-                           thesis=thesis)]
+                           thesis=thesis), *comparison_md(res["position"])]
     for tag, figs in res.get("figures", {}).items():
         for f in figs:
             if f.endswith(".png"):

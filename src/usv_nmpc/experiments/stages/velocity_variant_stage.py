@@ -160,7 +160,7 @@ def variants_report(res: dict) -> str:
                 lines.append(f"- {name}: {t['record']['note']} ({t['record']['frequency_hz']:.4f} Hz), "
                              f"sigma = {t['noise_std'][0]:g}, seeds {v['seeds']}")
         lines += [""]
-    lines += side_by_side(res) + ["", "**Per model**: the table's value, the saturated share, how far below the "
+    lines += side_by_side(res) + ["", "**Per model**: the table's value, the saturated share, how far short of the "
                                   "truth NMPC (same NMPC, perfect predictor) and the open-loop ceiling, and the paired "
                                   "seed comparison against the baseline (positive: better than it; with one seed a "
                                   "relative difference above 5 % counts).", ""]
