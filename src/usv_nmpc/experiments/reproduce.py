@@ -226,6 +226,11 @@ def build_report(ctx: RunContext, all_stages: list[Stage], results: dict) -> str
     for stage in all_stages:
         if stage.report and stage.name in results:
             parts.append(stage.report(ctx, results[stage.name]).rstrip() + "\n")
+    from .report.reading import reading_md
+
+    reading = reading_md(results.get("velocity"), (results.get("position") or {}).get("position"))
+    if reading:
+        parts.append(reading)
     return "\n".join(parts)
 
 

@@ -99,6 +99,21 @@ def _fitted_s_map(mission, spec: str, args: Mapping, memo: dict):
     return memo["mission"]
 
 
+def _task(task: str, p: Mapping):
+    """The task the grid flies: its feasible variant when the settings carry one (stage.grid_variants)."""
+    from dataclasses import replace
+
+    from ...control.references import Reference, Sinusoid
+    from ..stages.velocity import TASKS
+
+    pieces = (p.get("references") or {}).get(task)
+    if not pieces:
+        return task
+    ref = Reference([Sinusoid(a, b, c, f, s, float("inf") if e is None else e)
+                     for a, b, c, f, s, e in pieces], f"{task}-{p['task_variant']}")
+    return replace(TASKS[task], reference=lambda d: ref, boat_units=True)
+
+
 def robustness_job(payload: Mapping[str, Any]) -> dict:
     """The engine's job function (see the module docstring); returns the point's numbers per model."""
     from ...control.mission_run import run_mission
@@ -151,7 +166,7 @@ def robustness_job(payload: Mapping[str, Any]) -> dict:
                                "saturation": (run.saturation or {}).get("share")}
             else:
                 plant = _plant(point, seed, direction, plant_args=args, spec=spec)
-                _, met = run_velocity_task(model, task, H, seed=seed, duration=float(p["durations_s"][task]),
+                _, met = run_velocity_task(model, _task(task, p), H, seed=seed, duration=float(p["durations_s"][task]),
                                            noise_std=float(point["noise_std"]), plant=plant)
                 b, compiled = met["build_s"], met["solver_built"]
                 fit[task][name] = float(met["fit"])

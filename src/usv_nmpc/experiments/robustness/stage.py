@@ -22,7 +22,7 @@ from .grid import (AXES, AXIS_TITLES, AXIS_UNITS, QUICK_TASK_S, VELOCITY_TASKS, 
 from ..study_models import budget_epochs, identified_models, networks, selected_architectures
 
 JOB_FUNCTION = "usv_nmpc.experiments.robustness.job:robustness_job"
-JOB_SCHEMA = 3  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
+JOB_SCHEMA = 4  # bump when a job's output or meaning changes: cached jobs of another schema are not reused
 
 
 def robustness_config(ctx) -> RobustnessConfig:
@@ -96,16 +96,44 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
     dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
     plant = grid_plant(ctx)
     u_ref, how = s_map_speed(ctx, plant["args"], plant["spec"]) if plant["usable"] else (None, "")
+    feasible = grid_variants(plant, [t for t in cfg.tasks if t != S_MAP], dur, u_ref)
+    if feasible.get("s_u_ref") is not None:
+        u_ref, how = feasible["s_u_ref"], f"feasible: {how}, scaled to the boat's capability"
     spec = {} if plant["spec"] == "builtin" else {"plant_spec": plant["spec"]}  # the Heron's job keys as they were
     return {"version": __version__, "job_schema": JOB_SCHEMA, **spec, "plant_args": plant["args"], "s_u_ref": u_ref,
             "s_u_ref_chosen": how, "identified": identified_models(), "networks": networks(),
             "architectures": selected_architectures(), "epochs": epochs, "horizon": H,
-            "tasks": list(cfg.tasks), "durations_s": dur,
+            "tasks": list(cfg.tasks), "durations_s": dur, **feasible.get("job", {}),
             "train_duration": cfg.quick_train_duration if ctx.quick else cfg.train_duration,
             "val_duration": cfg.quick_val_duration if ctx.quick else cfg.val_duration,
             "noise_training": cfg.noise_training, "current_in_data": bool(cfg.current_in_data),
             "current_direction_deg": float(cfg.current_direction_deg)}
 
+
+def grid_variants(plant: dict, tasks: list[str], durations: dict, s_u_ref) -> dict:
+    """The grid flies the feasible variants (control/feasible.py) of its tasks on the grid's boat:
+    {"job": {"task_variant", "references": {task: pieces}, "feasible": record}, "s_u_ref"}; {} for a
+    boat whose capability cannot be measured (its tasks stay as written, and the report says so)."""
+    from ...control import feasible as fz
+    from ...data.capability import capability_for
+    from ..stages.velocity import TASKS
+
+    if not plant["usable"]:
+        return {}
+    cap = capability_for(plant["spec"], plant["args"])
+    if cap is None:
+        return {}
+    refs, recs = {}, {}
+    for t in tasks:
+        ref, rec = fz.feasible_reference(TASKS[t].reference(durations[t]), cap)
+        refs[t] = [[p.axis, p.bias, p.amplitude, p.frequency, p.start, p.end if p.end < float("inf") else None]
+                   for p in ref.pieces]  # JSON: no infinity
+        recs[t] = {k: rec[k] for k in ("time_constant_s", "frequency_factor", "amplitude_factor")}
+    out = {"job": {"task_variant": fz.FEASIBLE, "references": refs, "feasible": {"tasks": recs, "rule": fz.RULE}}}
+    if s_u_ref is not None:
+        out["s_u_ref"], factor = fz.feasible_speed(float(s_u_ref), cap)
+        out["job"]["feasible"]["s_speed_factor"] = factor
+    return out
 
 
 def make_jobs(settings: dict) -> list:

@@ -107,6 +107,7 @@ def aggregate(res: dict) -> dict:
             "thesis_point": thesis if thesis in s["points"] else None, "models": in_study_order(models),
             "seeds": list(s["seeds"]), "horizon": s["job"]["horizon"], "epochs": dict(s["job"].get("epochs", {})),
             "full_grid": bool(s.get("full_grid", False)), "rows": rows,
+            "task_variant": s["job"].get("task_variant"), "feasible": s["job"].get("feasible"),
             "metrics": [k for k in METRICS if any(k in r for r in rows)]}
 
 

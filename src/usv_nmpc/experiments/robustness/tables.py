@@ -114,6 +114,9 @@ def thesis_gaps(table: dict) -> list[str]:
     """Our noisy fits at the thesis's point against Tables 4.7 / 4.8: is the thesis's value a
     plausible run of ours (inside a t prediction interval of one new seed)?"""
     t, out = table.get("thesis_point"), []
+    if table.get("task_variant"):
+        return [f"The grid flies the {table['task_variant']} variants of the noisy tasks, not the thesis's references: "
+                "no comparison with Tables 4.7 / 4.8 here (the velocity stage sets them beside the tasks as written)."]
     if t is None:
         return ["The thesis's point (sigma = 0.1, 50 ms, no current) is not on this grid: no comparison "
                 "with Tables 4.7 / 4.8."]
@@ -233,6 +236,19 @@ def reading(table: dict) -> list[str]:
             + incomplete_s_maps(table))
 
 
+def _variant_lines(table: dict) -> list[str]:
+    """What the grid's tasks are: the feasible variants (control/feasible.py), or the thesis's as written."""
+    f = table.get("feasible")
+    if not table.get("task_variant") or not f:
+        return ["The grid's tasks are the thesis's as written (the boat's capability was not measured).", ""]
+    parts = [f"{t} (frequency × {r['frequency_factor']:.3f}, bias and amplitude × {r['amplitude_factor']:.3f})"
+             for t, r in f.get("tasks", {}).items()]
+    if f.get("s_speed_factor") is not None:
+        parts.append(f"the S map at {f['s_speed_factor']:.3f} × its speed")
+    return [f"**The grid runs on the feasible variants** of its tasks, so that the truth NMPC does not sit at a "
+            f"thrust bound and the grid compares predictors: {', '.join(parts)} ({f['rule']}).", ""]
+
+
 def format_report(res: dict, rel: str, quick: bool = False) -> str:
     from ..report.captions import figure_md
 
@@ -261,7 +277,7 @@ def format_report(res: dict, rel: str, quick: bool = False) -> str:
               + (" " + ", ".join(label(m) for m in t["models"] if is_reference(m))
                  + ": the plant's own equations at the point's latency (a reference: a ceiling row, never counted in "
                  "the comparisons below)." if any(is_reference(m) for m in t["models"]) else ""),
-              "", format_table(t), "",
+              "", *_variant_lines(t), format_table(t), "",
               f"**Reading** (computed from the table; two models, or one model at two points, are compared on "
               f"their per-seed differences: 'clearly' = the mean paired difference is outside its "
               f"{CONFIDENCE:.0%} t interval" + (", with one seed a relative difference above 5 %" if n < 2 else "")
