@@ -1,0 +1,147 @@
+"""Tasks and maps the boat can fly: the feasible variants (control/feasible.py), the truth NMPC's
+saturation on them, the study's results and tables beside the thesis's tasks, and the grid on them."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from usv_nmpc.control import feasible as fz
+from usv_nmpc.control.missions import get_mission
+from usv_nmpc.data.capability import BoatCapability, measure_capability
+from usv_nmpc.experiments.stages.velocity import TASKS, VelocityTask, run_velocity_task
+from usv_nmpc.models.registry import baseline_model, model_info, reference_models
+from usv_nmpc.models.truth import TruthModel, equations_for_plant
+from usv_nmpc.plant import HeronPlant
+
+from boats import Catamaran
+
+SHORT_S = 12.0  # the quick study's task length
+
+
+@pytest.fixture(scope="module")
+def heron_capability():
+    return measure_capability(HeronPlant())
+
+
+def _peaks(rec: dict) -> tuple[float, float]:
+    T = rec["time_constant_s"]
+    hi = max(p["bias"] + p["amplitude"] * math.hypot(1, 2 * math.pi * p["frequency_hz"] * T) for p in rec["pieces"])
+    lo = min(p["bias"] - p["amplitude"] * math.hypot(1, 2 * math.pi * p["frequency_hz"] * T) for p in rec["pieces"])
+    return hi, lo
+
+
+@pytest.mark.parametrize("plant", [HeronPlant, Catamaran], ids=["heron", "catamaran"])
+def test_a_feasible_variant_keeps_the_shape_and_asks_at_most_half_the_boat(plant):
+    cap = measure_capability(plant())
+    assert cap.max_yaw_acceleration > 0
+    for name, task in TASKS.items():
+        thesis = task.reference(40.0)
+        ref, rec = fz.feasible_reference(thesis, cap)
+        assert ref.name == f"{name}-feasible" and len(ref.pieces) == len(thesis.pieces)
+        k, slow = rec["amplitude_factor"], rec["frequency_factor"]
+        assert 0 < k <= 1 and 0 < slow <= 1
+        for a, b in zip(thesis.pieces, ref.pieces):  # one factor for every piece: the same shape
+            assert (b.bias, b.amplitude, b.frequency) == pytest.approx((a.bias * k, a.amplitude * k, a.frequency * slow))
+            assert 2 * math.pi * b.frequency * rec["time_constant_s"] <= fz.CORNER + 1e-12
+        hi, lo = _peaks(rec)
+        assert hi <= fz.RANGE_FRACTION * rec["range"][1] + 1e-9 and lo >= fz.RANGE_FRACTION * rec["range"][0] - 1e-9
+        assert max(hi / rec["range"][1], lo / rec["range"][0]) == pytest.approx(fz.RANGE_FRACTION)  # not smaller
+
+
+def test_a_capability_from_before_the_yaw_acceleration_says_what_stands_in():
+    old = BoatCapability.from_dict({"top_speed_ahead": 2.0, "top_speed_astern": 1.0, "max_acceleration": 1.0,
+                                    "max_deceleration": 1.5, "yaw_rate_at_rest": 0.8})
+    assert old.max_yaw_acceleration is None and "max_yaw_acceleration" not in old.to_dict()
+    _, rec = fz.feasible_reference(TASKS["noisy-yaw"].reference(30.0), old)
+    assert rec["time_constant_s"] == pytest.approx(2.0) and "surge time constant" in rec["note"]
+    with pytest.raises(ValueError, match="max_yaw_acceleration must be a number"):
+        BoatCapability.from_dict({**old.to_dict(), "max_yaw_acceleration": "fast"})
+
+
+def test_the_0_2_rad_s_reading_and_the_feasible_maps(heron_capability):
+    ref = fz.radps_reading(TASKS["noisy-surge"].reference(30.0))
+    assert ref.name == "noisy-surge-0.2rad"
+    assert ref.pieces[0].frequency == pytest.approx(0.2 / (2 * math.pi)) and ref.pieces[0].amplitude == 2.0
+    for tag in ("star", "s"):
+        thesis = get_mission(tag)
+        m, rec = fz.feasible_mission(thesis, heron_capability)
+        assert m.name == f"{tag}-feasible" and rec["turn_check"]["flyable"]
+        assert m.u_ref == pytest.approx(fz.MAP_SPEED_FRACTION * heron_capability.top_speed_ahead)
+        assert m.limits.time_limit_s == pytest.approx(thesis.limits.time_limit_s * thesis.u_ref / m.u_ref)
+
+
+def test_the_truth_nmpc_saturates_in_under_10_percent_of_every_feasible_task(heron_capability):
+    """The Heron, noiseless, a quick study's task length and horizon; the tasks as written saturate it in
+    21-88 % of the updates (docs/ceilings.md)."""
+    model = TruthModel(equations_for_plant(HeronPlant()))
+    shares = {}
+    for name, t in TASKS.items():
+        ref, _ = fz.feasible_reference(t.reference(SHORT_S), heron_capability)
+        task = VelocityTask(ref.name, lambda d, r=ref: r, SHORT_S, 0.0, t.axis, t.fit_from, boat_units=True)
+        _, met = run_velocity_task(model, task, 5, duration=SHORT_S, noise_std=0.0)
+        shares[name] = met["saturation"]["share"]
+        assert met["reference_scale"] == [1.0, 1.0, 1.0]
+    assert all(s < 0.10 for s in shares.values()), shares
+    _, met = run_velocity_task(model, "noisy-surge", 5, duration=SHORT_S, noise_std=0.0)
+    assert met["saturation"]["share"] > 0.5  # the task as written: the thrusters
+
+
+def test_the_baseline_and_the_reference_come_from_the_registry():
+    b = baseline_model()
+    assert b is not None and model_info(b).baseline and not model_info(b).reference
+    assert all(not model_info(r).baseline for r in reference_models())
+
+
+def test_the_variants_results_tables_and_reading(tmp_path, heron_capability):
+    """Tiny runs of the velocity stage's variants with the baseline and the truth model: the keys the
+    results hold, the comparison's columns and the reading computed from them."""
+    from usv_nmpc.experiments.report.reading import study_reading
+    from usv_nmpc.experiments.stages.velocity_variant_stage import variant_comparison, variants_report
+    from usv_nmpc.experiments.stages.velocity_variants import VARIANT_SEEDS, run_variant_study, variant_tasks
+    from usv_nmpc.models.registry import predictor_class
+
+    base = baseline_model()
+    truth = reference_models()[0]
+    models = {base: predictor_class(base).thesis(), truth: TruthModel(equations_for_plant(HeronPlant()))}
+    dur = {t: 3.0 for t in TASKS}
+    specs = variant_tasks(heron_capability, ["yaw", "noisy-yaw"], dur)
+    assert set(specs) == {"yaw-feasible", "noisy-yaw-feasible", "noisy-yaw-0.2rad"}
+    v = run_variant_study({5: models}, models, specs, tmp_path, horizons=[5], noisy_horizon=5, noise_std=0.1,
+                          progress=False)
+    assert set(v["fit"]) == set(v["saturation"]) == set(specs)
+    assert set(v["seeded"]["noisy-yaw-feasible"]) == {"0", "0.1"}
+    assert v["seeded"]["noisy-yaw-feasible"]["0.1"][base]["n"] == VARIANT_SEEDS
+    assert v["seeded"]["noisy-yaw-feasible"]["0"][base]["n"] == 1  # noiseless: one run serves every seed
+    v["comparison"] = variant_comparison(v)
+    noisy = v["comparison"]["noisy-yaw-feasible"]
+    assert [e["noise_std"] for e in noisy] == [0.0, 0.1]
+    row = noisy[1]["rows"][base]
+    assert row["noise_loss"]["n"] == VARIANT_SEEDS and "gap_to_truth_nmpc" in row and 0 <= row["saturation"] <= 1
+    assert noisy[1]["rows"][truth]["reference"] and "vs_baseline" not in noisy[1]["rows"][truth]
+    json.dumps(v)
+    md = variants_report({"variants": v, "fit": {}, "noisy_fit": {}, "saturation": {}})
+    assert "| Model | fit [%] | saturated [%] | short of truth NMPC [%] | short of open-loop ceiling [%] | vs " in md
+    assert "loss sigma 0 → noisy" in md and "noisy-yaw-0.2rad" in md
+    lines = study_reading({"variants": v}, None)
+    assert lines and lines[0].startswith("No learned model is clearly ahead of")  # only the baseline competes
+
+
+def test_the_grid_flies_the_feasible_variants(tmp_path, heron_capability):
+    from usv_nmpc.experiments.pipeline import RunContext
+    from usv_nmpc.experiments.robustness.job import _task
+    from usv_nmpc.experiments.robustness.stage import robustness_settings
+
+    ctx = RunContext(out=tmp_path, quick=True, options={"progress": False})
+    job = robustness_settings(ctx)["job"]
+    assert job["task_variant"] == "feasible"
+    u_ref, k = fz.feasible_speed(get_mission("s").u_ref, heron_capability)
+    assert job["s_u_ref"] == pytest.approx(u_ref) and job["feasible"]["s_speed_factor"] == pytest.approx(k)
+    for t in ("noisy-surge", "noisy-yaw"):
+        task = _task(t, json.loads(json.dumps(job)))  # as a job gets it
+        want, _ = fz.feasible_reference(TASKS[t].reference(30.0), heron_capability)
+        assert task.boat_units and task.noise_std == TASKS[t].noise_std
+        ts = np.linspace(0, 30, 301)
+        assert np.allclose(task.reference(30.0).at(ts), want.at(ts))
