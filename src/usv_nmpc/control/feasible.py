@@ -13,7 +13,8 @@ The rule, the same for every task and boat (nothing is tuned per task):
   are scaled down until that command stays within RANGE_FRACTION of the boat's range on each side
   (top speed ahead / astern, yaw rate at rest); a task already within it is kept.
 - Maps: the speed u_ref is scaled down to MAP_SPEED_FRACTION of the top speed when above it, and the
-  geometry is then fitted to the boat's yaw rate as every map is (control/mission_fit.py). The
+  geometry (about the start) is scaled up until its tightest turn asks at most RANGE_FRACTION of the
+  yaw rate the boat holds at that speed (capability.yaw_rate_at; control/mission_fit.py). The
   position NMPC does not hold u_ref: on the S map it runs up to 1.5-1.7 x u_ref (measured on the
   Heron), so u_ref at a quarter of the top speed keeps the boat near RANGE_FRACTION of it.
 
@@ -38,7 +39,8 @@ RADPS = "0.2rad"  # the 0.2 rad/s reading of the noisy tasks: "<task>-0.2rad"
 RADPS_FREQUENCY = 0.2 / (2.0 * math.pi)  # [Hz] 0.2 rad/s
 RULE = (f"first-order lag per axis with the measured time constant T; omega T <= {CORNER:g}; "
         f"bias + amplitude sqrt(1 + (omega T)^2) within {RANGE_FRACTION:.0%} of the boat's range each side; "
-        f"map speed at most {MAP_SPEED_FRACTION:.0%} of the top speed")
+        f"map speed at most {MAP_SPEED_FRACTION:.0%} of the top speed, its turns within {RANGE_FRACTION:.0%} of the "
+        "yaw rate at that speed")
 
 
 def variant_name(name: str, variant: str = FEASIBLE) -> str:
@@ -129,15 +131,22 @@ def feasible_speed(u_ref: float, capability) -> tuple[float, float]:
 
 
 def feasible_mission(mission, capability):
-    """(the map at a feasible speed, then fitted to the boat's yaw rate; its record). The name gets "-feasible"."""
-    from .mission_fit import fit_mission
+    """(the map at a feasible speed, its turns within RANGE_FRACTION of the boat's yaw rate at that
+    speed; its record). The name gets "-feasible"."""
+    from .mission_fit import check_mission, scaled_mission, tightest_turn
 
     u, k = feasible_speed(float(mission.u_ref), capability)
     slower = replace(mission, name=variant_name(mission.name), u_ref=u)
     if k < 1.0:  # the same path at a lower speed takes longer: the time limit follows
         slower = replace(slower, limits=replace(mission.limits, time_limit_s=mission.limits.time_limit_s / k))
-    fitted, check = fit_mission(slower, capability)
-    return fitted, {"u_ref": u, "speed_factor": k, "thesis_u_ref": float(mission.u_ref), "rule": RULE,
+    turn, g = tightest_turn(slower), 1.0
+    available = RANGE_FRACTION * capability.yaw_rate_at(u)
+    if turn is not None and available > 0:
+        g = max(1.0, u / turn[0] / available)
+    fitted = scaled_mission(slower, g)
+    check = check_mission(fitted, capability, scale=g)
+    return fitted, {"u_ref": u, "speed_factor": k, "thesis_u_ref": float(mission.u_ref), "geometry_factor": g,
+                    "yaw_rate_at_speed": capability.yaw_rate_at(u), "rule": RULE,
                     "turn_check": None if check is None else check.to_dict()}
 
 
