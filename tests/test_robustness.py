@@ -202,7 +202,9 @@ def test_the_job_cache_follows_what_changes_a_job_and_not_the_grid_or_the_seeds(
     ctx = RunContext(out=tmp_path, quick=True, options={"plant_args": {"latency": 0.2}})
     s = robustness_settings(ctx)
     assert s["plant"]["dropped"] == ["latency"] and cache_folder(tmp_path, s) == base
-    assert s["job"]["s_u_ref"] == 2.5 and s["job"]["job_schema"] >= 2  # thesis 4.6.2 on the Heron
+    # the grid flies the S map at its feasible speed on the Heron (control/feasible.py), the tasks' variants
+    assert s["job"]["s_u_ref"] == pytest.approx(0.25 * 2.7412, abs=1e-3) and s["job"]["job_schema"] >= 4
+    assert s["job"]["task_variant"] == "feasible"
     ctx = RunContext(out=tmp_path, quick=True, options={"mission_speeds": {"s": {"u_ref": 2.0}}})
     assert robustness_settings(ctx)["job"]["s_u_ref"] == 2.0  # [missions.s] u_ref, as the position stage
 
@@ -225,7 +227,7 @@ def test_the_grid_runs_on_a_plugin_boat_without_the_points_it_cannot_set(tmp_pat
     assert s["plant"]["usable"] and s["plant"]["current"] is False and s["job"]["plant_spec"] == "boats:Catamaran"
     assert s["points"] and all(p["current"] == 0.0 for p in s["points"])
     assert s["dropped_points"] == [{"noise_std": 0.1, "latency_ms": 50.0, "current": 0.4}]
-    assert s["job"]["s_u_ref"] == pytest.approx(2.5 / 2.74 * 2.8526, abs=1e-3)  # the thesis's fraction of its top speed
+    assert s["job"]["s_u_ref"] == pytest.approx(0.25 * 2.8526, abs=1e-3)  # the feasible speed: a quarter of its top speed
 
 
 # ------------------------------------------------------------------ the stage on a tiny grid (slow)

@@ -96,8 +96,9 @@ def job_settings(ctx, cfg: RobustnessConfig) -> dict:
     dur = {t: (QUICK_TASK_S if ctx.quick else TASKS[t].duration) for t in cfg.tasks if t != S_MAP}
     plant = grid_plant(ctx)
     u_ref, how = s_map_speed(ctx, plant["args"], plant["spec"]) if plant["usable"] else (None, "")
-    feasible = grid_variants(plant, [t for t in cfg.tasks if t != S_MAP], dur, u_ref)
-    if feasible.get("s_u_ref") is not None:
+    given = bool(((ctx.options.get("mission_speeds") or {}).get(S_MAP) or {}).get("u_ref"))
+    feasible = grid_variants(plant, [t for t in cfg.tasks if t != S_MAP], dur, None if given else u_ref)
+    if feasible.get("s_u_ref") is not None:  # a speed the user gives ([missions.s] u_ref) is kept
         u_ref, how = feasible["s_u_ref"], f"feasible: {how}, scaled to the boat's capability"
     spec = {} if plant["spec"] == "builtin" else {"plant_spec": plant["spec"]}  # the Heron's job keys as they were
     return {"version": __version__, "job_schema": JOB_SCHEMA, **spec, "plant_args": plant["args"], "s_u_ref": u_ref,

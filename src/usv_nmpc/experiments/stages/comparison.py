@@ -1,6 +1,7 @@
 """The comparison of the models on one closed-loop task or map, stated per model: its fit (or distance,
 or time), its gap to the truth NMPC and to the open-loop ceiling, its saturation share, and the paired
-seed comparison against the baseline model (robustness/stats.py; the baseline is the registry's,
+seed comparison against the baseline model (experiments/paired_stats.py, shared with the robustness
+grid's robustness/stats.py; the baseline is the registry's,
 ModelInfo.baseline). On seeded noisy tasks also the loss from sigma = 0 to the study's sigma, per seed.
 
 Gaps are "how much worse" in the task's own unit: for a fit (higher is better) truth - model and
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from ..robustness.stats import paired, state, stats
+from ..paired_stats import paired, state, stats
 from ..study_models import baseline, in_study_order, is_reference
 
 

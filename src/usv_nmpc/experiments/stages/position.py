@@ -419,8 +419,9 @@ def _run(ctx, folder: Path) -> dict:
         pos[tag]["ceilings"] = map_ceilings(flown[tag], docs[tag], folder, models, ctx, s)
     from .position_variants import add_feasible_maps, fly_feasible_maps
 
-    feasible = fly_feasible_maps(ctx, s, models, cap, boat, folder, H, controllers) if s["feasible_maps"] else {}
-    feasible_figures = add_feasible_maps(pos, feasible, folder, models, ctx, s)
+    feasible = (fly_feasible_maps(ctx, s, models, cap, boat, folder, H, controllers, run_scenario)
+                if s["feasible_maps"] else {})
+    feasible_figures = add_feasible_maps(pos, feasible, folder, models, ctx, s, summarize)
     if s["peers"]["enabled"] and "star" in docs:
         _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
     return {"position": pos, "horizon": H, "note": note,

@@ -9,15 +9,16 @@ from pathlib import Path
 from ...control import feasible as fz
 from ...control.missions import get_mission
 from .comparison import comparison_table, model_rows
-from .position_fit import THESIS_MAPS
+
+THESIS_MAPS = ("star", "s")  # the maps with a feasible variant (position_fit.THESIS_MAPS)
 
 FEASIBLE_NOISE_STD = 0.0  # the feasible maps fly noiseless: what the boat, not the noise, allows
 
 
-def fly_feasible_maps(ctx, s: dict, models: dict, cap, boat, folder: Path, H: int, controllers: dict) -> dict:
-    """{variant tag: (mission, run_scenario doc, record)} of the thesis maps the stage flies; {} without a capability."""
-    from .position import run_scenario
-
+def fly_feasible_maps(ctx, s: dict, models: dict, cap, boat, folder: Path, H: int, controllers: dict,
+                      run_scenario) -> dict:
+    """{variant tag: (mission, run_scenario doc, record)} of the thesis maps the stage flies (run_scenario:
+    the position stage's); {} without a capability."""
     if cap is None:
         return {}
     out = {}
@@ -36,9 +37,9 @@ def fly_feasible_maps(ctx, s: dict, models: dict, cap, boat, folder: Path, H: in
     return out
 
 
-def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s: dict) -> dict:
-    """pos[variant] blocks (summarize's shape, its ceilings and record); returns {variant tag: figures}."""
-    from .position import summarize
+def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s: dict, summarize) -> dict:
+    """pos[variant] blocks (the position stage's `summarize` shape, its ceilings and record); returns
+    {variant tag: figures}."""
     from .position_ceilings import map_ceilings
 
     figures = {}

@@ -15,15 +15,18 @@ from .comparison import comparison_table, model_rows
 
 def stage_capability(ctx, boat):
     """The boat's measured capability (the data stage's, else its models' record); None: not measured."""
-    from .position_fit import study_capability
+    from ...data.capability import BoatCapability
 
     try:
-        return study_capability(ctx, boat)
+        raw = ctx.result("data").get("capability")
     except KeyError:  # no data stage in this run
-        return None if boat is None else boat.capability
+        raw = None
+    if raw:
+        return BoatCapability.from_dict(raw)
+    return None if boat is None else boat.capability
 
 
-def run_variants(ctx, s: dict, models: dict, noisy_models: dict, fixed: dict, folder: Path) -> dict:
+def run_variants(ctx, s: dict, models: dict, noisy_models: dict, fixed: dict, folder: Path, run_task=None) -> dict:
     """Fly the variants, their ceilings and the comparisons; the velocity stage's "variants" block."""
     from ...models.boat import HERON_RECORD, model_boat
     from .velocity_variants import run_variant_study, variant_ceilings, variant_tasks
@@ -34,7 +37,7 @@ def run_variants(ctx, s: dict, models: dict, noisy_models: dict, fixed: dict, fo
     spec, args = ctx.options.get("plant", "builtin"), ctx.options.get("plant_args")
     res = run_variant_study(models, noisy_models, specs, folder, horizons=s["horizons"],
                             noisy_horizon=s["noisy_horizon"], seed=s["seed"], noise_std=s["noise_std"],
-                            plant_spec=spec, plant_args=args, progress=ctx.progress)
+                            plant_spec=spec, plant_args=args, progress=ctx.progress, run_task=run_task)
     if ctx.progress:
         print("velocity: open-loop ceilings of the variants", file=sys.stderr, flush=True)
     res["ceilings"] = variant_ceilings(specs, res, boat, references(), unavailable_references(ctx), plant_spec=spec,

@@ -19,7 +19,7 @@ from ...control import feasible as fz
 from ...control import references as refs
 from ...utils.io import atomic_write_bytes
 from ...utils.progress import progress_bar
-from ..robustness.stats import stats
+from ..paired_stats import stats
 from ..study_models import in_study_order
 
 VARIANT_SEEDS = 3  # plant seeds of the seeded variants: seed, seed + 1, seed + 2
@@ -29,7 +29,9 @@ NOISY = ("noisy-surge", "noisy-yaw")
 def variant_tasks(capability, tasks, durations: dict) -> dict[str, dict]:
     """{name: {"task": VelocityTask, "base", "variant", "noisy_base", "record"}} for the thesis `tasks`;
     feasible variants need a capability (None: only the 0.2 rad/s reading)."""
-    from .velocity import TASKS, VelocityTask
+    from dataclasses import replace
+
+    from .velocity_tasks import TASKS
 
     out = {}
     for t in tasks:
@@ -37,13 +39,12 @@ def variant_tasks(capability, tasks, durations: dict) -> dict[str, dict]:
         if capability is not None:
             _, rec = fz.feasible_reference(base.reference(durations[t]), capability)
             name = fz.variant_name(t)
-            out[name] = {"task": VelocityTask(name, _feasible(base, capability), durations[t], 0.0, base.axis,
-                                              base.fit_from, boat_units=True),
+            out[name] = {"task": replace(base, name=name, reference=_feasible(base, capability),
+                                         duration=durations[t], noise_std=0.0, boat_units=True),
                          "base": t, "variant": fz.FEASIBLE, "noisy_base": t in NOISY, "record": rec}
         if t in NOISY:
             name = fz.variant_name(t, fz.RADPS)
-            out[name] = {"task": VelocityTask(name, _radps(base), durations[t], base.noise_std, base.axis,
-                                              base.fit_from),
+            out[name] = {"task": replace(base, name=name, reference=_radps(base), duration=durations[t]),
                          "base": t, "variant": fz.RADPS, "noisy_base": True,
                          "record": {"frequency_hz": fz.RADPS_FREQUENCY, "note": "the thesis's 0.2 Hz read as 0.2 rad/s"}}
     return out
@@ -65,11 +66,14 @@ def _sigmas(spec: dict, noise_std: float) -> list[float]:
 
 def run_variant_study(models: dict, noisy_models: dict, specs: dict, out_dir, *, horizons, noisy_horizon: int,
                       seed: int = 0, noise_std: float, plant_spec: str = "builtin", plant_args=None,
-                      progress: bool = True) -> dict:
-    """Fly every variant of `specs` (variant_tasks); see the module docstring for the result's shape."""
+                      progress: bool = True, run_task=None) -> dict:
+    """Fly every variant of `specs` (variant_tasks); see the module docstring for the result's shape.
+    run_task: the one-run function (velocity_tasks.run_velocity_task unless given)."""
     from ...config import TS
-    from .velocity import run_velocity_task, write_run
     from .velocity_figures import plot_velocity
+    from .velocity_tasks import run_velocity_task, write_run
+
+    run_task = run_task or run_velocity_task
 
     out = Path(out_dir)
     seeds = [seed + k for k in range(VARIANT_SEEDS)]
@@ -91,7 +95,7 @@ def run_variant_study(models: dict, noisy_models: dict, specs: dict, out_dir, *,
     bar = progress_bar(total=len(jobs), desc="velocity variants", unit="run", enabled=progress, leave=True)
     for name, H, m, model, sigma, s in jobs:
         bar.set_postfix_str(f"{name} H={H} {m} sigma={sigma:g} seed={s}")
-        log, met = run_velocity_task(model, specs[name]["task"], H, seed=s, noise_std=sigma, plant_spec=plant_spec,
+        log, met = run_task(model, specs[name]["task"], H, seed=s, noise_std=sigma, plant_spec=plant_spec,
                                      plant_args=plant_args)
         write_run(out / "variants" / f"{name}_H{H}" / f"sigma{sigma:g}_seed{s}" / m, log, met)
         raw.setdefault((name, str(H), sigma), {}).setdefault(m, {})[s] = (met["fit"], met["saturation"]["share"])
