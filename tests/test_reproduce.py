@@ -184,6 +184,33 @@ def test_quick_study_writes_every_table_with_finite_numbers(quick_run):
     assert "stages/" not in html.split("<body>")[1].split("src=")[1][:20]  # images are embedded, not linked
 
 
+def check_variants(doc: dict, md: str) -> None:
+    """What the study promises of the tasks the boat can fly (control/feasible.py), beside the tasks as written."""
+    from usv_nmpc.models.registry import reference_models
+
+    v, truth = doc["velocity"], reference_models()[0]
+    thesis = ("yaw", "surge", "noisy-surge", "noisy-yaw")
+    variants = {f"{t}-feasible" for t in thesis} | {"noisy-surge-0.2rad", "noisy-yaw-0.2rad"}
+    assert set(v["ceilings"]) == set(thesis) and set(v["variants"]["ceilings"]) == variants
+    for block in (*v["ceilings"].values(), *v["variants"]["ceilings"].values()):
+        assert "open_loop" in block and truth in block["truth_nmpc"]
+    for task in thesis:
+        assert set(v["saturation"][task][max(v["saturation"][task], key=int)]) >= {truth, *doc["identification_mse"]["5"]}
+        share = v["variants"]["saturation"][f"{task}-feasible"]
+        assert all(h[truth] < 0.10 for h in share.values()), (task, share)  # noiseless, the truth NMPC
+    assert set(v["comparison"]) == set(thesis) and set(v["variants"]["comparison"]) == variants
+    for tag in ("star", "s", "star-feasible", "s-feasible"):
+        assert tag in doc["ceilings"]["maps"] and truth in doc["position"][tag]["saturation"]
+    assert "### The tasks as written and the tasks the boat can fly" in md and "## Reading:" in md
+    assert "| Model | fit [%] | saturated [%] | short of truth NMPC [%] | short of open-loop ceiling [%] | vs " in md
+    assert "loss sigma 0 → noisy" in md
+
+
+@pytest.mark.slow
+def test_quick_study_flies_the_feasible_variants_beside_the_tasks_as_written(quick_run):
+    check_variants(json.loads((quick_run / "results.json").read_text()), (quick_run / "report.md").read_text())
+
+
 @pytest.mark.slow
 def test_rerun_is_cached_and_report_rebuilds(quick_run, capsys):
     before = {p: p.stat().st_mtime_ns for p in (quick_run / "stages").rglob("result.json")}
