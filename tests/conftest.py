@@ -1,6 +1,9 @@
 """Fixtures shared by several test modules."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 
 
@@ -10,6 +13,28 @@ def ray_cluster():
     pytest.importorskip("ray")
     from usv_nmpc.engine import init_local_ray
 
-    ray = init_local_ray(2, include_dashboard=False, log_to_driver=False)
+    # The Ray workers import test job functions (tests/engine_jobs.py) too: tests/ on their path.
+    tests = str(Path(__file__).resolve().parent)
+    old = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join([tests, *([old] if old else [])])
+    try:
+        ray = init_local_ray(2, include_dashboard=False, log_to_driver=False)
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = old
     yield ray
     ray.shutdown()
+
+
+# The robustness grid trains and flies every model again at each point: tested on its own in
+# tests/test_robustness.py, left out here (--no-robustness) to keep this run's cost.
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory):
+    """`usv-nmpc reproduce --quick --no-robustness --seed 0` on the built-in Heron, once per session,
+    in a process of its own under the golden kernels where the machine has them (golden_study.py).
+    test_reproduce.py checks its tables and reruns, test_golden.py its numbers."""
+    from golden_study import run_study
+
+    return run_study(tmp_path_factory.mktemp("quick-study") / "study")
