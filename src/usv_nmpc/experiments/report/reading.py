@@ -38,8 +38,9 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
     base = baseline()
     if base is None:
         return []
-    ahead, behind, ties, thrusters, ceiling = [], [], 0, [], []
+    ahead, behind, ties, thrusters, ceiling, above = [], [], 0, [], [], []
     for where, rows in _entries(velocity, position):
+        n_ahead = len(ahead)
         for m, r in rows.items():
             c = r.get("vs_baseline")
             if not c:
@@ -57,7 +58,13 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
             thrusters.append(f"{where} ({100 * sat:.0f} %)")
         b = rows.get(base) or {}
         truth = [x["value"] for x in rows.values() if x["reference"] and x["value"] is not None]
-        if b.get("gap_to_truth_nmpc") is not None and truth and b["gap_to_truth_nmpc"] <= AT_THE_CEILING * abs(truth[0]):
+        over = [f"{label(m)} {-r['gap_to_truth_nmpc']:+.3g}" for m, r in rows.items() if not r["reference"]
+                and truth and r.get("gap_to_truth_nmpc") is not None
+                and -r["gap_to_truth_nmpc"] > AT_THE_CEILING * abs(truth[0])]
+        if over:
+            above.append(f"{where} ({', '.join(over)})")
+        if (len(ahead) == n_ahead and b.get("gap_to_truth_nmpc") is not None and truth
+                and b["gap_to_truth_nmpc"] <= AT_THE_CEILING * abs(truth[0])):  # and no learned model ahead here
             ceiling.append(f"{where} ({label(base)} {b['gap_to_truth_nmpc']:+.3g} short of it)")
     out = []
     if ahead:
@@ -74,7 +81,12 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
                    + "; ".join(thrusters) + ".")
     if ceiling:
         out.append(f"The ceiling sets the result ({label(base)} within {AT_THE_CEILING:.0%} of the truth NMPC, or "
-                   "better: a better predictor has no room): " + "; ".join(ceiling) + ".")
+                   "better, and no learned model clearly ahead: a better predictor has no room): "
+                   + "; ".join(ceiling) + ".")
+    if above:
+        out.append(f"Above the truth NMPC by more than {AT_THE_CEILING:.0%} (there the NMPC around the plant's own "
+                   "equations is no ceiling: its cost is not the fit, and under noise the equations take the measured state "
+                   "as it is): " + "; ".join(above) + ".")
     return out
 
 
