@@ -325,7 +325,7 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     if not (link.is_symlink() and (link / "meta.json").is_file()):
         with build_lock(solvers, key):  # another process that built it meanwhile: its build is loaded
             if not (link.is_symlink() and (link / "meta.json").is_file()):
-                _build(key, key_obj, make_ocp, use_cython, generate_hook, solvers, link, t0)
+                _build(key, key_obj, make_ocp, use_cython, generate_hook, solvers, link, time.perf_counter())
                 built = True
     real = link.resolve()
     if not built and use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):

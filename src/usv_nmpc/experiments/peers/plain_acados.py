@@ -206,9 +206,10 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     if not (link.is_symlink() and (link / "done").is_file()):
         with acados_env.build_lock(root, key):  # a parallel worker's build of the same key: loaded below
             if not (link.is_symlink() and (link / "done").is_file()):
+                t1 = time.perf_counter()  # the compile, not the wait for the lock
                 _build(key, root, link, lambda name: _make_ocp(tr, H, opts, name, Ts, weights) if make_ocp is None
                        else make_ocp(name))
-                acados_env.record_build(key, "plain acados", time.perf_counter() - t0)
+                acados_env.record_build(key, "plain acados", time.perf_counter() - t1)
                 built = True
     cwd = os.getcwd()
     try:
