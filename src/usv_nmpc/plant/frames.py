@@ -12,10 +12,10 @@ import math
 import numpy as np
 
 from .base import Observation
-from .wrappers import _Wrapper
+from .wrappers import PlantWrapper
 
 
-class MissionFramePlant(_Wrapper):
+class MissionFramePlant(PlantWrapper):
     def __init__(self, plant, start):
         super().__init__(plant)
         self.start = np.asarray(start, dtype=float).reshape(3)

@@ -30,7 +30,7 @@ import numpy as np
 from .base import Observation, plant_limits
 
 
-class _Wrapper:
+class PlantWrapper:
     """Passes everything through to the wrapped plant; subclasses change reset / step."""
 
     def __init__(self, plant):
@@ -48,7 +48,7 @@ class _Wrapper:
     def inner(self):
         """The plant under every wrapper."""
         p = self.plant
-        return p.inner if isinstance(p, _Wrapper) else p
+        return p.inner if isinstance(p, PlantWrapper) else p
 
     def close(self) -> None:
         getattr(self.plant, "close", lambda: None)()
@@ -57,7 +57,7 @@ class _Wrapper:
         return {"wrapper": type(self).__name__}
 
 
-class MeasurementNoise(_Wrapper):
+class MeasurementNoise(PlantWrapper):
     """Gaussian noise of std `std` (one value, or (u, v, r) [m/s, m/s, rad/s]) on the measured velocities."""
 
     def __init__(self, plant, std, seed: int = 0):
@@ -93,7 +93,7 @@ class MeasurementNoise(_Wrapper):
         return {"wrapper": "MeasurementNoise", "std": self.std.tolist(), "seed": self.seed}
 
 
-class ActuationLatency(_Wrapper):
+class ActuationLatency(PlantWrapper):
     """Commands delayed by `latency` [s] (see the module docstring for a latency that is not whole steps)."""
 
     def __init__(self, plant, latency: float):
@@ -131,7 +131,7 @@ class ActuationLatency(_Wrapper):
 def wrappers_of(plant) -> list[dict]:
     """The wrappers around a plant, outermost first (empty for a bare plant)."""
     out = []
-    while isinstance(plant, _Wrapper):
+    while isinstance(plant, PlantWrapper):
         out.append(plant.describe())
         plant = plant.plant
     return out
@@ -189,4 +189,4 @@ def disturbed_plant(spec: str = "builtin", args=None, *, seed: int = 0, noise_st
     return plant
 
 
-__all__ = ["MeasurementNoise", "ActuationLatency", "disturbed_plant", "wrappers_of"]
+__all__ = ["PlantWrapper", "MeasurementNoise", "ActuationLatency", "disturbed_plant", "wrappers_of"]
