@@ -1,4 +1,4 @@
-"""usv-nmpc's velocity NMPC against its peers, timed side by side in one process (issue #14).
+"""usv-nmpc's velocity NMPC against its peers, timed side by side in one process.
 
     .venv/bin/python benchmarks/bench_peers.py [--models DIR] [--horizons 5 12 20 [40 80]]
         [--updates 150] [--quick] [--condensing [--cond-n 1 2 5 10]] [--position] [--json PATH]
@@ -29,7 +29,7 @@ Exit status 2: some update fell back to the shifted plan (a QP failure), the run
 usv-nmpc's PositionController against the same OCP written in plain acados
 (benchmarks/peers/position.py), with the same first-thrust check (task reference and 0.05 x it).
 
---condensing (issue #14.6): FULL_CONDENSING_HPIPM against PARTIAL_CONDENSING_HPIPM with several
+--condensing: FULL_CONDENSING_HPIPM against PARTIAL_CONDENSING_HPIPM with several
 qp_solver_cond_N on the plain-acados OCP, and usv-nmpc's own OCP with both QP solvers (its
 options have no cond_N: acados's default, N, i.e. no condensing).
 """
@@ -122,7 +122,7 @@ def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, 
         peers.append(pa)
         from usv_nmpc.models.registry import model_info
 
-        if args.dompc and not model_info(name).is_network:  # the physics model (Fossen): the do-mpc peer of #14.1
+        if args.dompc and not model_info(name).is_network:  # the physics model (Fossen): the do-mpc peer
             from peers import dompc
 
             d, note = dompc.try_peer(model, H, base, TS, args.dompc_venv)
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     ap.add_argument("--horizons", type=int, nargs="+", default=None, help="default 5 12 20 (add 40 80)")
     ap.add_argument("--updates", type=int, default=150, help="updates per peer per horizon (default 150)")
     ap.add_argument("--quick", action="store_true", help="H = 5 only, 30 updates")
-    ap.add_argument("--condensing", action="store_true", help="full vs partial condensing (issue #14.6)")
+    ap.add_argument("--condensing", action="store_true", help="full vs partial condensing")
     ap.add_argument("--position", action="store_true", help="the position NMPC instead (star map, recursive "
                     "models; plain-acados position OCP in benchmarks/peers/position.py)")
     ap.add_argument("--cond-n", type=int, nargs="+", default=[1, 2, 5, 10], help="qp_solver_cond_N values "

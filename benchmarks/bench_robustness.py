@@ -1,4 +1,4 @@
-"""Core-seconds of one robustness grid point (#15), and what the grids cost on one machine and on Ray.
+"""Core-seconds of one robustness grid point, and what the grids cost on one machine and on Ray.
 
 Measures one point of the robustness stage (its data, training and flight jobs, experiments/robustness/) in this process on a small
 point: the thesis's point (sigma 0.1, 50 ms, no current), short data (--train-s / --val-s), the

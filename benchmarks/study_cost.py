@@ -6,7 +6,7 @@ single-thread seconds, `Predictor.estimate_train_seconds`, which the models fit 
 measured on thesis-size data (7641 training rows) with benchmarks/bench_training.py. One job
 holds one core, so core-hours = the sum; wall time on C cores is at least max(sum / C, the
 longest job). Not counted: data collection, the identified models, evaluation, and the
-velocity/position NMPC stages (driver-side, minutes), and the robustness grid (#15).
+velocity/position NMPC stages (driver-side, minutes), and the robustness grid.
 
     .venv/bin/python benchmarks/study_cost.py --full-sweep --thesis-epochs --seeds 5 [--cores 64]
 """

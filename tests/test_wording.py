@@ -62,8 +62,9 @@ def _docs_and_comments(path: Path):
             yield node.lineno, node.value.value
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "src" / "usv_nmpc").rglob("*.py")),
-                         ids=lambda p: str(p.relative_to(ROOT / "src")))
+@pytest.mark.parametrize("path", sorted([*(ROOT / "src" / "usv_nmpc").rglob("*.py"), *(ROOT / "benchmarks").rglob("*.py"),
+                                         *(ROOT / "examples").rglob("*.py")]),
+                         ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_docstring_or_comment_cites_an_issue(path):
     hits = [f"{path.name}:{line}: {m.group(0)}" for line, text in _docs_and_comments(path)
             for m in REFERENCE.finditer(text)]

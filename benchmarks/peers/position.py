@@ -1,4 +1,4 @@
-"""Position NMPC peers (issue #14.2): usv-nmpc's PositionController against the same OCP in plain acados,
+"""Position NMPC peers: usv-nmpc's PositionController against the same OCP in plain acados,
 usv_nmpc/experiments/plain_acados_position.py (the one copy the study times too; its docstring says
 how it is written and what it flies)."""
 from __future__ import annotations
