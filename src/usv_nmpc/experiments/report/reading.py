@@ -45,8 +45,10 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
             c = r.get("vs_baseline")
             if not c:
                 continue
-            spread = f" ± {c['half']:.2g}" if c["n"] > 1 else ""
-            item = f"{label(m)} on {where}: {c['diff']:+.3g}{spread}, n = {c['n']}"
+            spread = f" ± {float(c['half']):.2g}" if c["n"] > 1 else ""
+            over_seeds = getattr(c["diff"], "std", None)  # a study over several seeds: the mean, and its spread
+            seeds = f" (std {over_seeds:.2g} over the study's seeds)" if over_seeds else ""
+            item = f"{label(m)} on {where}: {float(c['diff']):+.3g}{spread}, n = {int(c['n'])}{seeds}"
             if c["state"] == "ahead":
                 ahead.append(item)
             elif c["state"] == "behind":
@@ -58,14 +60,16 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
             thrusters.append(f"{where} ({100 * sat:.0f} %)")
         b = rows.get(base) or {}
         truth = [x["value"] for x in rows.values() if x["reference"] and x["value"] is not None]
-        over = [f"{label(m)} {-r['gap_to_truth_nmpc']:+.3g}" for m, r in rows.items() if not r["reference"]
+        over = [f"{label(m)} {-float(r['gap_to_truth_nmpc']):+.3g}" for m, r in rows.items() if not r["reference"]
                 and truth and r.get("gap_to_truth_nmpc") is not None
                 and -r["gap_to_truth_nmpc"] > AT_THE_CEILING * abs(truth[0])]
         if over:
             above.append(f"{where} ({', '.join(over)})")
         if (len(ahead) == n_ahead and b.get("gap_to_truth_nmpc") is not None and truth
                 and b["gap_to_truth_nmpc"] <= AT_THE_CEILING * abs(truth[0])):  # and no learned model ahead here
-            ceiling.append(f"{where} ({label(base)} {b['gap_to_truth_nmpc']:+.3g} short of it)")
+            gap = float(b["gap_to_truth_nmpc"])
+            ceiling.append(f"{where} ({label(base)} {gap:.3g} short of it)" if gap > 0
+                           else f"{where} ({label(base)} {-gap:.3g} better than it)")
     out = []
     if ahead:
         out.append(f"Learned models clearly ahead of {label(base)} (paired seed differences, 95 %; with one seed "
