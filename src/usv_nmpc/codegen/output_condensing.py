@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .rti_step import STEP_TAIL
+
 CODEGEN = 1  # bump when the C below changes (part of the solver cache keys)
 
 GAP_ROWS = 3  # zero rows bridged inside one dense block (cheaper than another BLASFEO call)
@@ -725,24 +727,7 @@ static int usv_cond_step(void *config_, void *dims_, void *nlp_in_, void *nlp_ou
     mem->time_qp_xcond = t_cond + acados_toc(timer1);
     mem->time_qp_sol = mem->time_qp_xcond + mem->time_qp_solver_call;
     mem->time_glob = 0.0;
-    mem->stat[mem->stat_n * 1 + 0] = qp_status;
-    mem->stat[mem->stat_n * 1 + 1] = qp_iter;
-    if ((qp_status != ACADOS_SUCCESS) & (qp_status != ACADOS_MAXITER))
-    {
-        mem->status = ACADOS_QP_FAILURE;
-    }
-    else
-    {
-        acados_tic(timer1);
-        double alpha = ocp_nlp_line_search(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, 0);
-        mem->time_glob += acados_toc(timer1);
-        ocp_nlp_update_variables_sqp(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, alpha);
-        mem->status = ACADOS_SUCCESS;
-    }
-    mem->time_tot = acados_toc(timer0);
-    return mem->status;
-}
-"""
+""" + STEP_TAIL
 
 INSTALL = """    if (capsule->nlp_config->evaluate == &usv_rti_step
         && usv_cond_create(capsule->nlp_config, capsule->nlp_dims, capsule->nlp_in, capsule->nlp_opts) == 0)

@@ -25,6 +25,27 @@ INCLUDES = """#include "acados/ocp_nlp/ocp_nlp_common.h"
 #include "acados_c/ocp_qp_interface.h"
 """
 
+# The end of an RTI step: QP status, line search (a full step in RTI), update, timing; the output-
+# condensed step (codegen/output_condensing.py) ends the same way.
+STEP_TAIL = """    mem->stat[mem->stat_n * 1 + 0] = qp_status;
+    mem->stat[mem->stat_n * 1 + 1] = qp_iter;
+    if ((qp_status != ACADOS_SUCCESS) & (qp_status != ACADOS_MAXITER))
+    {
+        mem->status = ACADOS_QP_FAILURE;
+    }
+    else
+    {
+        acados_tic(timer1);
+        double alpha = ocp_nlp_line_search(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, 0);
+        mem->time_glob += acados_toc(timer1);
+        ocp_nlp_update_variables_sqp(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, alpha);
+        mem->status = ACADOS_SUCCESS;
+    }
+    mem->time_tot = acados_toc(timer0);
+    return mem->status;
+}
+"""
+
 STEP = """
 /* usv_nmpc: acados's SQP_RTI step, one workspace cast, no temporary QP (codegen/rti_step.py) */
 static int (*usv_rti_acados)(void *, void *, void *, void *, void *, void *, void *) = 0;
@@ -100,24 +121,7 @@ static int usv_rti_step(void *config_, void *dims_, void *nlp_in_, void *nlp_out
     qp_info *qp_info_;
     ocp_qp_out_get(nlp_mem->qp_out, "qp_info", &qp_info_);
     qp_iter = qp_info_->num_iter;
-    mem->stat[mem->stat_n * 1 + 0] = qp_status;
-    mem->stat[mem->stat_n * 1 + 1] = qp_iter;
-    if ((qp_status != ACADOS_SUCCESS) & (qp_status != ACADOS_MAXITER))
-    {
-        mem->status = ACADOS_QP_FAILURE;
-    }
-    else
-    {
-        acados_tic(timer1);
-        double alpha = ocp_nlp_line_search(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, 0);
-        mem->time_glob += acados_toc(timer1);
-        ocp_nlp_update_variables_sqp(config, dims, nlp_in, nlp_out, nlp_opts, nlp_mem, nlp_work, alpha);
-        mem->status = ACADOS_SUCCESS;
-    }
-    mem->time_tot = acados_toc(timer0);
-    return mem->status;
-}
-"""
+""" + STEP_TAIL
 
 INSTALL = """    /* usv_nmpc: our RTI step in place of acados's (codegen/rti_step.py) */
     if (capsule->nlp_config->evaluate == &ocp_nlp_sqp_rti)
