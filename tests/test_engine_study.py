@@ -136,9 +136,10 @@ def run(self, jobs, **kw):
     return real(self, jobs[:3] + held, **kw)
 
 
-eng.Engine.run = run
-from usv_nmpc.cli import main
-sys.exit(main(sys.argv[1:]))
+if __name__ == "__main__":  # the pool's spawned workers import this file too: they must not run the study
+    eng.Engine.run = run
+    from usv_nmpc.cli import main
+    sys.exit(main(sys.argv[1:]))
 """
 
 

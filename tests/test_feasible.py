@@ -159,15 +159,17 @@ def test_the_reading_of_a_study_over_seeds_gives_one_mean_and_its_spread():
     rows = {other: {"reference": False, "value": MeanStd([79.0, 81.0]), "saturation": 0.1,
                     "gap_to_truth_nmpc": MeanStd([0.5, 1.5]),
                     "vs_baseline": {"baseline": base, "clear": True, "diff": MeanStd([10.0, 23.8]),
-                                    "half": MeanStd([14.0, 26.0]), "n": 3, "state": "ahead"}},
+                                    "half": MeanStd([4.0, 6.0]), "n": 3, "state": "ahead"}},
             base: {"reference": False, "value": MeanStd([69.0, 71.0]), "saturation": 0.1,
                    "gap_to_truth_nmpc": MeanStd([-0.4, -0.6])},
             truth: {"reference": True, "value": MeanStd([80.0, 82.0]), "saturation": 0.6}}
     v = {"comparison": {"noisy-yaw": [{"horizon": 20, "noise_std": 0.1, "rows": rows}]}}
     lines = study_reading(v, None)
     ahead = next(x for x in lines if x.startswith("Learned models clearly ahead"))
-    assert "+16.9 ± 20, n = 3 (std 9.8 over the study's seeds)" in ahead and ahead.count("±") == 1
+    assert "+16.9 ± 5, n = 3 (std 9.8 over the study's seeds)" in ahead and ahead.count("±") == 1
     assert any("(60 %)" in x for x in lines)  # the truth NMPC at a bound most of the time: the boat decides
-    rows[other]["vs_baseline"]["state"] = "tie"  # no learned model ahead, the baseline above the truth NMPC
+    # seed 0 called it ahead, but the mean over the seeds is inside the paired half-width: a tie
+    rows[other]["vs_baseline"]["diff"] = MeanStd([1.0, 2.0])
     lines = study_reading(v, None)
+    assert not any(x.startswith("Learned models clearly ahead") for x in lines)
     assert any(x.startswith("The ceiling sets the result") and "0.5 better than it" in x for x in lines)

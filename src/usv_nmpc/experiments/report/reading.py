@@ -49,9 +49,13 @@ def study_reading(velocity: dict | None, position: dict | None) -> list[str]:
             over_seeds = getattr(c["diff"], "std", None)  # a study over several seeds: the mean, and its spread
             seeds = f" (std {over_seeds:.2g} over the study's seeds)" if over_seeds else ""
             item = f"{label(m)} on {where}: {float(c['diff']):+.3g}{spread}, n = {int(c['n'])}{seeds}"
-            if c["state"] == "ahead":
+            state = c["state"]
+            if over_seeds is not None and int(c["n"]) > 1:  # merged over study seeds: judge the mean, not seed 0's call
+                d, h = float(c["diff"]), float(c["half"])
+                state = "ahead" if d > h else "behind" if d < -h else "tie"
+            if state == "ahead":
                 ahead.append(item)
-            elif c["state"] == "behind":
+            elif state == "behind":
                 behind.append(item)
             else:
                 ties += 1
