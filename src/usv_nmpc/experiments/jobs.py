@@ -25,7 +25,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..engine import Engine, Job, LocalEngine, report_progress
+from ..engine import Engine, Job, JobError, LocalEngine, report_progress
 from ..engine.cache import JobCache
 from ..engine.payloads import pack_folder, unpack_folder
 from ..models.base import Predictor
@@ -320,7 +320,11 @@ def plan(entries: Sequence[tuple[str, dict, JobCache | None]], networks: JobCach
     for key, job, cache in entries:
         if cache is not None and cache.done(key):
             continue
-        groups.setdefault(train_key(job, idents), []).append((key, job, cache))
+        try:
+            tkey = train_key(job, idents)
+        except (ValueError, TypeError) as exc:  # a setting the model refuses: the job fails, named, as in a worker
+            raise JobError(f"job {key!r} failed: {exc}") from exc
+        groups.setdefault(tkey, []).append((key, job, cache))
     tasks, members, tkeys = [], {}, {}
     for tkey, group in groups.items():
         key, first, _ = group[0]
