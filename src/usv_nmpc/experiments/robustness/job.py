@@ -157,7 +157,19 @@ def _task(task: str, p: Mapping):
 
 
 def robustness_job(payload: Mapping[str, Any]) -> dict:
-    """The engine's job function (see the module docstring); returns the point's numbers per model."""
+    """The engine's job function (see the module docstring); returns the point's numbers per model.
+    One torch thread, as in an engine worker, so a job run in this process gives the worker's numbers."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _robustness_job(payload)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _robustness_job(payload: Mapping[str, Any]) -> dict:
     from ...control.mission_run import run_mission
     from ...control.missions import get_mission
     from ...engine import report_progress
