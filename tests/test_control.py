@@ -6,7 +6,6 @@ small condensed and one small recursive synthetic solver, and a deliberately fai
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import replace
 
@@ -28,14 +27,10 @@ H = 10
 
 @pytest.fixture(scope="session", autouse=True)
 def solver_cache(tmp_path_factory):
-    old = os.environ.get("USV_NMPC_CACHE")
     root = tmp_path_factory.mktemp("usv-cache")
-    os.environ["USV_NMPC_CACHE"] = str(root)
-    yield root
-    if old is None:
-        os.environ.pop("USV_NMPC_CACHE", None)
-    else:
-        os.environ["USV_NMPC_CACHE"] = old
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("USV_NMPC_CACHE", str(root))
+        yield root
 
 
 @pytest.fixture(scope="session")

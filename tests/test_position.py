@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 
 import numpy as np
 import pytest
@@ -23,13 +22,9 @@ from usv_nmpc.plant.base import Observation
 
 @pytest.fixture(scope="module", autouse=True)
 def solver_cache(tmp_path_factory):
-    old = os.environ.get("USV_NMPC_CACHE")
-    os.environ["USV_NMPC_CACHE"] = str(tmp_path_factory.mktemp("usv-cache-position"))
-    yield
-    if old is None:
-        os.environ.pop("USV_NMPC_CACHE", None)
-    else:
-        os.environ["USV_NMPC_CACHE"] = old
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("USV_NMPC_CACHE", str(tmp_path_factory.mktemp("usv-cache-position")))
+        yield
 
 
 @pytest.fixture(scope="module")

@@ -237,22 +237,14 @@ TINY = {"tasks": ["noisy-surge"], "quick_train_duration": 80.0, "quick_val_durat
 @pytest.fixture(scope="module")
 def tiny_grid(tmp_path_factory):
     """The tiny grid (2 points, 1 seed) on 2 workers from an empty solver cache (so its builds are counted)."""
-    import os
-
     out = tmp_path_factory.mktemp("robustness")
-    old = os.environ.get("USV_NMPC_CACHE")
-    os.environ["USV_NMPC_CACHE"] = str(tmp_path_factory.mktemp("grid-solvers"))
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("USV_NMPC_CACHE", str(tmp_path_factory.mktemp("grid-solvers")))
         ctx = RunContext(out=out, quick=True, options={"robustness": TINY, "progress": False})
         settings = robustness_settings(ctx)
         settings["job"]["durations_s"] = {"noisy-surge": 6.0}
         assert len(settings["points"]) == 2
         yield out, settings, run_robustness(out, settings, workers=2, progress=False)
-    finally:
-        if old is None:
-            os.environ.pop("USV_NMPC_CACHE", None)
-        else:
-            os.environ["USV_NMPC_CACHE"] = old
 
 
 @pytest.mark.slow
