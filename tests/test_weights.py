@@ -75,6 +75,38 @@ def test_two_models_of_one_architecture_share_one_solver_and_fly_their_own(kind)
     assert diff_ab > 1e-3  # each flew its own weights
 
 
+def _thrusts(controller, H: int, n: int = 5) -> np.ndarray:
+    ref, nu, out = refs.yaw_task(4.0), np.array([0.4, 0.02, -0.05]), []
+    for k in range(n):
+        out.append(controller(nu, ref.window(0.1 * k, H)))
+        nu = nu + 0.01 * np.array([1.0, -0.5, 0.3])
+    return np.array(out)
+
+
+def test_one_solver_built_in_two_caches_and_a_copied_cache_fly_each_models_own_weights(tmp_path, monkeypatch):
+    """A process that loads one architecture from two solver caches (a test suite, a user who points
+    USV_NMPC_CACHE elsewhere) or from a copy of a cache: each model still flies its own numbers, the
+    same thrusts as from the first cache (the libraries are loaded RTLD_GLOBAL: two of one name would
+    run each other's functions, each reading its weights from the other's registry)."""
+    import shutil
+
+    H, opts = 4, VelocityOcpOptions(horizon=4)
+    a, b = FossenModel.thesis(), _perturbed_fossen()
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "first"))
+    RtiController(a, opts)  # the first cache's library holds a's block first
+    want = _thrusts(RtiController(b, opts), H)
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "second"))
+    n_builds = acados_env.BUILD_COUNT
+    cb = RtiController(b, opts)  # the same key compiled again in another cache: a block of its own
+    assert acados_env.BUILD_COUNT == n_builds + 1
+    np.testing.assert_array_equal(_thrusts(cb, H), want)
+    shutil.copytree(tmp_path / "first", tmp_path / "copy", symlinks=True)
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "copy"))
+    cc = RtiController(b, opts)  # a copy of the first build: loaded from the folder loaded first
+    assert not cc.ocp.handle.built and cc.ocp.handle.directory.parent.parent.parent == tmp_path / "first"
+    np.testing.assert_array_equal(_thrusts(cc, H), want)
+
+
 def test_a_solver_whose_weights_were_never_set_fails_the_update_instead_of_using_other_numbers():
     """The weight slot of a fresh solver is 0 (no block): its C returns NaN, the QP fails, and the
     controller applies its fallback (zero thrust) rather than another model's numbers."""

@@ -25,6 +25,7 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import secrets
 import shutil
 import subprocess
 import sys
@@ -44,6 +45,11 @@ _LIBS = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
 _loaded: list[ctypes.CDLL] = []
 BUILD_COUNT = 0  # solvers compiled by this process (tests check that a cached one is reused)
 BUILDS: list[dict] = []  # every solver compiled by this process: {"id", "key", "kind", "seconds"}
+# A solver library's model name -> the folder this process loaded it from. The libraries are loaded
+# RTLD_GLOBAL, so a second library of the same name would run the first one's functions, which read
+# their weights from the first library's registry: every build's name is its own (_build), and a copy
+# of one build (a solver cache copied elsewhere) is loaded from the folder loaded first.
+_LOADED_FROM: dict[str, Path] = {}
 
 
 def record_build(key: str, kind: str, seconds: float) -> dict:
@@ -327,7 +333,7 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
             if not (link.is_symlink() and (link / "meta.json").is_file()):
                 _build(key, key_obj, make_ocp, use_cython, generate_hook, solvers, link, time.perf_counter())
                 built = True
-    real = link.resolve()
+    real = _loaded_copy(link.resolve())
     if not built and use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
         with build_lock(solvers, key):
             if not json.loads((real / "meta.json").read_text()).get("cython"):
@@ -336,6 +342,17 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
                     record_build(key, "cython wrapper", time.perf_counter() - t1)
     solver, cy, meta = _load(real, use_cython, guard=_is_large(*_dims(real)))
     return SolverHandle(solver, real, key, built, time.perf_counter() - t0, cy, meta)
+
+
+def _loaded_copy(real: Path) -> Path:
+    """The folder to load the solver built in `real` from: itself, or the one this process already loaded
+    a library of its name from (see _LOADED_FROM)."""
+    name = json.loads((real / "meta.json").read_text())["model_name"]
+    first = _LOADED_FROM.setdefault(name, real)
+    if first == real or (first / "meta.json").is_file():
+        return first
+    raise AcadosBuildError(f"the solver in {real} is a copy of {name}, which this process loaded from {first}, "
+                           f"now gone; one process cannot load both (their functions share names): run it anew")
 
 
 def _build(key: str, key_obj: dict, make_ocp, use_cython: bool, generate_hook, solvers: Path, link: Path,
@@ -348,7 +365,8 @@ def _build(key: str, key_obj: dict, make_ocp, use_cython: bool, generate_hook, s
     clean_stale_builds(builds)
     real = Path(tempfile.mkdtemp(prefix=f"{key}-", dir=builds))
     (real / BUILDING).write_text(str(os.getpid()))  # removed when complete; a dead PID here = a killed build
-    model_name = f"usv_{key[:12]}"
+    # no two builds share a name (_LOADED_FROM); hex: CasADi refuses names with "__"
+    model_name = f"usv_{key[:12]}_{secrets.token_hex(4)}"
     try:
         ocp = make_ocp(model_name)
         dims = (int(ocp.dims.N), int(ocp.model.x.shape[0]), int(ocp.model.u.shape[0]))
