@@ -17,8 +17,10 @@ NumPy each pick vector kernels for the CPU they run on, and a different kernel s
 order. The networks' training amplifies a last-bit change into a different model (the full study's
 S-map distance of Seq2Seq: 0.365 m on an Intel Xeon, 0.440 m on an AMD EPYC), and OpenBLAS's kernel
 choice moves the Fossen parameters by up to 7e-14. So the study runs with GOLDEN_ENV: every
-library's kernel is named instead of detected, one thread everywhere. Then the same bits come out on
-any x86-64 CPU with AVX2 and FMA, and every number is compared exactly.
+library's kernel is named instead of detected, one thread everywhere. Then the records and the Fossen
+numbers are the same bits on an Intel and an AMD CPU with AVX2 and FMA; the networks' are the same
+run after run on one CPU but not between the two vendors (docs/golden.md), so they are written per
+CPU vendor. Every number is compared exactly.
 """
 from __future__ import annotations
 
@@ -181,6 +183,22 @@ def table(rows: list[tuple[str, object, object]]) -> str:
     return "\n".join(fmt.format(*line) for line in [lines[0], tuple("-" * w for w in widths), *lines[1:]])
 
 
+def cpu_vendor() -> str:
+    """The CPU's vendor as the kernel reports it (GenuineIntel, AuthenticAMD): the network numbers are
+    pinned per vendor (docs/golden.md: the named kernels give other last bits on an AMD than on an Intel)."""
+    try:
+        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("vendor_id"))
+    except (OSError, StopIteration):
+        return platform.machine() or "unknown"
+
+
+def golden_set(golden: dict, group: str) -> dict | None:
+    """The golden quantities of `group` for this machine: the networks' of its CPU vendor (None: none
+    written on one), the records' and Fossen's of every CPU."""
+    return golden[NETWORKS].get(cpu_vendor()) if group == NETWORKS else golden[group]
+
+
 def pinned_under() -> dict:
     """The software and CPU the golden numbers were written on (a hint when they stop matching)."""
     import numpy
@@ -202,27 +220,35 @@ def read_golden(path: Path = GOLDEN_FILE) -> dict:
     return json.loads(path.read_text())
 
 
-def write_golden(run: StudyRun, path: Path = GOLDEN_FILE) -> None:
+def write_golden(run: StudyRun, path: Path = GOLDEN_FILE, other_cpus: bool = True) -> list[str]:
+    """Write the run's numbers: the records' and Fossen's, and the networks' of this CPU vendor; the
+    networks' of other vendors are kept (other_cpus=False drops them). Returns the vendors kept."""
     if not run.golden:
         raise SystemExit(f"not written: the study did not run under the golden kernels ({run.why_not})")
+    old = read_golden(path) if path.is_file() and other_cpus else {NETWORKS: {}, "pinned_under": {}}
+    vendor = cpu_vendor()
+    kept = sorted(v for v in old[NETWORKS] if v != vendor)
     doc = {"about": "Expected numbers of the quick Heron study, seed 0, under the golden kernels "
-                    "(tests/golden_study.py, docs/golden.md). Compared exactly by tests/test_golden.py.",
+                    "(tests/golden_study.py, docs/golden.md). Compared exactly by tests/test_golden.py; "
+                    "the networks' per CPU vendor.",
            "regenerate": REGENERATE, "study": "usv-nmpc " + " ".join(STUDY_ARGS), "env": GOLDEN_ENV,
-           "pinned_under": pinned_under(), **run.values}
+           "pinned_under": {**{v: old["pinned_under"][v] for v in kept}, vendor: pinned_under()},
+           RECORDS_AND_FOSSEN: run.values[RECORDS_AND_FOSSEN],
+           NETWORKS: {**{v: old[NETWORKS][v] for v in kept}, vendor: run.values[NETWORKS]}}
     from usv_nmpc.utils.io import atomic_write_json
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(path, doc)
+    return kept
 
 
 def check(run: StudyRun, golden: dict, groups=(RECORDS_AND_FOSSEN, NETWORKS)) -> str:
     """'' if every quantity of `groups` matches, else the table and what to do."""
-    rows = [r for g in groups for r in mismatches(golden[g], run.values[g])]
+    rows = [r for g in groups for r in mismatches(golden_set(golden, g) or {}, run.values[g])]
     if not rows:
         return ""
-    here = pinned_under()
-    moved = {k: f"{v} (golden: {golden['pinned_under'].get(k)})" for k, v in here.items()
-             if golden["pinned_under"].get(k) != v}
+    here, then = pinned_under(), golden["pinned_under"].get(cpu_vendor(), {})
+    moved = {k: f"{v} (golden: {then.get(k)})" for k, v in here.items() if then.get(k) != v}
     return (f"{len(rows)} quantities of the quick Heron study differ from {GOLDEN_FILE.name}:\n{table(rows)}\n"
             + (f"changed since the golden numbers were written: {moved}\n" if moved else "")
             + f"the study is in {run.out}. If the change is meant to move these numbers, write them again "
@@ -231,7 +257,10 @@ def check(run: StudyRun, golden: dict, groups=(RECORDS_AND_FOSSEN, NETWORKS)) ->
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--write", action="store_true", help=f"write {GOLDEN_FILE.name} from this checkout")
+    p.add_argument("--write", action="store_true", help=f"write {GOLDEN_FILE.name} from this checkout "
+                   "(the networks' numbers of this CPU vendor; other vendors' are kept)")
+    p.add_argument("--drop-other-cpus", action="store_true", help="with --write: drop the networks' numbers "
+                   "of other CPU vendors (a change that moves them, written where no such CPU is at hand)")
     p.add_argument("--out", type=Path, default=None, help="a new folder for the study (default: a temporary one)")
     args = p.parse_args(argv)
     if args.out is not None and args.out.exists() and any(args.out.iterdir()):
@@ -241,14 +270,21 @@ def main(argv=None) -> int:
         run = run_study(out)
         print(f"quick study: {run.wall_s:.0f} s, {'golden kernels' if run.golden else 'NOT golden: ' + run.why_not}")
         if args.write:
-            write_golden(run)
+            kept = write_golden(run, other_cpus=not args.drop_other_cpus)
             n = sum(len(run.values[g]) for g in (RECORDS_AND_FOSSEN, NETWORKS))
-            print(f"wrote {n} quantities to {GOLDEN_FILE}")
+            print(f"wrote {n} quantities to {GOLDEN_FILE} (networks: {cpu_vendor()})")
+            if kept:
+                print(f"kept the networks' numbers of {', '.join(kept)}: if this change moves them, write them "
+                      f"again on such a CPU, or drop them with --drop-other-cpus")
             return 0
         if not run.golden:
             print("cannot compare: the golden numbers hold under the golden kernels only")
             return 1
-        problem = check(run, read_golden())
+        golden = read_golden()
+        groups = (RECORDS_AND_FOSSEN,) + ((NETWORKS,) if golden_set(golden, NETWORKS) is not None else ())
+        problem = check(run, golden, groups)
+        if NETWORKS not in groups:
+            print(f"no golden network numbers for {cpu_vendor()} CPUs: compared the records and Fossen only")
         print(problem or "every golden quantity matches exactly")
         return 1 if problem else 0
 

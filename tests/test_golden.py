@@ -17,8 +17,10 @@ parameters by up to 7e-14 (relative), and the networks' training carries a last-
 4e-5 in this study between AVX-512 and AVX2 kernels; the full study's S-map distance of Seq2Seq was
 0.440 m on an AMD EPYC, 0.365 m on an Intel Xeon). Another CPU's kernels only sum in another order,
 as a refactor that reorders a sum does: a tolerance wide enough for the first lets the second
-through. Named kernels give the same bits on any x86-64 CPU with AVX2 and FMA, so every number is
-compared exactly. docs/golden.md has the measurements.
+through. Under named kernels the records and Fossen came out the same on an Intel Xeon and an AMD
+EPYC; the networks' numbers differ between the two from the 7th significant digit on, so they are
+pinned per CPU vendor, each exactly (a vendor with none written skips that test, saying so).
+docs/golden.md has the measurements.
 
 On a machine without those kernels (not x86-64, no AVX2/FMA, PyTorch without MKL) the study still runs
 for test_reproduce.py and these tests are skipped, saying why.
@@ -30,7 +32,7 @@ import math
 
 import pytest
 
-from golden_study import RECORDS_AND_FOSSEN, NETWORKS, check, mismatches, read_golden, table
+from golden_study import RECORDS_AND_FOSSEN, NETWORKS, check, cpu_vendor, golden_set, mismatches, read_golden, table
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +56,9 @@ def test_records_fossen_fit_and_fossen_closed_loop_are_the_golden_numbers(quick_
 @pytest.mark.slow
 def test_network_numbers_are_the_golden_numbers(quick_study, golden):
     run = _golden_run(quick_study)
+    if golden_set(golden, NETWORKS) is None:
+        pytest.skip(f"no golden network numbers for {cpu_vendor()} CPUs (written for {', '.join(golden[NETWORKS])}): "
+                    "write them on this machine with `PYTHONPATH=src python tests/golden_study.py --write`")
     problem = check(run, golden, groups=(NETWORKS,))
     assert not problem, problem
 
