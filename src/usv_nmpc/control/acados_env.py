@@ -78,6 +78,29 @@ def build_lock(folder: Path, key: str) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+class NotCached(LookupError):
+    """Raised by get_solver inside `cached_only()` for a solver that would have to be compiled."""
+
+    def __init__(self, key: str):
+        super().__init__(f"solver {key} is not in the cache")
+        self.key = key
+
+
+_CACHED_ONLY = False
+
+
+@contextmanager
+def cached_only() -> Iterator[None]:
+    """Within: get_solver loads cached solvers and raises NotCached instead of compiling one (to find
+    what a stage would compile, and compile it elsewhere first: experiments/prebuild.py)."""
+    global _CACHED_ONLY
+    old, _CACHED_ONLY = _CACHED_ONLY, True
+    try:
+        yield
+    finally:
+        _CACHED_ONLY = old
+
+
 class AcadosBuildError(RuntimeError):
     """acados or a C toolchain is missing, or generating/compiling a solver failed."""
 
@@ -285,14 +308,21 @@ def _build_env(cc: str) -> dict:
 
 
 def _add_cython(real: Path) -> bool:
+    meta = json.loads((real / "meta.json").read_text())
     try:
-        _run(["make", "ocp_cython"], real, _build_env(check_toolchain()), real / "build.log")
+        _wrapper(real, meta["model_name"], _build_env(check_toolchain()), real / "build.log")
     except AcadosBuildError:
         return False  # keep using the ctypes wrapper
-    meta = json.loads((real / "meta.json").read_text())
     meta["cython"] = True
     atomic_write_json(real / "meta.json", meta)
     return True
+
+
+def _wrapper(real: Path, model_name: str, env: dict, log: Path) -> str:
+    """`make ocp_cython`, or the wrapper compiled for an earlier solver renamed to this one (cython_wrapper.py)."""
+    from .cython_wrapper import make_wrapper
+
+    return make_wrapper(real, model_name, env, log, cache_root(), _run)
 
 
 BUILDING = ".building-pid"  # in a build folder while it is generated and compiled
@@ -328,6 +358,8 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     link = solvers / key
     t0 = time.perf_counter()
     built = False
+    if _CACHED_ONLY and not (link.is_symlink() and (link / "meta.json").is_file()):
+        raise NotCached(key)
     if not (link.is_symlink() and (link / "meta.json").is_file()):
         with build_lock(solvers, key):  # another process that built it meanwhile: its build is loaded
             if not (link.is_symlink() and (link / "meta.json").is_file()):
@@ -335,6 +367,8 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
                 built = True
     real = _loaded_copy(link.resolve())
     if not built and use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
+        if _CACHED_ONLY:
+            raise NotCached(key)
         with build_lock(solvers, key):
             if not json.loads((real / "meta.json").read_text()).get("cython"):
                 t1 = time.perf_counter()
@@ -385,13 +419,12 @@ def _build(key: str, key_obj: dict, make_ocp, use_cython: bool, generate_hook, s
         log = real / "build.log"
         _run(["make", "ocp_shared_lib"], real, env, log)
         cython = use_cython and _cython_available()  # else added on the first load that asks for it
-        if cython:
-            _run(["make", "ocp_cython"], real, env, log)
+        wrapper = _wrapper(real, model_name, env, log) if cython else None
         with open(json_file) as fh:
             j = json.load(fh)
         meta = {"key": key, "key_obj": key_obj, "model_name": model_name, "N": j["dims"]["N"],
                 "nlp_solver_type": j["solver_options"]["nlp_solver_type"], "cython": cython,
-                "build_seconds": time.perf_counter() - t0}
+                "cython_wrapper": wrapper, "build_seconds": time.perf_counter() - t0}
         atomic_write_json(real / "meta.json", meta)
     except BaseException:
         shutil.rmtree(real, ignore_errors=True)
