@@ -34,7 +34,9 @@ def ray_cluster():
 def quick_study(tmp_path_factory):
     """`usv-nmpc reproduce --quick --no-robustness --seed 0` on the built-in Heron, once per session,
     in a process of its own under the golden kernels where the machine has them (golden_study.py).
-    test_reproduce.py checks its tables and reruns, test_golden.py its numbers."""
+    test_reproduce.py checks its tables and reruns, test_golden.py its numbers, test_budget.py its builds
+    (from an empty solver cache of its own)."""
     from golden_study import run_study
 
-    return run_study(tmp_path_factory.mktemp("quick-study") / "study")
+    root = tmp_path_factory.mktemp("quick-study")
+    return run_study(root / "study", cache=root / "solver-cache")  # test_budget.py counts its builds

@@ -61,13 +61,17 @@ RECORDS_AND_FOSSEN, NETWORKS = "records_and_fossen", "networks"
 @dataclass
 class StudyRun:
     """One quick study: where it is, whether it ran under GOLDEN_ENV (else why not), its wall time,
-    and its golden quantities read right after it finished (later tests may rerun it in place)."""
+    and its golden quantities read right after it finished (later tests may rerun it in place); the
+    solver cache it started empty and its results.json timing (builds, trainings), with what it printed."""
 
     out: Path
     golden: bool
     why_not: str
     wall_s: float
     values: dict = field(default_factory=dict)
+    cache: Path | None = None
+    timing: dict = field(default_factory=dict)
+    stdout: str = ""
 
 
 def golden_env_problem() -> str:
@@ -105,13 +109,16 @@ def _checked_kernels(env: dict) -> str:
     return "" if got == ["AVX2", "1"] else f"PyTorch ran {got or proc.stderr.strip()[-200:]} instead of ['AVX2', '1']"
 
 
-def run_study(out: Path, timeout: float = TIMEOUT_S) -> StudyRun:
-    """The quick study in a process of its own, under GOLDEN_ENV where this machine can run it."""
+def run_study(out: Path, timeout: float = TIMEOUT_S, cache: Path | None = None) -> StudyRun:
+    """The quick study in a process of its own, under GOLDEN_ENV where this machine can run it; its
+    solvers in `cache` (a new folder: the study counts every build it needs) or else the usual cache."""
     why_not = golden_env_problem()
     env = _env(golden=not why_not)
     why_not = why_not or _checked_kernels(env)
     if why_not:
         env = _env(golden=False)
+    if cache is not None:
+        env["USV_NMPC_CACHE"] = str(cache)
     cmd = [sys.executable, "-m", "usv_nmpc.cli", *STUDY_ARGS, "--out", str(out)]
     t0 = time.perf_counter()
     try:
@@ -121,7 +128,9 @@ def run_study(out: Path, timeout: float = TIMEOUT_S) -> StudyRun:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"the quick study failed (exit {proc.returncode}): {' '.join(cmd)}\n{proc.stderr[-3000:]}")
-    return StudyRun(out=out, golden=not why_not, why_not=why_not, wall_s=wall, values=golden_values(out))
+    timing = json.loads((out / "results.json").read_text()).get("timing", {})
+    return StudyRun(out=out, golden=not why_not, why_not=why_not, wall_s=wall, values=golden_values(out),
+                    cache=cache, timing=timing, stdout=proc.stdout)
 
 
 # ------------------------------------------------------------------------------------------ values

@@ -1,9 +1,10 @@
 """What a run costs in solver builds and trainings: the compiled solvers do not grow with the seeds,
 and a network is trained once however many jobs ask for it.
 
-The study runs tiny (40 s / 20 s of data, a fifth of the quick epochs, one velocity task and one
-map) from an empty solver cache; a second run with two seeds in a new folder then finds every
-solver it needs compiled already: it builds none, so `--seeds 2` builds no more than `--seeds 1`."""
+The session's quick study (seed 0, conftest.py) starts from an empty solver cache and compiles each
+solver it needs once; a tiny study (40 s / 20 s of data, a fifth of the quick epochs, one velocity task
+and one map) with two seeds in a new folder then finds every solver it needs compiled already: it
+builds none, so `--seeds 2` builds no more than `--seeds 1`."""
 from __future__ import annotations
 
 import json
@@ -36,12 +37,12 @@ def _study(tmp_path, out: str, seeds: int) -> dict:
 
 
 @pytest.mark.slow
-def test_a_second_seed_builds_no_solver_and_the_summary_counts_them(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "solver-cache"))
+def test_a_second_seed_builds_no_solver_and_the_summary_counts_them(quick_study, tmp_path, monkeypatch, capsys):
+    one = quick_study.timing  # seed 0, from an empty solver cache (conftest.py)
+    assert one["builds"] > 0 and one["builds"] == one["distinct"], one  # each solver compiled once
+    assert f"solver builds: {one['builds']} (" in quick_study.stdout
+    monkeypatch.setenv("USV_NMPC_CACHE", str(quick_study.cache))
     (tmp_path / "tiny.toml").write_text(TINY_STUDY)
-    one = _study(tmp_path, "one", 1)["timing"]
-    assert one["builds"] > 0 and one["builds"] == one["distinct"]  # each solver compiled once
-    assert f"solver builds: {one['builds']} (" in capsys.readouterr().out
     two = _study(tmp_path, "two", 2)["timing"]
     assert two["builds"] == 0, two  # seed 1 flies every architecture on seed 0's solvers
     assert "solver builds: 0 (every solver from the cache)" in capsys.readouterr().out
