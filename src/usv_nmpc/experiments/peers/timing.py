@@ -117,16 +117,22 @@ def _velocity_options(o) -> dict:
             "thrust_max": o.thrust_max, "qp_solver": o.qp_solver, "qp_solver_iter_max": o.qp_solver_iter_max}
 
 
+def velocity_peer(model, controller):
+    """Plain acados on the OCP of our velocity `controller` (an RtiController of `model`)."""
+    from .plain_acados import PlainAcados
+
+    return PlainAcados(model, controller.horizon, _velocity_options(controller.options), TS)
+
+
 def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
     """Our velocity `controller` (an RtiController of `model`) against plain acados on `reference`
     (the noiseless yaw task), interleaved; see the module docstring. {"skipped": why} if not comparable."""
     from ...plant.heron import HeronPlant
-    from .plain_acados import PlainAcados
 
     o, H = controller.options, controller.horizon
     if abs(o.stage_cost_scale - TS) > 1e-15:
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
-    plain = PlainAcados(model, H, _velocity_options(o), TS)
+    plain = velocity_peer(model, controller)
     obs = HeronPlant(seed=seed).reset()
     window = reference.window(0.0, H, TS)
     diff = _first_thrust_diff(controller, plain, [(obs.nu, window), (obs.nu, 0.05 * window)])

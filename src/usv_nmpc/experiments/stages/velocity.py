@@ -21,17 +21,16 @@ from pathlib import Path
 
 from ...config import HORIZONS, NOISE_STD, TS
 from ...control import references as refs
-from ...control.controller import RtiController
 from ...control.feasible import RULE
 from ...control.loop import ClosedLoopLog
-from ...control.options import VelocityOcpOptions
 from ...control.weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R
 from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json
 from ...utils.progress import progress_bar
 from ..peers.timing import peer_setting
-from ..study_models import (identified_models, in_study_order, is_reference, load_identified, load_networks,
-                            references, study_horizons, unavailable_references)
+from ..prebuild import velocity_controller
+from ..study_models import (identified_models, identified_paths, in_study_order, is_reference, load_identified,
+                            load_networks, network_dirs, references, study_horizons, unavailable_references)
 from .velocity_ceilings import CEILINGS_VERSION, ceiling_block, open_loop_ceilings
 from .velocity_figures import plot_velocity
 from .velocity_tables import format_velocity_tables
@@ -127,7 +126,7 @@ def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args
         return {"skipped": "plain acados is timed on the built-in Heron only"}
     n = int(peers.get("updates") or PEER_UPDATES)
     reference = TASKS["yaw"].reference(n * TS)
-    return velocity_vs_plain(model, RtiController(model, VelocityOcpOptions(horizon=H)), reference, n, seed)
+    return velocity_vs_plain(model, velocity_controller(model, H), reference, n, seed)
 
 
 # ------------------------------------------------------------------------------------ pipeline stage
@@ -145,8 +144,28 @@ def velocity_settings(ctx) -> dict:
             "variants": {"enabled": bool(ctx.options.get("variants", True)), "seeds": VARIANT_SEEDS, "rule": RULE}}
 
 
+def _solver_entries(ctx, s: dict) -> list[dict]:
+    """The velocity NMPCs (and plain-acados peers) the stage's runs construct: experiments/prebuild.py."""
+    plain = s["peers"]["enabled"] and ctx.options.get("plant", "builtin") == "builtin" and not ctx.options.get("plant_args")
+    horizons = [H for H in s["horizons"] if {"yaw", "surge"} & set(s["tasks"])]
+    if {"noisy-surge", "noisy-yaw"} & set(s["tasks"]) and s["noisy_horizon"] not in horizons:
+        horizons.append(s["noisy_horizon"])  # the noise-trained networks: the clean ones' architecture
+    folders = dict(identified_paths(ctx))
+    nets = network_dirs(ctx)
+    out = []
+    for H in horizons:
+        dirs = folders | {m: ctx.stage_dir("neural") / hs[str(H)] for m, hs in nets.items() if str(H) in hs}
+        out += [{"model_dir": str(d), "horizon": H, "peer": plain and "yaw" in s["tasks"] and not is_reference(m)}
+                for m, d in dirs.items()]
+    return out
+
+
 def _run_velocity(ctx, folder: Path) -> dict:
     s = velocity_settings(ctx)
+    from ..prebuild import prebuild
+
+    prebuild(_solver_entries(ctx, s), workers=ctx.options.get("workers"), progress=ctx.progress,
+             desc="velocity solver builds")
     fixed = load_identified(ctx)
     nets, noisy = load_networks(ctx), load_networks(ctx, noisy=True)
     models = {H: dict(fixed) | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}

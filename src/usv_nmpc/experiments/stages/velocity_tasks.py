@@ -77,8 +77,9 @@ def run_velocity_task(model, task: str | VelocityTask, horizon: int, *, seed: in
                  else disturbed_plant(plant_spec, plant_args, seed=seed, noise_std=sigma))
     check_same_boat(boat, plant_limits(plant), "the plant", getattr(model, "name", "model"))  # before any build
     if controller is None:
-        opts = options or VelocityOcpOptions(horizon=horizon)
-        controller = RtiController(model, opts)
+        from ..prebuild import velocity_controller  # what experiments/prebuild.py compiles ahead
+
+        controller = RtiController(model, options) if options else velocity_controller(model, horizon)
     scale = np.ones(3) if task.boat_units else refs.boat_scale(boat.nu_min, boat.nu_max)
     log = run_closed_loop(plant, controller, refs.scaled(task.reference(duration), scale), duration,
                           progress=progress)
