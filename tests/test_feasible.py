@@ -84,9 +84,40 @@ def test_the_truth_nmpc_saturates_in_under_10_percent_of_every_feasible_task(her
         _, met = run_velocity_task(model, task, 5, duration=SHORT_S, noise_std=0.0)
         shares[name] = met["saturation"]["share"]
         assert met["reference_scale"] == [1.0, 1.0, 1.0]
+    from usv_nmpc.experiments.stages.position import fly, run_metrics
+
+    for tag in ("star", "s"):  # the feasible maps, whole, at the quick study's horizon
+        mission, _ = fz.feasible_mission(get_mission(tag), heron_capability)
+        met = run_metrics(mission, fly(mission, {"truth": model}, horizon=5, noise_std=0.0)["truth"])
+        assert met["status"] == "completed", (tag, met["status"])
+        shares[mission.name] = met["saturation"]["share"]
     assert all(s < 0.10 for s in shares.values()), shares
     _, met = run_velocity_task(model, "noisy-surge", 5, duration=SHORT_S, noise_std=0.0)
     assert met["saturation"]["share"] > 0.5  # the task as written: the thrusters
+
+
+def test_a_waypoint_maps_corners_become_arcs_the_boat_turns_at_half_its_yaw_rate(heron_capability):
+    """The feasible star: every corner an arc of R = u / (half the yaw rate at u) tangent to both legs,
+    a waypoint every 30 degrees of heading along it, R the acceptance radius; the last waypoint kept."""
+    thesis = get_mission("star")
+    m, rec = fz.feasible_mission(thesis, heron_capability)
+    R = m.u_ref / (fz.RANGE_FRACTION * heron_capability.yaw_rate_at(m.u_ref))
+    assert rec["corner_radius"] == pytest.approx(R) and m.acceptance_radius == pytest.approx(R)
+    assert rec["turn_check"]["flyable"] and rec["waypoints"] == len(m.waypoints) > len(thesis.waypoints)
+    g = rec["geometry_factor"]
+    x0, y0 = thesis.start[:2]
+    assert m.waypoints[-1] == pytest.approx((x0 + g * (thesis.waypoints[-1][0] - x0), y0 + g * (thesis.waypoints[-1][1] - y0)))
+    pts = np.vstack([m.start[:2], m.waypoints])
+    d = np.diff(pts, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    assert np.max(np.abs(np.diff(heading))) <= math.radians(fz.CORNER_STEP_DEG) + 1e-9  # no sharp corner left
+    # the first corner's arc (points 1 .. k + 1): equal chords of radius R over the corner's deflection
+    a, b, c = (np.array(p) for p in (thesis.start[:2], thesis.waypoints[0], thesis.waypoints[1]))
+    u, w = b - a, c - b
+    turn = abs(math.atan2(u[0] * w[1] - u[1] * w[0], np.dot(u, w)))
+    k = math.ceil(math.degrees(turn) / fz.CORNER_STEP_DEG - 1e-9)
+    chords = np.hypot(*np.diff(pts[1:k + 2], axis=0).T)
+    assert chords == pytest.approx(np.full(k, 2 * R * math.sin(turn / (2 * k))), rel=1e-9)
 
 
 def test_the_baseline_and_the_reference_come_from_the_registry():

@@ -199,6 +199,8 @@ def check_variants(doc: dict, md: str) -> None:
     assert set(v["comparison"]) == set(thesis) and set(v["variants"]["comparison"]) == variants
     for tag in ("star", "s", "star-feasible", "s-feasible"):
         assert tag in doc["ceilings"]["maps"] and truth in doc["position"][tag]["saturation"]
+    for tag in ("star-feasible", "s-feasible"):  # the maps the boat can fly: the truth NMPC rarely saturates
+        assert doc["position"][tag]["saturation"][truth] < 0.10, (tag, doc["position"][tag]["saturation"])
     assert "### The tasks as written and the tasks the boat can fly" in md and "## Reading:" in md
     assert "| Model | fit [%] | saturated [%] | short of truth NMPC [%] | short of open-loop ceiling [%] | vs " in md
     assert "loss sigma 0 → noisy" in md

@@ -17,6 +17,13 @@ The rule, the same for every task and boat (nothing is tuned per task):
   yaw rate the boat holds at that speed (capability.yaw_rate_at; control/mission_fit.py). The
   position NMPC does not hold u_ref: on the S map it runs up to 1.5-1.7 x u_ref (measured on the
   Heron), so u_ref at a quarter of the top speed keeps the boat near RANGE_FRACTION of it.
+- A waypoint map's corners: the star turns 144 degrees at each waypoint, and the NMPC, aiming at the
+  next waypoint the moment it switches, turns there at full differential thrust whatever the speed
+  (22 % of the truth NMPC's updates saturated at a quarter of the top speed). So each corner becomes
+  an arc of the radius R = u_ref / (RANGE_FRACTION x yaw rate at u_ref) tangent to both legs (the
+  map scaled up about its start where two arcs would overlap on a leg), sampled every CORNER_STEP_DEG
+  of heading, with R as the acceptance radius: the next point is always within about R, a turn the
+  boat makes at half its yaw rate. The same shape with rounded corners (docs/ceilings.md).
 
 On the built-in Heron, T is 1.28 s in surge and 0.93 s in yaw; docs/ceilings.md has the variants
 this gives and the saturation shares they were measured at.
@@ -34,13 +41,15 @@ from .references import Reference, Sinusoid
 RANGE_FRACTION = 0.5  # the largest share of the boat's range (each side) a feasible reference may ask for
 MAP_SPEED_FRACTION = 0.25  # a map's u_ref at most this share of the top speed (module docstring)
 CORNER = 1.0  # omega T at most 1: no faster than the boat's corner frequency
+CORNER_STEP_DEG = 30.0  # a waypoint map's rounded corners: a waypoint every 30 degrees of heading
 FEASIBLE = "feasible"  # the variant's name: "<task>-feasible", "<map>-feasible"
 RADPS = "0.2rad"  # the 0.2 rad/s reading of the noisy tasks: "<task>-0.2rad"
 RADPS_FREQUENCY = 0.2 / (2.0 * math.pi)  # [Hz] 0.2 rad/s
 RULE = (f"first-order lag per axis with the measured time constant T; omega T <= {CORNER:g}; "
         f"bias + amplitude sqrt(1 + (omega T)^2) within {RANGE_FRACTION:.0%} of the boat's range each side; "
         f"map speed at most {MAP_SPEED_FRACTION:.0%} of the top speed, its turns within {RANGE_FRACTION:.0%} of the "
-        "yaw rate at that speed")
+        f"yaw rate at that speed (a waypoint map's corners rounded to that turn, a waypoint every "
+        f"{CORNER_STEP_DEG:g} degrees, acceptance radius the turn's)")
 
 
 def variant_name(name: str, variant: str = FEASIBLE) -> str:
@@ -133,7 +142,8 @@ def feasible_speed(u_ref: float, capability) -> tuple[float, float]:
 def feasible_mission(mission, capability):
     """(the map at a feasible speed, its turns within RANGE_FRACTION of the boat's yaw rate at that
     speed; its record). The name gets "-feasible"."""
-    from .mission_fit import check_mission, scaled_mission, tightest_turn
+    from .mission_fit import check_mission, filleted_mission, scaled_mission, tightest_turn
+    from .mission_types import WaypointMission
 
     u, k = feasible_speed(float(mission.u_ref), capability)
     slower = replace(mission, name=variant_name(mission.name), u_ref=u)
@@ -141,15 +151,21 @@ def feasible_mission(mission, capability):
         slower = replace(slower, limits=replace(mission.limits, time_limit_s=mission.limits.time_limit_s / k))
     turn, g = tightest_turn(slower), 1.0
     available = RANGE_FRACTION * capability.yaw_rate_at(u)
-    if turn is not None and available > 0:
-        g = max(1.0, u / turn[0] / available)
-    fitted = scaled_mission(slower, g)
+    corners = {}
+    if isinstance(slower, WaypointMission) and available > 0:
+        radius = u / available  # the turn that asks RANGE_FRACTION of the yaw rate at this speed
+        fitted, g = filleted_mission(slower, radius, CORNER_STEP_DEG)
+        corners = {"corner_radius": radius, "corner_step_deg": CORNER_STEP_DEG, "waypoints": len(fitted.waypoints)}
+    else:
+        if turn is not None and available > 0:
+            g = max(1.0, u / turn[0] / available)
+        fitted = scaled_mission(slower, g)
     check = check_mission(fitted, capability, scale=g)
     return fitted, {"u_ref": u, "speed_factor": k, "thesis_u_ref": float(mission.u_ref), "geometry_factor": g,
-                    "yaw_rate_at_speed": capability.yaw_rate_at(u), "rule": RULE,
+                    "yaw_rate_at_speed": capability.yaw_rate_at(u), "rule": RULE, **corners,
                     "turn_check": None if check is None else check.to_dict()}
 
 
-__all__ = ["CORNER", "FEASIBLE", "MAP_SPEED_FRACTION", "RADPS", "RADPS_FREQUENCY", "RANGE_FRACTION", "RULE", "AxisCapability",
+__all__ = ["CORNER", "CORNER_STEP_DEG", "FEASIBLE", "MAP_SPEED_FRACTION", "RADPS", "RADPS_FREQUENCY", "RANGE_FRACTION", "RULE", "AxisCapability",
            "axis_capability", "base_name", "feasible_mission", "feasible_reference", "feasible_speed", "is_variant",
            "radps_reading", "variant_name"]

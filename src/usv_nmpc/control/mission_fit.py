@@ -119,4 +119,41 @@ def fit_mission(mission: Mission, capability) -> tuple[Mission, TurnCheck | None
     return fitted, check_mission(fitted, capability, scale=g)
 
 
-__all__ = ["YAW_RATE_FRACTION", "TurnCheck", "tightest_turn", "check_mission", "scaled_mission", "fit_mission"]
+def filleted_mission(mission: WaypointMission, radius: float, step_deg: float) -> tuple[WaypointMission, float]:
+    """(the waypoint map with each corner replaced by an arc of `radius` tangent to both legs, sampled
+    every `step_deg` of heading, acceptance radius `radius`; the factor the map was scaled by about its
+    start so that the arcs fit on the legs). The last waypoint stays a point to reach."""
+    pts = [tuple(map(float, mission.start[:2])), *mission.waypoints]
+
+    def tangents(g: float) -> list[tuple[float, float, float]]:  # (deflection, tangent length, leg in) per corner
+        out = []
+        for a, b, c in zip(pts, pts[1:], pts[2:]):
+            d1 = (b[0] - a[0], b[1] - a[1])
+            d2 = (c[0] - b[0], c[1] - b[1])
+            turn = math.atan2(d1[0] * d2[1] - d1[1] * d2[0], d1[0] * d2[0] + d1[1] * d2[1])
+            out.append((turn, radius * math.tan(abs(turn) / 2.0), g * math.hypot(*d1)))
+        return out
+
+    t = tangents(1.0)
+    lengths = [g for *_, g in t] + [math.hypot(pts[-1][0] - pts[-2][0], pts[-1][1] - pts[-2][1])]
+    need = [(t[i - 1][1] if i else 0.0) + (t[i][1] if i < len(t) else 0.0) for i in range(len(lengths))]
+    g = max([1.0] + [n / L for n, L in zip(need, lengths) if L > 0])  # arcs of neighbouring corners meet at most
+    scaled = scaled_mission(mission, g)
+    pts = [tuple(map(float, scaled.start[:2])), *scaled.waypoints]
+    out = []
+    for (a, b, c), (turn, tl, _) in zip(zip(pts, pts[1:], pts[2:]), tangents(g)):
+        n1 = math.hypot(b[0] - a[0], b[1] - a[1])
+        d1 = ((b[0] - a[0]) / n1, (b[1] - a[1]) / n1)
+        side = 1.0 if turn >= 0 else -1.0
+        p_in = (b[0] - d1[0] * tl, b[1] - d1[1] * tl)
+        centre = (p_in[0] - side * d1[1] * radius, p_in[1] + side * d1[0] * radius)
+        a0 = math.atan2(p_in[1] - centre[1], p_in[0] - centre[0])
+        k = max(1, math.ceil(math.degrees(abs(turn)) / step_deg - 1e-9))
+        out += [(centre[0] + radius * math.cos(a0 + turn * j / k), centre[1] + radius * math.sin(a0 + turn * j / k))
+                for j in range(k + 1)]
+    out.append(pts[-1])
+    return replace(scaled, waypoints=tuple(out), acceptance_radius=float(radius)), g
+
+
+__all__ = ["YAW_RATE_FRACTION", "TurnCheck", "tightest_turn", "check_mission", "scaled_mission", "fit_mission",
+           "filleted_mission"]
