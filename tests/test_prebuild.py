@@ -14,7 +14,7 @@ def test_missing_solvers_compile_on_the_pool_and_the_flights_then_build_none(tmp
     monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "cache"))
     model = FossenModel.thesis()
     folder = model.save(tmp_path / "fossen")
-    entries = [{"model_dir": folder, "horizon": H, "peer": False} for H in (3, 4, 4)]  # H = 4 twice: one key
+    entries = [{"model_dir": folder, "horizon": H, "solver": "nmpc"} for H in (3, 4, 4)]  # H = 4 twice: one key
     assert [e["horizon"] for e in prebuild.missing(entries)] == [3, 4]
     mark = builds.mark()
     assert prebuild.prebuild(entries, workers=2, progress=False) == 2
@@ -28,10 +28,12 @@ def test_missing_solvers_compile_on_the_pool_and_the_flights_then_build_none(tmp
     assert prebuild.prebuild(entries, workers=2, progress=False) == 0  # all cached: no pool
 
 
-def test_cached_only_raises_for_a_missing_solver_and_builds_nothing(tmp_path, monkeypatch):
+@pytest.mark.parametrize("solver", ["nmpc", "peer"])
+def test_cached_only_raises_for_a_missing_solver_and_builds_nothing(solver, tmp_path, monkeypatch):
+    """Ours and the plain-acados peer's builder both refuse to compile inside cached_only()."""
     monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "cache"))
     own = len(acados_env.BUILDS)
     with pytest.raises(acados_env.NotCached), acados_env.cached_only():
-        prebuild.velocity_controller(FossenModel.thesis(), 3)
+        prebuild._construct(FossenModel.thesis(), {"horizon": 3, "solver": solver})
     assert len(acados_env.BUILDS) == own and not acados_env._CACHED_ONLY
     assert not (tmp_path / "cache" / "solvers").exists() or not list((tmp_path / "cache" / "solvers").glob("[0-9a-f]*"))

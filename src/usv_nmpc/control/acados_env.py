@@ -101,6 +101,13 @@ def cached_only() -> Iterator[None]:
         _CACHED_ONLY = old
 
 
+def forbid_build(key: str) -> None:
+    """Raise NotCached(key) inside `cached_only()`: every builder (ours, the plain-acados peers') calls
+    it before compiling."""
+    if _CACHED_ONLY:
+        raise NotCached(key)
+
+
 class AcadosBuildError(RuntimeError):
     """acados or a C toolchain is missing, or generating/compiling a solver failed."""
 
@@ -358,8 +365,8 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     link = solvers / key
     t0 = time.perf_counter()
     built = False
-    if _CACHED_ONLY and not (link.is_symlink() and (link / "meta.json").is_file()):
-        raise NotCached(key)
+    if not (link.is_symlink() and (link / "meta.json").is_file()):
+        forbid_build(key)
     if not (link.is_symlink() and (link / "meta.json").is_file()):
         with build_lock(solvers, key):  # another process that built it meanwhile: its build is loaded
             if not (link.is_symlink() and (link / "meta.json").is_file()):
@@ -367,8 +374,7 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
                 built = True
     real = _loaded_copy(link.resolve())
     if not built and use_cython and _cython_available() and not json.loads((real / "meta.json").read_text()).get("cython"):
-        if _CACHED_ONLY:
-            raise NotCached(key)
+        forbid_build(key)
         with build_lock(solvers, key):
             if not json.loads((real / "meta.json").read_text()).get("cython"):
                 t1 = time.perf_counter()

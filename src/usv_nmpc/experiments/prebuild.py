@@ -6,9 +6,11 @@ other idle. Its solvers are compiled first instead, as jobs of local worker proc
 solver cache is where the flights look; a Ray engine's nodes have caches of their own, so this runs
 on a local pool whatever the run's engine), then the runs load them. A job constructs what a run
 constructs (`velocity_controller`, `peers.timing.velocity_peer`): the same solver key, so a flight
-that finds its solver compiled builds nothing. Which entries need a build is found here first, by
+that finds its solver compiled builds nothing. Which solvers are missing is found here first, by
 constructing each with compiling forbidden (`acados_env.cached_only`: a cached solver loads in
-~0.05 s): one job per missing solver key, and no pool at all when every solver is cached.
+~0.05 s): one job per missing solver key, and no pool at all when every solver is cached. The
+plain-acados peers are jobs of their own and start first (longest first: a peer of a network that
+predicts the whole horizon at once compiles its Hessian for minutes, ours in seconds).
 """
 from __future__ import annotations
 
@@ -16,6 +18,8 @@ import sys
 from typing import Iterable, Mapping
 
 JOB_FUNCTION = "usv_nmpc.experiments.prebuild:build_job"
+NMPC, PEER = "nmpc", "peer"  # an entry's "solver": our velocity NMPC, or plain acados on its OCP
+PEER_COST = 10.0  # a peer's build against ours (the engine starts the costliest jobs first)
 
 
 def velocity_controller(model, horizon: int):
@@ -27,18 +31,21 @@ def velocity_controller(model, horizon: int):
 
 
 def _construct(model, entry: Mapping) -> None:
+    if entry.get("solver", NMPC) == NMPC:
+        velocity_controller(model, entry["horizon"])
+        return
+    from ..control.options import VelocityOcpOptions
     from ..models.boat import model_boat
+    from .peers.timing import velocity_peer
 
-    ctrl = velocity_controller(model, entry["horizon"])
-    if entry.get("peer") and model_boat(model).is_heron:  # plain acados is timed on the Heron only
-        from .peers.timing import velocity_peer
-
-        velocity_peer(model, ctrl)
+    if not model_boat(model).is_heron:  # plain acados is timed on the Heron only (velocity._peer_run)
+        return
+    velocity_peer(model, VelocityOcpOptions(horizon=int(entry["horizon"])).bounded_for(model))
 
 
 def build_job(payload: Mapping) -> dict:
-    """Compile (or load) the velocity NMPC of the model in payload["model_dir"] at payload["horizon"],
-    and with payload["peer"] its plain-acados peer; {"builds": this job's build log}."""
+    """Compile (or load) one solver of the model in payload["model_dir"] at payload["horizon"]: our
+    velocity NMPC, or with payload["solver"] == "peer" its plain-acados peer; {"builds": this job's log}."""
     import usv_nmpc.models  # noqa: F401  (registers every model)
 
     from ..models.base import load_predictor
@@ -49,17 +56,19 @@ def build_job(payload: Mapping) -> dict:
     return {"builds": builds.job_builds(start)}
 
 
-def missing(entries: Iterable[Mapping], models: Mapping[str, object] | None = None) -> list[dict]:
-    """The entries whose solvers are not all cached, one per missing solver key (constructed here with
-    compiling forbidden). models: {model_dir: loaded model} to reuse (else each is loaded)."""
+def missing(entries: Iterable[Mapping]) -> list[dict]:
+    """The entries whose solver is not cached, one per solver key (each constructed here with compiling
+    forbidden)."""
     import usv_nmpc.models  # noqa: F401
 
     from ..control.acados_env import NotCached, cached_only
     from ..models.base import load_predictor
 
     out: dict[str, dict] = {}
+    loaded: dict[str, object] = {}
     for e in entries:
-        model = (models or {}).get(str(e["model_dir"])) or load_predictor(e["model_dir"])
+        folder = str(e["model_dir"])
+        model = loaded.get(folder) or loaded.setdefault(folder, load_predictor(folder))
         try:
             with cached_only():
                 _construct(model, e)
@@ -70,21 +79,22 @@ def missing(entries: Iterable[Mapping], models: Mapping[str, object] | None = No
 
 def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress: bool = True,
              desc: str = "solver builds") -> int:
-    """Run build_job for each entry {"model_dir", "horizon", "peer"} on a local pool of `workers`
-    (default: the usable cores); returns how many solvers were compiled. Nothing to gain with one
-    worker or one entry: then nothing runs here and the flights build as they go."""
+    """Compile the missing solvers of `entries` ({"model_dir", "horizon", "solver": "nmpc" | "peer"}) on a
+    local pool of `workers` (default: the usable cores); returns how many were compiled. With one worker,
+    or one solver missing, nothing runs here: the stage compiles as it goes, as before."""
     from ..engine import Job, LocalEngine, usable_cores
     from . import builds
 
-    entries = [dict(e, model_dir=str(e["model_dir"])) for e in entries]
-    n = min(int(workers or usable_cores()), len(entries))
+    n = min(int(workers or usable_cores()), usable_cores())
     if n < 2:
         return 0
-    entries = missing(entries)
-    n = min(n, len(entries))
-    if n < 2:  # one solver to compile: the stage compiles it when it comes to it
+    todo = missing([dict(e, model_dir=str(e["model_dir"])) for e in entries])
+    n = min(n, len(todo))
+    if n < 2:
         return 0
-    jobs = [Job(key=f"build-{i}", fn=JOB_FUNCTION, payload=e, cost=1.0) for i, e in enumerate(entries)]
+    jobs = [Job(key=f"build-{i}", fn=JOB_FUNCTION, payload=e,
+                cost=float(e["horizon"]) * (PEER_COST if e.get("solver") == PEER else 1.0))
+            for i, e in enumerate(todo)]
     compiled = 0
 
     def done(job, result):
@@ -93,10 +103,10 @@ def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress
         compiled += len(result.get("builds") or ())
 
     if progress:
-        print(f"{desc}: {len(jobs)} solvers, {n} at a time", file=sys.stderr, flush=True)
+        print(f"{desc}: {len(jobs)} solvers to compile, {n} at a time", file=sys.stderr, flush=True)
     with LocalEngine(n) as engine:
         engine.run(jobs, on_result=done, progress=progress, desc=desc)
     return compiled
 
 
-__all__ = ["build_job", "missing", "prebuild", "velocity_controller"]
+__all__ = ["NMPC", "PEER", "build_job", "missing", "prebuild", "velocity_controller"]

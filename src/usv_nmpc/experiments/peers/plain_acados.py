@@ -204,6 +204,7 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     t0 = time.perf_counter()
     built = False
     if not (link.is_symlink() and (link / "done").is_file()):
+        acados_env.forbid_build(key)
         with acados_env.build_lock(root, key):  # a parallel worker's build of the same key: loaded below
             if not (link.is_symlink() and (link / "done").is_file()):
                 t1 = time.perf_counter()  # the compile, not the wait for the lock

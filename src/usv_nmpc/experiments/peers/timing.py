@@ -117,11 +117,12 @@ def _velocity_options(o) -> dict:
             "thrust_max": o.thrust_max, "qp_solver": o.qp_solver, "qp_solver_iter_max": o.qp_solver_iter_max}
 
 
-def velocity_peer(model, controller):
-    """Plain acados on the OCP of our velocity `controller` (an RtiController of `model`)."""
+def velocity_peer(model, options):
+    """Plain acados on the OCP of our velocity NMPC of `model` with `options` (an RtiController's, the
+    boat's thrust bounds applied: VelocityOcpOptions.bounded_for)."""
     from .plain_acados import PlainAcados
 
-    return PlainAcados(model, controller.horizon, _velocity_options(controller.options), TS)
+    return PlainAcados(model, options.horizon, _velocity_options(options), TS)
 
 
 def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
@@ -132,7 +133,7 @@ def velocity_vs_plain(model, controller, reference, n_updates: int = PEER_UPDATE
     o, H = controller.options, controller.horizon
     if abs(o.stage_cost_scale - TS) > 1e-15:
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
-    plain = velocity_peer(model, controller)
+    plain = velocity_peer(model, o)
     obs = HeronPlant(seed=seed).reset()
     window = reference.window(0.0, H, TS)
     diff = _first_thrust_diff(controller, plain, [(obs.nu, window), (obs.nu, 0.05 * window)])

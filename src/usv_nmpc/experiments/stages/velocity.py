@@ -28,7 +28,7 @@ from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json
 from ...utils.progress import progress_bar
 from ..peers.timing import peer_setting
-from ..prebuild import velocity_controller
+from ..prebuild import NMPC, PEER, velocity_controller
 from ..study_models import (identified_models, identified_paths, in_study_order, is_reference, load_identified,
                             load_networks, network_dirs, references, study_horizons, unavailable_references)
 from .velocity_ceilings import CEILINGS_VERSION, ceiling_block, open_loop_ceilings
@@ -155,8 +155,10 @@ def _solver_entries(ctx, s: dict) -> list[dict]:
     out = []
     for H in horizons:
         dirs = folders | {m: ctx.stage_dir("neural") / hs[str(H)] for m, hs in nets.items() if str(H) in hs}
-        out += [{"model_dir": str(d), "horizon": H, "peer": plain and "yaw" in s["tasks"] and not is_reference(m)}
-                for m, d in dirs.items()]
+        for m, d in dirs.items():
+            out.append({"model_dir": str(d), "horizon": H, "solver": NMPC})
+            if plain and "yaw" in s["tasks"] and not is_reference(m):  # timed beside ours on the yaw runs
+                out.append({"model_dir": str(d), "horizon": H, "solver": PEER})
     return out
 
 
