@@ -28,12 +28,16 @@ def test_missing_solvers_compile_on_the_pool_and_the_flights_then_build_none(tmp
     assert prebuild.prebuild(entries, workers=2, progress=False) == 0  # all cached: no pool
 
 
-@pytest.mark.parametrize("solver", ["nmpc", "peer"])
+@pytest.mark.parametrize("solver", [prebuild.NMPC, prebuild.PEER, prebuild.POSITION, prebuild.POSITION_PEER])
 def test_cached_only_raises_for_a_missing_solver_and_builds_nothing(solver, tmp_path, monkeypatch):
-    """Ours and the plain-acados peer's builder both refuse to compile inside cached_only()."""
+    """Ours and the plain-acados peers' builders, velocity and position, refuse to compile inside cached_only()."""
+    from usv_nmpc.control.missions import get_mission
+    from usv_nmpc.experiments.peers.timing import mission_weights
+
     monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "cache"))
     own = len(acados_env.BUILDS)
+    entry = {"horizon": 3, "solver": solver, "weights": mission_weights(get_mission("star"))}
     with pytest.raises(acados_env.NotCached), acados_env.cached_only():
-        prebuild._construct(FossenModel.thesis(), {"horizon": 3, "solver": solver})
+        prebuild._construct(FossenModel.thesis(), entry)
     assert len(acados_env.BUILDS) == own and not acados_env._CACHED_ONLY
     assert not (tmp_path / "cache" / "solvers").exists() or not list((tmp_path / "cache" / "solvers").glob("[0-9a-f]*"))

@@ -18,7 +18,8 @@ import sys
 from typing import Iterable, Mapping
 
 JOB_FUNCTION = "usv_nmpc.experiments.prebuild:build_job"
-NMPC, PEER = "nmpc", "peer"  # an entry's "solver": our velocity NMPC, or plain acados on its OCP
+# an entry's "solver": our velocity NMPC, plain acados on its OCP, our position NMPC, plain acados on it
+NMPC, PEER, POSITION, POSITION_PEER = "nmpc", "peer", "position", "position-peer"
 PEER_COST = 10.0  # a peer's build against ours (the engine starts the costliest jobs first)
 
 
@@ -31,21 +32,30 @@ def velocity_controller(model, horizon: int):
 
 
 def _construct(model, entry: Mapping) -> None:
-    if entry.get("solver", NMPC) == NMPC:
-        velocity_controller(model, entry["horizon"])
-        return
-    from ..control.options import VelocityOcpOptions
+    from ..control.options import PositionOcpOptions, VelocityOcpOptions
     from ..models.boat import model_boat
-    from .peers.timing import velocity_peer
+    from .peers import timing
 
-    if not model_boat(model).is_heron:  # plain acados is timed on the Heron only (velocity._peer_run)
+    kind, H = entry.get("solver", NMPC), int(entry["horizon"])
+    if kind == NMPC:
+        velocity_controller(model, H)
+    elif kind == POSITION:
+        from .stages.position import controller_for
+
+        controller_for(model, H)
+    elif not model_boat(model).is_heron:  # plain acados is timed on the Heron only (the stages' peers)
         return
-    velocity_peer(model, VelocityOcpOptions(horizon=int(entry["horizon"])).bounded_for(model))
+    elif kind == PEER:
+        timing.velocity_peer(model, VelocityOcpOptions(horizon=H).bounded_for(model))
+    elif kind == POSITION_PEER and timing.position_peer_skip(model, H) is None:
+        timing.position_peer(model, PositionOcpOptions(horizon=H).bounded_for(model),
+                             tuple(tuple(w) for w in entry["weights"]))
 
 
 def build_job(payload: Mapping) -> dict:
     """Compile (or load) one solver of the model in payload["model_dir"] at payload["horizon"]: our
-    velocity NMPC, or with payload["solver"] == "peer" its plain-acados peer; {"builds": this job's log}."""
+    velocity NMPC, or payload["solver"]'s (PEER, POSITION, POSITION_PEER with payload["weights"]);
+    {"builds": this job's build log}."""
     import usv_nmpc.models  # noqa: F401  (registers every model)
 
     from ..models.base import load_predictor
@@ -93,7 +103,7 @@ def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress
     if n < 2:
         return 0
     jobs = [Job(key=f"build-{i}", fn=JOB_FUNCTION, payload=e,
-                cost=float(e["horizon"]) * (PEER_COST if e.get("solver") == PEER else 1.0))
+                cost=float(e["horizon"]) * (PEER_COST if e.get("solver") in (PEER, POSITION_PEER) else 1.0))
             for i, e in enumerate(todo)]
     compiled = 0
 
@@ -109,4 +119,4 @@ def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress
     return compiled
 
 
-__all__ = ["NMPC", "PEER", "build_job", "missing", "prebuild", "velocity_controller"]
+__all__ = ["NMPC", "PEER", "POSITION", "POSITION_PEER", "build_job", "missing", "prebuild", "velocity_controller"]

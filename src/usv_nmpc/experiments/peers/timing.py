@@ -152,11 +152,25 @@ def position_peer_skip(model, H: int) -> str | None:
     return None
 
 
+def mission_weights(mission) -> tuple:
+    """(Q, R, Qf) of a map as the position peer compiles them in (and ours is given them)."""
+    return (mission.Q, mission.R, mission.Q if mission.Qf is None else mission.Qf)
+
+
+def position_peer(model, options, weights):
+    """Plain acados on the position OCP of our NMPC of `model` with `options` (a PositionController's) and
+    the map's `weights` (compiled into the peer)."""
+    from .plain_acados_position import PlainAcadosPosition
+
+    opts = {"thrust_min": options.thrust_min, "thrust_max": options.thrust_max, "qp_solver": options.qp_solver,
+            "qp_solver_iter_max": options.qp_solver_iter_max}
+    return PlainAcadosPosition(model, options.horizon, opts, weights, TS)
+
+
 def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES, seed: int = 0) -> dict:
     """Our PositionController (weights set) against plain acados on `mission` (the star map) from its
     start, noiseless, interleaved. Recursive models only; {"skipped": why} otherwise."""
     from ...plant.heron import HeronPlant
-    from .plain_acados_position import PlainAcadosPosition
 
     H, o = controller.horizon, controller.options
     why = position_peer_skip(model, H)
@@ -164,11 +178,9 @@ def position_vs_plain(model, controller, mission, n_updates: int = PEER_UPDATES,
         return {"skipped": why}
     if abs(o.stage_cost_scale - o.ts) > 1e-15:
         return {"skipped": "the plain peer weighs stages by Ts (tf = H Ts); these options scale them otherwise"}
-    weights = (mission.Q, mission.R, mission.Q if mission.Qf is None else mission.Qf)
+    weights = mission_weights(mission)
     controller.set_weights(*weights)
-    opts = {"thrust_min": o.thrust_min, "thrust_max": o.thrust_max, "qp_solver": o.qp_solver,
-            "qp_solver_iter_max": o.qp_solver_iter_max}
-    plain = PlainAcadosPosition(model, H, opts, weights, TS)
+    plain = position_peer(model, o, weights)
     obs = HeronPlant(seed=seed, initial_eta=mission.start).reset()
     tracker = mission.tracker(TS, H)
     tracker.update(0.0, obs.eta)

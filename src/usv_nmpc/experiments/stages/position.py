@@ -299,6 +299,7 @@ def _run(ctx, folder: Path) -> dict:
 
     s = position_settings(ctx)
     paths, H, note = _model_paths(ctx)
+    _prebuild(ctx, s, paths, H)
     models = load_models(paths)
     boat = model_boat(next(iter(models.values()))) if models else None
     heron = boat is None or boat.is_heron
@@ -361,6 +362,20 @@ def _run(ctx, folder: Path) -> dict:
             "boat": None if boat is None else boat.name, "boat_is_heron": heron,
             "boat_limits": None if boat is None else boat.describe(),
             "capability": None if cap is None else cap.to_dict()}
+
+
+def _prebuild(ctx, s: dict, paths: dict, H: int) -> None:
+    """The stage's solvers compiled ahead, two at a time (experiments/prebuild.py): ours, and the plain
+    acados peers timed on the star (its weights compiled into them)."""
+    from ..peers.timing import mission_weights
+    from ..prebuild import POSITION, POSITION_PEER, prebuild
+
+    entries = [{"model_dir": str(p), "horizon": H, "solver": POSITION} for p in paths.values()]
+    if s["peers"]["enabled"] and "star" in s["maps"] and s["plant"] == "builtin" and not s["plant_args"]:
+        w = [list(map(float, x)) for x in mission_weights(get_mission("star"))]
+        entries += [{"model_dir": str(p), "horizon": H, "solver": POSITION_PEER, "weights": w}
+                    for name, p in paths.items() if not is_reference(name)]
+    prebuild(entries, workers=ctx.options.get("workers"), progress=ctx.progress, desc="position solver builds")
 
 
 def get_star(s: dict, top, heron: bool) -> Mission:
