@@ -31,6 +31,18 @@ def velocity_controller(model, horizon: int):
     return RtiController(model, VelocityOcpOptions(horizon=int(horizon)))
 
 
+def position_controller(model, horizon: int, options=None):
+    """The position NMPC the position stage flies (PositionOcpOptions for the model's boat)."""
+    from ..control.options import PositionOcpOptions
+    from ..control.position_controller import PositionController
+
+    opts = options or PositionOcpOptions(horizon=horizon)
+    if getattr(model, "trained_horizon", None) not in (None, horizon):
+        raise ValueError(f"{model.name} was trained for H = {model.trained_horizon}; the position NMPC asks "
+                         f"for H = {horizon}")
+    return PositionController(model, opts)
+
+
 def _construct(model, entry: Mapping) -> None:
     from ..control.options import PositionOcpOptions, VelocityOcpOptions
     from ..models.boat import model_boat
@@ -40,9 +52,7 @@ def _construct(model, entry: Mapping) -> None:
     if kind == NMPC:
         velocity_controller(model, H)
     elif kind == POSITION:
-        from .stages.position import controller_for
-
-        controller_for(model, H)
+        position_controller(model, H)
     elif not model_boat(model).is_heron:  # plain acados is timed on the Heron only (the stages' peers)
         return
     elif kind == PEER:
@@ -119,4 +129,5 @@ def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress
     return compiled
 
 
-__all__ = ["NMPC", "PEER", "POSITION", "POSITION_PEER", "build_job", "missing", "prebuild", "velocity_controller"]
+__all__ = ["NMPC", "PEER", "POSITION", "POSITION_PEER", "build_job", "missing", "position_controller", "prebuild",
+           "velocity_controller"]

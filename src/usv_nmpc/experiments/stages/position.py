@@ -97,14 +97,10 @@ def load_models(paths: dict[str, str | Path]) -> dict:
 
 
 def controller_for(model, horizon: int, options=None):
-    from ...control.options import PositionOcpOptions
-    from ...control.position_controller import PositionController
+    """The position NMPC the stage flies (experiments/prebuild.py compiles it ahead)."""
+    from ..prebuild import position_controller
 
-    opts = options or PositionOcpOptions(horizon=horizon)
-    if getattr(model, "trained_horizon", None) not in (None, horizon):
-        raise ValueError(f"{model.name} was trained for H = {model.trained_horizon}; the position NMPC asks "
-                         f"for H = {horizon}")
-    return PositionController(model, opts)
+    return position_controller(model, horizon, options)
 
 
 def pooled_timing(runs) -> dict:
