@@ -95,19 +95,27 @@ class LocalEngine(Engine):
             with _child_env(THREAD_ENV):  # the pool spawns its workers inside submit()
                 futures = {pool.submit(call_job, j.fn, dict(j.payload), j.key): j for j in jobs}
             workers = list((getattr(pool, "_processes", None) or {}).values())  # to name a crash's signal
+
+            def crashed() -> JobError:  # which of the unfinished jobs crashed is unknown
+                left = [futures[f].key for f in futures if not f.done() or f.exception() is not None]
+                names = ", ".join(f"'{k}'" for k in left[:3]) + (f" and {len(left) - 3} more" if len(left) > 3
+                                                                 else "")
+                return JobError(f"{_died(workers)}; unfinished: {names}")
+
             pending = set(futures)
             while pending:
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 drain_progress(batch, on_progress)
+                if not done and any(p.exitcode is not None for p in workers):
+                    # A worker died and the pool has not said so: CPython's pool watches the workers it
+                    # knew at its last wake-up, and can miss one spawned after it until another job returns.
+                    raise crashed()
                 for fut in done:
                     job = futures[fut]
                     try:
                         result = fut.result()
-                    except BrokenProcessPool as exc:  # which of the unfinished jobs crashed is unknown
-                        left = [futures[f].key for f in futures if not f.done() or f.exception() is not None]
-                        names = ", ".join(f"'{k}'" for k in left[:3]) + (f" and {len(left) - 3} more" if len(left) > 3
-                                                                         else "")
-                        raise JobError(f"{_died(workers)}; unfinished: {names}") from exc
+                    except BrokenProcessPool as exc:
+                        raise crashed() from exc
                     except Exception as exc:
                         raise JobError(f"job '{job.key}' failed: {type(exc).__name__}: {exc}") from exc
                     yield job, result
