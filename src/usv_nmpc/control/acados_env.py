@@ -367,7 +367,6 @@ def get_solver(key_obj: dict, make_ocp: Callable[[str], object], use_cython: boo
     built = False
     if not (link.is_symlink() and (link / "meta.json").is_file()):
         forbid_build(key)
-    if not (link.is_symlink() and (link / "meta.json").is_file()):
         with build_lock(solvers, key):  # another process that built it meanwhile: its build is loaded
             if not (link.is_symlink() and (link / "meta.json").is_file()):
                 _build(key, key_obj, make_ocp, use_cython, generate_hook, solvers, link, time.perf_counter())

@@ -124,24 +124,19 @@ def filleted_mission(mission: WaypointMission, radius: float, step_deg: float) -
     every `step_deg` of heading, acceptance radius `radius`; the factor the map was scaled by about its
     start so that the arcs fit on the legs). The last waypoint stays a point to reach."""
     pts = [tuple(map(float, mission.start[:2])), *mission.waypoints]
-
-    def tangents(g: float) -> list[tuple[float, float, float]]:  # (deflection, tangent length, leg in) per corner
-        out = []
-        for a, b, c in zip(pts, pts[1:], pts[2:]):
-            d1 = (b[0] - a[0], b[1] - a[1])
-            d2 = (c[0] - b[0], c[1] - b[1])
-            turn = math.atan2(d1[0] * d2[1] - d1[1] * d2[0], d1[0] * d2[0] + d1[1] * d2[1])
-            out.append((turn, radius * math.tan(abs(turn) / 2.0), g * math.hypot(*d1)))
-        return out
-
-    t = tangents(1.0)
-    lengths = [g for *_, g in t] + [math.hypot(pts[-1][0] - pts[-2][0], pts[-1][1] - pts[-2][1])]
-    need = [(t[i - 1][1] if i else 0.0) + (t[i][1] if i < len(t) else 0.0) for i in range(len(lengths))]
-    g = max([1.0] + [n / L for n, L in zip(need, lengths) if L > 0])  # arcs of neighbouring corners meet at most
+    legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:])]
+    corners = []  # (signed deflection, tangent length) of each corner: neither changes when the map is scaled
+    for a, b, c in zip(pts, pts[1:], pts[2:]):
+        d1, d2 = (b[0] - a[0], b[1] - a[1]), (c[0] - b[0], c[1] - b[1])
+        turn = math.atan2(d1[0] * d2[1] - d1[1] * d2[0], d1[0] * d2[0] + d1[1] * d2[1])
+        corners.append((turn, radius * math.tan(abs(turn) / 2.0)))
+    # leg i carries the arc of the corner at its start (i > 0) and of the one at its end (i < corners)
+    need = [(corners[i - 1][1] if i else 0.0) + (corners[i][1] if i < len(corners) else 0.0) for i in range(len(legs))]
+    g = max([1.0] + [n / L for n, L in zip(need, legs) if L > 0])  # arcs of neighbouring corners meet at most
     scaled = scaled_mission(mission, g)
     pts = [tuple(map(float, scaled.start[:2])), *scaled.waypoints]
     out = []
-    for (a, b, c), (turn, tl, _) in zip(zip(pts, pts[1:], pts[2:]), tangents(g)):
+    for (a, b, c), (turn, tl) in zip(zip(pts, pts[1:], pts[2:]), corners):
         n1 = math.hypot(b[0] - a[0], b[1] - a[1])
         d1 = ((b[0] - a[0]) / n1, (b[1] - a[1]) / n1)
         side = 1.0 if turn >= 0 else -1.0

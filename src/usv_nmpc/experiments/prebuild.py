@@ -85,10 +85,12 @@ def missing(entries: Iterable[Mapping]) -> list[dict]:
     from ..models.base import load_predictor
 
     out: dict[str, dict] = {}
-    loaded: dict[str, object] = {}
+    loaded: dict[str, object] = {}  # a model folder is loaded once for all its entries
     for e in entries:
         folder = str(e["model_dir"])
-        model = loaded.get(folder) or loaded.setdefault(folder, load_predictor(folder))
+        if folder not in loaded:
+            loaded[folder] = load_predictor(folder)
+        model = loaded[folder]
         try:
             with cached_only():
                 _construct(model, e)
@@ -99,8 +101,8 @@ def missing(entries: Iterable[Mapping]) -> list[dict]:
 
 def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress: bool = True,
              desc: str = "solver builds") -> int:
-    """Compile the missing solvers of `entries` ({"model_dir", "horizon", "solver": "nmpc" | "peer"}) on a
-    local pool of `workers` (default: the usable cores); returns how many were compiled. With one worker,
+    """Compile the missing solvers of `entries` ({"model_dir", "horizon", "solver": NMPC | PEER | POSITION |
+    POSITION_PEER, and "weights" for the last}) on a local pool of `workers` (default: the usable cores); returns how many were compiled. With one worker,
     or one solver missing, nothing runs here: the stage compiles as it goes, as before."""
     from ..engine import Job, LocalEngine, usable_cores
     from . import builds

@@ -147,7 +147,7 @@ def velocity_settings(ctx) -> dict:
 def _solver_entries(ctx, s: dict) -> list[dict]:
     """The velocity NMPCs (and plain-acados peers) the stage's runs construct: experiments/prebuild.py."""
     plain = s["peers"]["enabled"] and ctx.options.get("plant", "builtin") == "builtin" and not ctx.options.get("plant_args")
-    horizons = [H for H in s["horizons"] if {"yaw", "surge"} & set(s["tasks"])]
+    horizons = list(s["horizons"]) if {"yaw", "surge"} & set(s["tasks"]) else []  # the two-half tasks fly every H
     if {"noisy-surge", "noisy-yaw"} & set(s["tasks"]) and s["noisy_horizon"] not in horizons:
         horizons.append(s["noisy_horizon"])  # the noise-trained networks: the clean ones' architecture
     folders = dict(identified_paths(ctx))
