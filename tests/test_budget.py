@@ -96,3 +96,39 @@ def test_plain_acados_peers_share_one_solver_per_architecture_and_fly_their_own_
     assert compiled.built
     assert np.max(np.abs(tb - _fly(compiled))) <= 1e-9
     assert np.max(np.abs(ta - tb)) > 1e-6  # b's numbers, not a's
+
+
+@pytest.mark.slow
+def test_the_plain_acados_peers_uncalled_cost_functions_compile_unoptimized_and_fly_the_same(tmp_path, monkeypatch):
+    """The MS-MLP's one-stage peer compiles its Gauss-Newton-unused cost Hessians (and, with N = 1, the
+    intermediate stages' cost) at -O0, the rest at acados_template's -O2; it flies bit for bit what the
+    peer compiled all at -O2 flies."""
+    import torch
+
+    from usv_nmpc.config import THRUST_MAX, THRUST_MIN, TS
+    from usv_nmpc.control.options import VelocityOcpOptions
+    from usv_nmpc.experiments.peers import plain_acados
+    from usv_nmpc.experiments.peers.timing import _velocity_options
+    from usv_nmpc.models.registry import predictor_class
+
+    H = 3
+    torch.manual_seed(0)
+    m = predictor_class("msmlp")(epochs=1, width=8, layers=1, horizon=H)
+    m._set_net(m.build_net(m.architecture()))
+    opts = _velocity_options(VelocityOcpOptions(horizon=H, thrust_min=THRUST_MIN, thrust_max=THRUST_MAX))
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "rule"))
+    peer = plain_acados.PlainAcados(m, H, opts, TS)
+    assert peer.built
+    (folder,) = (tmp_path / "rule" / "bench-peers").glob("*/Makefile")
+    log = (folder.parent / "build.log").read_text()
+    name = folder.parent.resolve().name.split("-")[0][:12]
+    for f in ("cost_y_hess", "cost_y_0_hess", "cost_y_fun", "cost_y_fun_jac_ut_xt"):
+        assert f"plain_{name}_cost/plain_{name}_{f}.o: CFLAGS += -O0" in folder.read_text()
+        assert any(f"-O2 -O0" in line and f"_{f}.c" in line for line in log.splitlines()), f
+    used = [line for line in log.splitlines() if "_cost_y_0_fun_jac_ut_xt.c" in line or "_dyn_disc_phi_fun_jac.c" in line]
+    assert used and all("-O0" not in line and "-O2" in line for line in used)  # what the solver calls: -O2
+    monkeypatch.setenv("USV_NMPC_CACHE", str(tmp_path / "all-O2"))
+    monkeypatch.setattr(plain_acados, "unoptimized_uncalled", lambda folder, ocp: [])
+    reference = plain_acados.PlainAcados(m, H, opts, TS)
+    assert reference.built
+    assert np.array_equal(_fly(peer), _fly(reference))

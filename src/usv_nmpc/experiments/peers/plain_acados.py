@@ -222,6 +222,37 @@ def build_solver(model, tr, H: int, opts: dict, Ts: float, make_ocp=None, key_ex
     return solver, time.perf_counter() - t0, built
 
 
+def uncalled_functions(ocp) -> list[str]:
+    """The generated cost functions this solver compiles and never calls: the NONLINEAR_LS Hessians under
+    Gauss-Newton (acados forms J^T W J and leaves nls_y_hess alone), and with N = 1 the intermediate
+    stages' cost (stages 1..N-1: none; stage 0 has its own y_0 functions)."""
+    if ocp.cost.cost_type != "NONLINEAR_LS":
+        return []
+    name = ocp.model.name
+    uncalled = []
+    if ocp.solver_options.hessian_approx == "GAUSS_NEWTON":
+        uncalled += [f"{name}_cost_y_hess"]
+        if getattr(ocp.cost, "cost_type_0", None) in (None, "NONLINEAR_LS"):
+            uncalled += [f"{name}_cost_y_0_hess"]
+    if ocp.dims.N == 1:
+        uncalled += [f"{name}_cost_y_fun", f"{name}_cost_y_fun_jac_ut_xt"]
+    return sorted(set(uncalled))
+
+
+def unoptimized_uncalled(folder: Path, ocp) -> list[str]:
+    """Compile the solver's never-called cost functions without optimization (gcc -O0), the rest as
+    acados_template writes it (-O2). The MS-MLP's H = 20 Hessians: 2 x 70 s of gcc -O2, 2 x 6 s at -O0,
+    for code the solver does not run, so its run time and numbers stay the same (docs/speed.md)."""
+    make = folder / "Makefile"
+    objects = [f"{ocp.model.name}_cost/{f}.o" for f in uncalled_functions(ocp)
+               if (folder / f"{ocp.model.name}_cost" / f"{f}.c").is_file()]
+    if objects and make.is_file():
+        with make.open("a") as fh:
+            fh.write("\n# never called by this solver (usv-nmpc): compiled without optimization\n")
+            fh.writelines(f"{o}: CFLAGS += -O0\n" for o in objects)
+    return objects
+
+
 def _build(key: str, root: Path, link: Path, make_ocp) -> None:
     """Generate and compile the plain OCP of `key` into its own folder and publish it at `link`."""
     from ...control import acados_env
@@ -236,6 +267,7 @@ def _build(key: str, root: Path, link: Path, make_ocp) -> None:
         ocp.code_export_directory = str(real)
         with quiet_fd(real / "build.log", (1, 2)):
             at.AcadosOcpSolver.generate(ocp, json_file=str(real / "acados_ocp.json"))
+            unoptimized_uncalled(real, ocp)
             at.AcadosOcpSolver.build(str(real), with_cython=False, verbose=True)
         if not any(real.glob("libacados_ocp_solver_*.so")):
             raise RuntimeError(f"plain acados build failed: see {real / 'build.log'}")
