@@ -36,6 +36,11 @@ def peer_setting(ctx) -> dict:
     return {"enabled": on, "updates": n}
 
 
+def timed_on_plant(plant_spec: str, plant_args) -> bool:
+    """Plain acados is timed on the built-in Heron only (its peers are written for the Heron's OCP)."""
+    return plant_spec == "builtin" and not plant_args
+
+
 def summarize(wall: list, cpu: list, skip: int = 1) -> dict:
     w, c = np.asarray(wall[skip:]) * 1e3, np.asarray(cpu[skip:]) * 1e3
     return {"median_ms": float(np.median(w)), "mean_ms": float(w.mean()), "cpu_median_ms": float(np.median(c)),

@@ -33,7 +33,7 @@ from .position_figures import animate, plot_snapshots, plot_time_series, plot_tr
 from .position_fit import fit_lines, fit_to_boat, study_capability
 from .position_variants import comparison_md
 from ...control.feasible import RULE
-from ..peers.timing import peer_setting
+from ..peers.timing import peer_setting, timed_on_plant
 from ..study_models import identified_models, identified_paths, in_study_order, is_reference, network_dirs
 
 STAR_SNAPSHOTS = (0.0, 20.0, 35.0, 45.0)  # Figs. 4.24-4.25
@@ -367,7 +367,7 @@ def _prebuild(ctx, s: dict, paths: dict, H: int) -> None:
     from ..prebuild import POSITION, POSITION_PEER, prebuild
 
     entries = [{"model_dir": str(p), "horizon": H, "solver": POSITION} for p in paths.values()]
-    if s["peers"]["enabled"] and "star" in s["maps"] and s["plant"] == "builtin" and not s["plant_args"]:
+    if s["peers"]["enabled"] and "star" in s["maps"] and timed_on_plant(s["plant"], s["plant_args"]):
         w = [list(map(float, x)) for x in mission_weights(get_mission("star"))]
         entries += [{"model_dir": str(p), "horizon": H, "solver": POSITION_PEER, "weights": w}
                     for name, p in paths.items() if not is_reference(name)]
@@ -395,7 +395,7 @@ def _time_peers(star: dict, models: dict, H: int, mission: Mission, s: dict, pro
         if is_reference(name):
             star["timing_ms"][name]["peer"] = {"skipped": "a reference model: not timed against plain acados"}
             continue
-        if s["plant"] != "builtin" or s["plant_args"] or not model_boat(model).is_heron:
+        if not timed_on_plant(s["plant"], s["plant_args"]) or not model_boat(model).is_heron:
             star["timing_ms"][name]["peer"] = {"skipped": "plain acados is timed on the built-in Heron only"}
             continue
         why = position_peer_skip(model, H)

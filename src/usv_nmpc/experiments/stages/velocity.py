@@ -27,7 +27,7 @@ from ...control.weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R
 from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json
 from ...utils.progress import progress_bar
-from ..peers.timing import peer_setting
+from ..peers.timing import peer_setting, timed_on_plant
 from ..prebuild import NMPC, PEER, velocity_controller
 from ..study_models import (identified_models, identified_paths, in_study_order, is_reference, load_identified,
                             load_networks, network_dirs, references, study_horizons, unavailable_references)
@@ -122,7 +122,7 @@ def _peer_run(model, H: int, peers: dict, seed: int, plant_spec: str, plant_args
     from ...models.boat import model_boat
     from ..peers.timing import PEER_UPDATES, velocity_vs_plain
 
-    if plant_spec != "builtin" or plant_args or not model_boat(model).is_heron:
+    if not timed_on_plant(plant_spec, plant_args) or not model_boat(model).is_heron:
         return {"skipped": "plain acados is timed on the built-in Heron only"}
     n = int(peers.get("updates") or PEER_UPDATES)
     reference = TASKS["yaw"].reference(n * TS)
@@ -146,7 +146,7 @@ def velocity_settings(ctx) -> dict:
 
 def _solver_entries(ctx, s: dict) -> list[dict]:
     """The velocity NMPCs (and plain-acados peers) the stage's runs construct: experiments/prebuild.py."""
-    plain = s["peers"]["enabled"] and ctx.options.get("plant", "builtin") == "builtin" and not ctx.options.get("plant_args")
+    plain = s["peers"]["enabled"] and timed_on_plant(ctx.options.get("plant", "builtin"), ctx.options.get("plant_args"))
     horizons = list(s["horizons"]) if {"yaw", "surge"} & set(s["tasks"]) else []  # the two-half tasks fly every H
     if {"noisy-surge", "noisy-yaw"} & set(s["tasks"]) and s["noisy_horizon"] not in horizons:
         horizons.append(s["noisy_horizon"])  # the noise-trained networks: the clean ones' architecture
