@@ -50,3 +50,18 @@ def test_failed_stage_leaves_no_partial_folder_and_resumes(tmp_path):
     assert calls == ["first", "second", "second"]  # the finished stage was not redone
     result = json.loads(next((tmp_path / "stages").glob("second-*/result.json")).read_text())
     assert result == {"double": 2}
+
+
+def test_time_left_counts_training_run_ahead_of_the_stages_once(tmp_path, capsys):
+    """`reproduce` trains every stage's networks ahead of the stages (seeds.submit_seed_jobs): the
+    estimate after the next stage is that training's rate times the work left, not ~0 (the trained
+    stages then load in no time) and not the trained stages' work over again."""
+    stages = [Stage("data", "data", lambda ctx, folder: {}, weight=1.0),
+              Stage("train", "train", lambda ctx, folder: {}, weight=100.0),
+              Stage("fly", "fly", lambda ctx, folder: {}, weight=100.0)]
+    ctx = RunContext(out=tmp_path, prerun_seconds=600.0, prerun_stages=("train",))
+    run_stages(ctx, stages)
+    left = [line for line in capsys.readouterr().err.splitlines() if "min left" in line]
+    # 600 s for 100 + (data's ~0 s for 1) -> ~5.9 s per unit; 100 units ("fly") left: ~9.9 min
+    assert len(left) == 2 and all("about 9.9 min left" in line for line in left), left
+    assert "overall 50 %" in left[0] and "overall 50 %" in left[1]

@@ -27,6 +27,10 @@ class RunContext:
     quick: bool = False
     options: dict = field(default_factory=dict)  # reproduce flags: full_sweep, seeds, progress, ...
     engine: Any = None  # engine.Engine of the run (one for every stage); None: each job list makes its own
+    # Training run ahead of the stages (seeds.submit_seed_jobs): its seconds and the stages it was for,
+    # so the time-left estimate counts that work once, at its own rate.
+    prerun_seconds: float = 0.0
+    prerun_stages: tuple = ()
     _dirs: dict = field(default_factory=dict)
     _results: dict = field(default_factory=dict)
     _keys: dict = field(default_factory=dict)
@@ -103,6 +107,10 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
         _log(f"removed {gone.name}: the unfinished folder of a run that was killed")
     total_w = sum(s.weight for s in stages)
     done_w = ran_w = ran_s = 0.0  # the rate comes from the stages that ran, not the cached ones
+    pre = {s.name for s in stages if s.name in ctx.prerun_stages} if ctx.prerun_seconds > 0 else set()
+    if pre:  # their training is done: counted as done, at the rate it ran
+        ran_s = ctx.prerun_seconds
+        ran_w = done_w = sum(s.weight for s in stages if s.name in pre)
     for i, stage in enumerate(stages, 1):
         missing = [r for r in stage.requires if r not in ctx._results]
         if missing:
@@ -133,9 +141,9 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
             ctx._results[stage.name] = result
             shutil.rmtree(ctx.job_cache(stage.name).folder, ignore_errors=True)  # now in the stage's result
             ran_s += time.perf_counter() - t0
-            ran_w += stage.weight
+            ran_w += 0.0 if stage.name in pre else stage.weight
             _log(f"{head}: done in {time.perf_counter() - t0:.1f} s")
-        done_w += stage.weight
+        done_w += 0.0 if stage.name in pre else stage.weight
         if done_w < total_w and ran_w > 0:
             left = ran_s / ran_w * (total_w - done_w)
             _log(f"    overall {100 * done_w / total_w:.0f} % of the study, about {left / 60:.1f} min left")

@@ -274,8 +274,8 @@ def reproduce(out: str | Path, *, quick: bool = False, options: dict | None = No
               only: list[str] | None = None, seeds: int = 1, engine=None) -> dict:
     """Run the study on one engine for every stage: `engine` (kept open), else the one options
     "engine" ("local" | "ray") and "ray_address" name, made here and closed at the end. With
-    seeds > 1 the seeded stages run for seeds 1 .. seeds-1 too, all seeds' training jobs
-    submitted to the engine at once; the report shows mean ± std over the seeds."""
+    seeds > 1 the seeded stages run for seeds 1 .. seeds-1 too; the report shows mean ± std over the
+    seeds. Every seeded stage's training jobs, of all seeds, go to the engine at once."""
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
     from . import builds
@@ -310,8 +310,9 @@ def _reproduce_seeds(out: Path, quick: bool, opts: dict, only, seeds: int, t0: f
         keep = [s for s in seeded_stages() if not only or s in only]
         if keep:
             runs.append(_plan(out, quick, dict(opts, seed=opts["seed"] + k), keep, engine))
-    if len(runs) > 1:
-        submit_seed_jobs(runs, seeded_stages(), engine, progress=runs[0][0].progress)
+    # Every seeded stage's training jobs (neural, sweep, latency; of every seed) in one go, longest
+    # first: one pool keeps both cores busy to the end, not each stage's tail on one of them.
+    submit_seed_jobs(runs, seeded_stages(), engine, progress=runs[0][0].progress)
     results = []
     for k, (ctx, all_stages) in enumerate(runs):
         if k:

@@ -10,6 +10,7 @@ again from the merged results with the spread (`spread_figures`, DIR/seeds/).
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -87,7 +88,7 @@ def submit_seed_jobs(runs: Sequence[tuple[RunContext, list[Stage]]], seeded: Seq
     result stored in its stage's job cache as it returns (the stages then find them there); jobs of
     one network, in any stage or seed, are one training (jobs.plan, with the run's network store).
     The stages those jobs need (the data) run first, seed by seed. Returns the number of jobs run."""
-    entries = []
+    entries, names = [], []
     for ctx, stages in runs:
         for stage in stages:
             if stage.name not in seeded or stage.jobs is None:
@@ -96,12 +97,18 @@ def submit_seed_jobs(runs: Sequence[tuple[RunContext, list[Stage]]], seeded: Seq
             cache = ctx.job_cache(stage.name)
             prefix = f"seed {ctx.options.get('seed', 0)} {stage.name}: "
             entries += [(str(job.get("key", i)), job, cache, prefix) for i, job in enumerate(jobs or [])]
+            if jobs and stage.name not in names:
+                names.append(stage.name)
     if not entries:
         return 0
     p = plan([(prefix + key, job, _Prefixed(cache, prefix)) for key, job, cache, prefix in entries],
              networks=runs[0][0].network_cache())
     if p.tasks:
-        engine.run(p.tasks, on_result=p.store, progress=progress, desc=f"training jobs of {len(runs)} seeds")
+        desc = f"training ({', '.join(names)})" + (f", {len(runs)} seeds" if len(runs) > 1 else "")
+        t0 = time.perf_counter()
+        engine.run(p.tasks, on_result=p.store, progress=progress, desc=desc)
+        first = runs[0][0]  # the other seeds' stages then run at the rate of the first's
+        first.prerun_seconds, first.prerun_stages = time.perf_counter() - t0, tuple(names)
     return len(p.tasks)
 
 
