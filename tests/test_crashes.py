@@ -62,3 +62,32 @@ def test_a_pool_worker_that_segfaults_is_named_by_its_signal(tmp_path):
     text = str(info.value)
     assert text.startswith("a worker process died of SIGSEGV while the jobs ran") and "\n" not in text
     assert "unfinished: " in text and "'crashes'" in text
+
+
+ORDER = """
+import sys
+if sys.argv[1] == "acados first":
+    from usv_nmpc.control import acados_env
+    acados_env.setup()
+import torch
+torch.manual_seed(0)
+a, b = torch.randn(40, 30), torch.randn(30, 20)
+gru = torch.nn.GRU(5, 32, batch_first=True)
+with torch.no_grad():
+    print([float((a @ b).sum()), float((a.double() @ b.double()).sum()),
+           float(torch.linalg.cholesky(a.T @ a + torch.eye(30)).sum()), float(gru(torch.randn(64, 7, 5))[0].sum())])
+"""
+
+
+def test_torch_after_the_acados_libraries_runs_its_own_blas():
+    """A process that loads a solver before it first imports torch (a flight, then a network
+    evaluated or trained): torch's matrix products and Cholesky give the numbers they give with torch
+    imported first, instead of running qpOASES's replacement BLAS (which acados's libraries put first
+    in the process's global scope; the first float product segfaulted)."""
+    import subprocess
+
+    runs = [subprocess.run([sys.executable, "-c", ORDER, order], capture_output=True, text=True, timeout=300,
+                           env={**os.environ, "OMP_NUM_THREADS": "1"}) for order in ("torch first", "acados first")]
+    for r in runs:
+        assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+    assert runs[1].stdout == runs[0].stdout and runs[0].stdout.startswith("[")

@@ -210,6 +210,18 @@ def source_dir() -> Path:
     return root
 
 
+def _bind_torch_first() -> None:
+    """Import torch before the acados libraries are loaded. libqpOASES_e exports replacements of
+    sgemm_, dgemm_, spotrf_ and dpotrf_; loaded RTLD_GLOBAL (with libacados, which needs it) they
+    come first in the process's global scope, so a torch imported afterwards binds its own BLAS and
+    LAPACK calls to them: the first float matrix product segfaulted (a GRU evaluated after a flight).
+    Imported first, torch binds them to its own MKL."""
+    try:
+        import torch  # noqa: F401
+    except ImportError:  # no torch in this environment: nothing to protect
+        pass
+
+
 def setup() -> Path:
     """Set ACADOS_SOURCE_DIR / ACADOS_INSTALL_DIR / TERA_PATH and load the shared libraries (idempotent)."""
     root = source_dir()
@@ -217,6 +229,7 @@ def setup() -> Path:
     os.environ["ACADOS_INSTALL_DIR"] = str(root)
     os.environ["TERA_PATH"] = str(root / "bin" / "t_renderer")  # else acados_template may prompt to download
     if not _loaded:
+        _bind_torch_first()
         for name in _LIBS:
             path = root / "lib" / name
             if not path.exists():
