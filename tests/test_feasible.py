@@ -160,6 +160,36 @@ def test_the_variants_results_tables_and_reading(tmp_path, heron_capability):
     assert lines and lines[0].startswith("No learned model is clearly ahead of")  # only the baseline competes
 
 
+def test_the_variants_fly_on_a_pool_with_the_numbers_of_one_after_another(tmp_path, heron_capability):
+    """The velocity stage flies its variants' runs on worker processes when it has the models' folders:
+    every fit, saturated share, seed statistic and logged row is what the runs give one after another
+    in this process (the runs are independent), and the logs come back for the figures."""
+    from usv_nmpc.experiments.stages.velocity_variants import VariantPool, run_variant_study, variant_tasks
+    from usv_nmpc.models.base import load_predictor
+    from usv_nmpc.models.registry import predictor_class
+
+    base, truth = baseline_model(), reference_models()[0]
+    dirs = {base: predictor_class(base).thesis().save(tmp_path / "m" / base),
+            truth: TruthModel(equations_for_plant(HeronPlant())).save(tmp_path / "m" / truth)}
+    models = {m: load_predictor(d) for m, d in dirs.items()}
+    dur = {t: 3.0 for t in TASKS}
+    specs = variant_tasks(heron_capability, ["yaw", "noisy-yaw"], dur)
+    kw = dict(horizons=[5], noisy_horizon=5, noise_std=0.1, progress=False)
+    here = run_variant_study({5: models}, models, specs, tmp_path / "here", **kw)
+    pool = VariantPool({5: dirs}, dirs, capability=heron_capability.to_dict(), tasks=["yaw", "noisy-yaw"],
+                       durations=dur, workers=2)
+    pooled = run_variant_study({5: models}, models, specs, tmp_path / "pool", pool=pool, **kw)
+    for key in ("fit", "saturation", "seeded", "seeded_saturation", "qp_failures", "figures"):
+        assert pooled[key] == here[key], key
+    runs = sorted(p.relative_to(tmp_path / "here") for p in (tmp_path / "here").rglob("log.csv"))
+    assert len(runs) == 2 * (1 + 1 + 3 + 3)  # 2 models x (yaw, noisy-yaw noiseless, 3 seeds noisy, 0.2 rad 3 seeds)
+    for rel in runs:  # every logged row but the update times (measured two at a time on the pool)
+        a, b = (np.genfromtxt(tmp_path / d / rel, delimiter=",", names=True) for d in ("here", "pool"))
+        cols = [c for c in a.dtype.names if c not in ("prep_ms", "solve_ms")]
+        assert len(cols) == 16 and all(np.array_equal(a[c], b[c]) for c in cols), rel
+    assert all((tmp_path / "pool" / f).stat().st_size > 10_000 for f in pooled["figures"])
+
+
 def test_the_grid_flies_the_feasible_variants(tmp_path, heron_capability):
     from usv_nmpc.experiments.pipeline import RunContext
     from usv_nmpc.experiments.robustness.job import _task

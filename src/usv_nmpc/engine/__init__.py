@@ -16,9 +16,9 @@ process pool, `make_engine`), `ray_engine` (Ray), `cache` (JobCache, run_cached)
 """
 from .base import (THREAD_ENV, Engine, EngineError, Job, JobBar, JobError, call_job, drain_progress, report_progress,
                    resolve, set_progress_sink, single_thread_torch, usable_cores)
-from .local import ENGINES, LocalEngine, make_engine
+from .local import ENGINES, LocalEngine, local_pool, make_engine
 from .ray_engine import LOOPBACK, RAY_HINT, SHARE_BYTES, RayEngine, init_local_ray, task_name
 
 __all__ = ["ENGINES", "LOOPBACK", "RAY_HINT", "SHARE_BYTES", "THREAD_ENV", "Engine", "EngineError", "Job", "JobBar", "JobError",
            "LocalEngine", "RayEngine", "call_job", "drain_progress", "init_local_ray", "make_engine", "report_progress", "resolve",
-           "set_progress_sink", "single_thread_torch", "task_name", "usable_cores"]
+           "local_pool", "set_progress_sink", "single_thread_torch", "task_name", "usable_cores"]

@@ -208,6 +208,21 @@ def _died(workers) -> str:
             f"torch, or the out-of-memory killer)")
 
 
+@contextmanager
+def local_pool(engine: Engine | None, workers: int | None = None) -> Iterator["LocalEngine"]:
+    """A pool on this machine, for work that must run here (solver builds, flights that read this
+    machine's solver cache): the run's engine itself when it is a LocalEngine (its workers are up
+    already: no start-up of a second pool), else a LocalEngine of `workers`, closed at the end."""
+    if isinstance(engine, LocalEngine):
+        yield engine
+        return
+    own = LocalEngine(workers)
+    try:
+        yield own
+    finally:
+        own.close()
+
+
 def make_engine(name: str = "local", address: str | None = None, workers: int | None = None) -> Engine:
     """The engine named `name`: "local" (workers processes) or "ray" (cluster at address, default auto)."""
     if name == "local":

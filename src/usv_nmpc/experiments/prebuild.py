@@ -4,7 +4,7 @@ The velocity stage flies its runs one after another, so that Table 4.6's times a
 nothing else running, and used to compile each solver when its first run came: gcc on one core, the
 other idle. Its solvers are compiled first instead, as jobs of local worker processes (the machine's
 solver cache is where the flights look; a Ray engine's nodes have caches of their own, so this runs
-on a local pool whatever the run's engine), then the runs load them. A job constructs what a run
+on a local pool whatever the run's engine: the run's own when it is one), then the runs load them. A job constructs what a run
 constructs (`velocity_controller`, `peers.timing.velocity_peer`): the same solver key, so a flight
 that finds its solver compiled builds nothing. Which solvers are missing is found here first, by
 constructing each with compiling forbidden (`acados_env.cached_only`: a cached solver loads in
@@ -100,11 +100,12 @@ def missing(entries: Iterable[Mapping]) -> list[dict]:
 
 
 def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress: bool = True,
-             desc: str = "solver builds") -> int:
+             desc: str = "solver builds", engine=None) -> int:
     """Compile the missing solvers of `entries` ({"model_dir", "horizon", "solver": NMPC | PEER | POSITION |
-    POSITION_PEER, and "weights" for the last}) on a local pool of `workers` (default: the usable cores); returns how many were compiled. With one worker,
+    POSITION_PEER, and "weights" for the last}) on a local pool of `workers` (default: the usable cores;
+    `engine`, the run's, when it is a local pool); returns how many were compiled. With one worker,
     or one solver missing, nothing runs here: the stage compiles as it goes, as before."""
-    from ..engine import Job, LocalEngine, usable_cores
+    from ..engine import Job, local_pool, usable_cores
     from . import builds
 
     n = min(int(workers or usable_cores()), usable_cores())
@@ -126,8 +127,8 @@ def prebuild(entries: Iterable[Mapping], *, workers: int | None = None, progress
 
     if progress:
         print(f"{desc}: {len(jobs)} solvers to compile, {n} at a time", file=sys.stderr, flush=True)
-    with LocalEngine(n) as engine:
-        engine.run(jobs, on_result=done, progress=progress, desc=desc)
+    with local_pool(engine, n) as pool:
+        pool.run(jobs, on_result=done, progress=progress, desc=desc)
     return compiled
 
 

@@ -336,17 +336,20 @@ def _run(ctx, folder: Path) -> dict:
                 pos[tag]["turn_check"] = checks[tag]
         for tag, why in skipped.items():
             pos[tag] = {"skipped": why, "turn_check": checks[tag]}
-        from .position_ceilings import map_ceilings
+        from .position_ceilings import map_ceilings, run_searches
 
+        searches: list = []  # the path maps' open-loop searches, run side by side once every map has flown
         for tag in docs:
             bar.set_postfix_str(f"{tag}: open-loop ceiling")
-            pos[tag]["ceilings"] = map_ceilings(flown[tag], docs[tag], folder, models, ctx, s)
+            pos[tag]["ceilings"] = map_ceilings(flown[tag], docs[tag], folder, models, ctx, s, searches)
         from .position_variants import add_feasible_maps, fly_feasible_maps
 
         bar.set_postfix_str("feasible maps")
         feasible = (fly_feasible_maps(ctx, s, models, cap, boat, folder, H, controllers, run_scenario)
                     if s["feasible_maps"] else {})
-        feasible_figures = add_feasible_maps(pos, feasible, folder, models, ctx, s, summarize)
+        feasible_figures = add_feasible_maps(pos, feasible, folder, models, ctx, s, summarize, searches)
+        bar.set_postfix_str("open-loop searches")
+        run_searches(searches, workers=ctx.options.get("workers"), progress=ctx.progress, engine=ctx.engine)
         if s["peers"]["enabled"] and "star" in docs:
             bar.set_postfix_str("star: plain acados timed beside ours")
             _time_peers(pos["star"], models, H, get_star(s, top, heron), s, ctx.progress)
@@ -371,7 +374,8 @@ def _prebuild(ctx, s: dict, paths: dict, H: int) -> None:
         w = [list(map(float, x)) for x in mission_weights(get_mission("star"))]
         entries += [{"model_dir": str(p), "horizon": H, "solver": POSITION_PEER, "weights": w}
                     for name, p in paths.items() if not is_reference(name)]
-    prebuild(entries, workers=ctx.options.get("workers"), progress=ctx.progress, desc="position solver builds")
+    prebuild(entries, workers=ctx.options.get("workers"), progress=ctx.progress, desc="position solver builds",
+             engine=ctx.engine)
 
 
 def get_star(s: dict, top, heron: bool) -> Mission:

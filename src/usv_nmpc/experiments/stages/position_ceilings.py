@@ -10,9 +10,13 @@ import numpy as np
 from ...control.missions import Mission, PathMission, WaypointMission
 
 
-def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s: dict) -> dict:
+def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s: dict,
+                 searches: list | None = None) -> dict:
     """The map's open-loop ceiling(s) on the study's plant's equations (experiments/map_ceilings.py), the
-    reference models' saturation, and whether even the truth NMPC saturates most of the time."""
+    reference models' saturation, and whether even the truth NMPC saturates most of the time.
+
+    searches: a path map's search is not run here but appended to it as (payload, entry): `run_searches`
+    runs them all (side by side) and fills each entry of the returned "open_loop" in place."""
     from ...control.saturation import MEASURES_THE_THRUSTERS
     from ...models.boat import HERON_RECORD, model_boat
     from ..map_ceilings import path_ceiling, star_ceilings
@@ -41,10 +45,52 @@ def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s
             out["open_loop"] = [{"label": "open-loop best found", "available": False,
                                  "note": "needs the truth NMPC's run as the search's start"}]
         else:
-            if ctx.progress:
-                print(f"position {mission.name}: open-loop search for the map's ceiling", file=sys.stderr, flush=True)
-            out["open_loop"] = [path_ceiling(mission, eq, lo, hi, guess)]
+            payload = {"mission": mission.to_json(), "plant": s["plant"], "plant_args": s["plant_args"],
+                       "lo": lo.tolist(), "hi": hi.tolist(), "guess": guess}
+            if searches is None:
+                if ctx.progress:
+                    print(f"position {mission.name}: open-loop search for the map's ceiling", file=sys.stderr,
+                          flush=True)
+                out["open_loop"] = [path_ceiling(mission, eq, lo, hi, guess)]
+            else:
+                entry: dict = {}
+                searches.append((payload, entry))
+                out["open_loop"] = [entry]
     return out
+
+
+SEARCH_JOB = "usv_nmpc.experiments.stages.position_ceilings:path_ceiling_job"
+
+
+def path_ceiling_job(payload) -> dict:
+    """One path map's open-loop search in a worker (the mission as its to_json(), the plant by spec)."""
+    from ...control.mission_json import mission_from_dict
+    from ..map_ceilings import path_ceiling
+    from .velocity_ceilings import plant_equations
+
+    p = payload
+    eq, _ = plant_equations(p["plant"], p["plant_args"])
+    return {"ceiling": path_ceiling(mission_from_dict(p["mission"]), eq, np.asarray(p["lo"], float),
+                                    np.asarray(p["hi"], float), np.asarray(p["guess"], float))}
+
+
+def run_searches(searches: list, *, workers: int | None = None, progress: bool = True, engine=None) -> None:
+    """The collected path searches (map_ceilings' `searches`), as many at a time as there are workers
+    (local processes, the run's `engine` when it is a local pool: each search is one core's work; the
+    same result as run one after another), each result written into its entry."""
+    from ...engine import Job, local_pool, usable_cores
+
+    if not searches:
+        return
+    names = ", ".join(p["mission"]["name"] for p, _ in searches)
+    if progress:
+        print(f"position: open-loop searches for the path maps' ceilings ({names})", file=sys.stderr, flush=True)
+    n = min(int(workers or usable_cores()), usable_cores(), len(searches))
+    jobs = [Job(key=f"search-{i}", fn=SEARCH_JOB, payload=p, cost=float(len(p["guess"])))
+            for i, (p, _) in enumerate(searches)]
+    with local_pool(engine, n) as pool:  # the run's engine when it is a local one; one job: in this process
+        pool.run(jobs, on_result=lambda job, r: searches[int(job.key.split("-")[1])][1].update(r["ceiling"]),
+                   progress=False)
 
 
 def _logged_thrusts(path: Path) -> np.ndarray:
@@ -54,4 +100,4 @@ def _logged_thrusts(path: Path) -> np.ndarray:
 
 
 
-__all__ = ["map_ceilings"]
+__all__ = ["map_ceilings", "path_ceiling_job", "run_searches"]

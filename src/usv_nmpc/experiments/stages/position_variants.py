@@ -37,9 +37,10 @@ def fly_feasible_maps(ctx, s: dict, models: dict, cap, boat, folder: Path, H: in
     return out
 
 
-def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s: dict, summarize) -> dict:
+def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s: dict, summarize,
+                      searches: list | None = None) -> dict:
     """pos[variant] blocks (the position stage's `summarize` shape, its ceilings and record); returns
-    {variant tag: figures}."""
+    {variant tag: figures}. searches: as position_ceilings.map_ceilings's."""
     from .position_ceilings import map_ceilings
 
     figures = {}
@@ -49,7 +50,7 @@ def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s
             continue
         block = summarize({tag: doc})[tag]
         block["feasible"] = rec | {"noise_std": FEASIBLE_NOISE_STD, "base": fz.base_name(tag)}
-        block["ceilings"] = map_ceilings(mission, doc, folder, models, ctx, s)
+        block["ceilings"] = map_ceilings(mission, doc, folder, models, ctx, s, searches)
         pos[tag] = block
         figures[tag] = doc["figures"]
     return figures

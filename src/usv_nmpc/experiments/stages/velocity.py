@@ -167,7 +167,7 @@ def _run_velocity(ctx, folder: Path) -> dict:
     from ..prebuild import prebuild
 
     prebuild(_solver_entries(ctx, s), workers=ctx.options.get("workers"), progress=ctx.progress,
-             desc="velocity solver builds")
+             desc="velocity solver builds", engine=ctx.engine)
     fixed = load_identified(ctx)
     nets, noisy = load_networks(ctx), load_networks(ctx, noisy=True)
     models = {H: dict(fixed) | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
@@ -183,12 +183,23 @@ def _run_velocity(ctx, folder: Path) -> dict:
     if s["variants"]["enabled"]:
         from .velocity_variant_stage import run_variants
 
-        res["variants"] = run_variants(ctx, s, models, noisy_models, fixed, folder, run_task=run_velocity_task)
+        res["variants"] = run_variants(ctx, s, models, noisy_models, fixed, folder, run_task=run_velocity_task,
+                                       model_dirs=_model_dirs(ctx, s))
     from .velocity_variant_stage import thesis_comparison
 
     res["comparison"] = thesis_comparison(res, s["noise_std"])
     atomic_write_json(folder / "velocity.json", res)
     return res
+
+
+def _model_dirs(ctx, s: dict) -> tuple[dict, dict]:
+    """The folders of the stage's models, shaped as `models` and `noisy_models` in _run_velocity."""
+    fixed = identified_paths(ctx)
+    neural = ctx.stage_dir("neural")
+    nets, noisy = network_dirs(ctx), network_dirs(ctx, noisy=True)
+    H0 = str(s["noisy_horizon"])
+    return ({H: dict(fixed) | {m: neural / hs[str(H)] for m, hs in nets.items() if str(H) in hs} for H in s["horizons"]},
+            dict(fixed) | {m: neural / hs[H0] for m, hs in noisy.items() if H0 in hs})
 
 
 def _ceilings(ctx, s: dict, res: dict, fixed: dict, folder: Path) -> dict:

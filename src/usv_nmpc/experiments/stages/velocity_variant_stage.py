@@ -26,18 +26,23 @@ def stage_capability(ctx, boat):
     return None if boat is None else boat.capability
 
 
-def run_variants(ctx, s: dict, models: dict, noisy_models: dict, fixed: dict, folder: Path, run_task=None) -> dict:
-    """Fly the variants, their ceilings and the comparisons; the velocity stage's "variants" block."""
+def run_variants(ctx, s: dict, models: dict, noisy_models: dict, fixed: dict, folder: Path, run_task=None,
+                 model_dirs: tuple[dict, dict] | None = None) -> dict:
+    """Fly the variants, their ceilings and the comparisons; the velocity stage's "variants" block.
+    model_dirs: the folders of `models` and `noisy_models` (same shapes), to fly the runs on a pool."""
     from ...models.boat import HERON_RECORD, model_boat
-    from .velocity_variants import run_variant_study, variant_ceilings, variant_tasks
+    from .velocity_variants import VariantPool, run_variant_study, variant_ceilings, variant_tasks
 
     boat = model_boat(next(iter(fixed.values()))) if fixed else HERON_RECORD
     cap = stage_capability(ctx, boat)
     specs = variant_tasks(cap, s["tasks"], s["durations_s"])
     spec, args = ctx.options.get("plant", "builtin"), ctx.options.get("plant_args")
+    pool = None if model_dirs is None else VariantPool(
+        *model_dirs, capability=None if cap is None else cap.to_dict(), tasks=list(s["tasks"]),
+        durations=dict(s["durations_s"]), workers=ctx.options.get("workers"), engine=ctx.engine)
     res = run_variant_study(models, noisy_models, specs, folder, horizons=s["horizons"],
                             noisy_horizon=s["noisy_horizon"], seed=s["seed"], noise_std=s["noise_std"],
-                            plant_spec=spec, plant_args=args, progress=ctx.progress, run_task=run_task)
+                            plant_spec=spec, plant_args=args, progress=ctx.progress, run_task=run_task, pool=pool)
     if ctx.progress:
         print("velocity: open-loop ceilings of the variants", file=sys.stderr, flush=True)
     res["ceilings"] = variant_ceilings(specs, res, boat, references(), unavailable_references(ctx), plant_spec=spec,
