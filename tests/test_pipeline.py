@@ -65,3 +65,20 @@ def test_time_left_counts_training_run_ahead_of_the_stages_once(tmp_path, capsys
     # 600 s for 100 + (data's ~0 s for 1) -> ~5.9 s per unit; 100 units ("fly") left: ~9.9 min
     assert len(left) == 2 and all("about 9.9 min left" in line for line in left), left
     assert "overall 50 %" in left[0] and "overall 50 %" in left[1]
+
+
+def test_collecting_a_stages_jobs_does_not_repeat_the_cached_stages_it_needs(tmp_path, capsys):
+    """`reproduce` collects each seeded stage's training jobs before the stages run (seeds.submit_seed_jobs),
+    loading the stages they need each time: those loads print nothing; the run's own pass says "cached"."""
+    from usv_nmpc.experiments.pipeline import pending_jobs
+
+    stages = [Stage("data", "data", lambda ctx, folder: {"rows": 1}),
+              Stage("train", "train", lambda ctx, folder: {}, requires=("data",), jobs=lambda ctx: [{"key": "a"}]),
+              Stage("sweep", "sweep", lambda ctx, folder: {}, requires=("data",), jobs=lambda ctx: [{"key": "b"}])]
+    run_stages(RunContext(out=tmp_path), stages[:1])
+    capsys.readouterr()
+    ctx = RunContext(out=tmp_path)
+    assert pending_jobs(ctx, stages, "train") == [{"key": "a"}] and pending_jobs(ctx, stages, "sweep") == [{"key": "b"}]
+    assert capsys.readouterr().err == ""
+    run_stages(ctx, stages)
+    assert capsys.readouterr().err.count("data: cached") == 1

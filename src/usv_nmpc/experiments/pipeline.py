@@ -99,8 +99,9 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
-    """Run (or load) every stage in order; returns {name: result}."""
+def run_stages(ctx: RunContext, stages: list[Stage], quiet_cached: bool = False) -> dict:
+    """Run (or load) every stage in order; returns {name: result}. quiet_cached: no line for a stage
+    loaded from its folder (the stages a job list needs, loaded again before the run's own pass)."""
     root = ctx.out / "stages"
     root.mkdir(parents=True, exist_ok=True)
     for gone in clean_stale_partials(root):  # left by a killed run (its PID is in the name)
@@ -123,7 +124,8 @@ def run_stages(ctx: RunContext, stages: list[Stage]) -> dict:
         head = f"[{i}/{len(stages)}] {stage.title}"
         if result_file.is_file():
             ctx._results[stage.name] = json.loads(result_file.read_text())
-            _log(f"{head}: cached ({folder.name})")
+            if not quiet_cached:
+                _log(f"{head}: cached ({folder.name})")
         else:
             _log(f"{head}: running -> {folder}")
             t0 = time.perf_counter()
@@ -160,7 +162,7 @@ def pending_jobs(ctx: RunContext, stages: list[Stage], name: str) -> list | None
         if n not in need:
             need.add(n)
             todo.extend(by_name[n].requires)
-    run_stages(ctx, [s for s in stages if s.name in need])
+    run_stages(ctx, [s for s in stages if s.name in need], quiet_cached=True)
     stage = by_name[name]
     key = stage_key(ctx, stage)
     ctx._keys[name], ctx._dirs[name] = key, ctx.out / "stages" / f"{name}-{key}"
