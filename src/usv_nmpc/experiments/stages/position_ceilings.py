@@ -10,16 +10,15 @@ import numpy as np
 from ...control.missions import Mission, PathMission, WaypointMission
 
 
-def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s: dict,
-                 searches: list | None = None) -> dict:
+def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s: dict, searches: list) -> dict:
     """The map's open-loop ceiling(s) on the study's plant's equations (experiments/map_ceilings.py), the
     reference models' saturation, and whether even the truth NMPC saturates most of the time.
 
-    searches: a path map's search is not run here but appended to it as (payload, entry): `run_searches`
+    A path map's search is not run here but appended to `searches` as (payload, entry): `run_searches`
     runs them all (side by side) and fills each entry of the returned "open_loop" in place."""
     from ...control.saturation import MEASURES_THE_THRUSTERS
     from ...models.boat import HERON_RECORD, model_boat
-    from ..map_ceilings import path_ceiling, star_ceilings
+    from ..map_ceilings import star_ceilings
     from ..study_models import references, unavailable_references
     from .velocity_ceilings import plant_equations
 
@@ -45,17 +44,10 @@ def map_ceilings(mission: Mission, doc: dict, folder: Path, models: dict, ctx, s
             out["open_loop"] = [{"label": "open-loop best found", "available": False,
                                  "note": "needs the truth NMPC's run as the search's start"}]
         else:
-            payload = {"mission": mission.to_json(), "plant": s["plant"], "plant_args": s["plant_args"],
-                       "lo": lo.tolist(), "hi": hi.tolist(), "guess": guess}
-            if searches is None:
-                if ctx.progress:
-                    print(f"position {mission.name}: open-loop search for the map's ceiling", file=sys.stderr,
-                          flush=True)
-                out["open_loop"] = [path_ceiling(mission, eq, lo, hi, guess)]
-            else:
-                entry: dict = {}
-                searches.append((payload, entry))
-                out["open_loop"] = [entry]
+            entry: dict = {}
+            searches.append(({"mission": mission.to_json(), "plant": s["plant"], "plant_args": s["plant_args"],
+                              "lo": lo.tolist(), "hi": hi.tolist(), "guess": guess}, entry))
+            out["open_loop"] = [entry]
     return out
 
 

@@ -38,7 +38,7 @@ def fly_feasible_maps(ctx, s: dict, models: dict, cap, boat, folder: Path, H: in
 
 
 def add_feasible_maps(pos: dict, flown: dict, folder: Path, models: dict, ctx, s: dict, summarize,
-                      searches: list | None = None) -> dict:
+                      searches: list) -> dict:
     """pos[variant] blocks (the position stage's `summarize` shape, its ceilings and record); returns
     {variant tag: figures}. searches: as position_ceilings.map_ceilings's."""
     from .position_ceilings import map_ceilings

@@ -24,13 +24,14 @@ from ...control import references as refs
 from ...control.feasible import RULE
 from ...control.loop import ClosedLoopLog
 from ...control.weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R
+from ...models.base import load_predictor
 from ...models.registry import label
 from ...utils.io import atomic_write_bytes, atomic_write_json
 from ...utils.progress import progress_bar
 from ..peers.timing import peer_setting, timed_on_plant
 from ..prebuild import NMPC, PEER, velocity_controller
-from ..study_models import (identified_models, identified_paths, in_study_order, is_reference, load_identified,
-                            load_networks, network_dirs, references, study_horizons, unavailable_references)
+from ..study_models import (identified_models, identified_paths, in_study_order, is_reference, network_dirs,
+                            references, study_horizons, unavailable_references)
 from .velocity_ceilings import CEILINGS_VERSION, ceiling_block, open_loop_ceilings
 from .velocity_figures import plot_velocity
 from .velocity_tables import format_velocity_tables
@@ -168,13 +169,13 @@ def _run_velocity(ctx, folder: Path) -> dict:
 
     prebuild(_solver_entries(ctx, s), workers=ctx.options.get("workers"), progress=ctx.progress,
              desc="velocity solver builds", engine=ctx.engine)
-    fixed = load_identified(ctx)
-    nets, noisy = load_networks(ctx), load_networks(ctx, noisy=True)
-    models = {H: dict(fixed) | {m: hs[str(H)] for m, hs in nets.items() if str(H) in hs}
-              for H in s["horizons"]}
-    # The thesis does not retrain the physics model on noisy data (4.5.3): it flies the noisy tasks as is.
-    noisy_models = dict(fixed) | {m: hs[str(s["noisy_horizon"])] for m, hs in noisy.items()
-                                  if str(s["noisy_horizon"]) in hs}
+    dirs = _model_dirs(ctx, s)
+    # each folder loaded once: the identified models are in every horizon's dict and the noisy one
+    folders = dict.fromkeys(str(p) for by_name in (*dirs[0].values(), dirs[1]) for p in by_name.values())
+    loaded = {p: load_predictor(p) for p in folders}
+    fixed = {m: loaded[str(p)] for m, p in identified_paths(ctx).items()}
+    models = {H: {m: loaded[str(p)] for m, p in by_name.items()} for H, by_name in dirs[0].items()}
+    noisy_models = {m: loaded[str(p)] for m, p in dirs[1].items()}
     spec, args = ctx.options.get("plant", "builtin"), ctx.options.get("plant_args")
     res = run_velocity_study(models, noisy_models, folder, ctx.progress, seed=s["seed"], horizons=s["horizons"],
                              duration=s["durations_s"], noisy_horizon=s["noisy_horizon"], plant_spec=spec,
@@ -184,7 +185,7 @@ def _run_velocity(ctx, folder: Path) -> dict:
         from .velocity_variant_stage import run_variants
 
         res["variants"] = run_variants(ctx, s, models, noisy_models, fixed, folder, run_task=run_velocity_task,
-                                       model_dirs=_model_dirs(ctx, s))
+                                       model_dirs=dirs)
     from .velocity_variant_stage import thesis_comparison
 
     res["comparison"] = thesis_comparison(res, s["noise_std"])
@@ -193,7 +194,9 @@ def _run_velocity(ctx, folder: Path) -> dict:
 
 
 def _model_dirs(ctx, s: dict) -> tuple[dict, dict]:
-    """The folders of the stage's models, shaped as `models` and `noisy_models` in _run_velocity."""
+    """The folders of the stage's models: {H: {name: folder}} (the identified models and the networks
+    of that horizon) and the noisy tasks' {name: folder}. The thesis does not retrain the physics
+    model on noisy data (4.5.3): the noisy tasks fly it as is, beside the noise-trained networks."""
     fixed = identified_paths(ctx)
     neural = ctx.stage_dir("neural")
     nets, noisy = network_dirs(ctx), network_dirs(ctx, noisy=True)
