@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_peers.py [--models DIR] [--horizons 5 12 20 [40 80]]
         [--updates 150] [--quick] [--condensing [--cond-n 1 2 5 10]] [--position] [--json PATH]
-        [--setup-dompc]
+        [--plain-native] [--setup-dompc]
 
 Per model and horizon, the noiseless yaw-rate task (4.5.1) on the built-in Heron, flown by each
 peer in its own closed loop, the loops stepped in lockstep (one update of each peer per round,
@@ -28,6 +28,11 @@ Exit status 2: some update fell back to the shifted plan (a QP failure), the run
 --position: the position NMPC (star map, 4.6.1, noiseless, from its start) of each recursive model,
 usv-nmpc's PositionController against the same OCP written in plain acados
 (benchmarks/peers/position.py), with the same first-thrust check (task reference and 0.05 x it).
+
+usv-nmpc compiles its solvers for this CPU (-march=native, AcadosOptions.native_cpu; the same
+numbers as a portable build); plain acados compiles with its default -O2, as a user of
+acados_template gets it. --plain-native compiles the plain-acados peers for this CPU too, to say how
+much of a ratio is the instruction set.
 
 --condensing: FULL_CONDENSING_HPIPM against PARTIAL_CONDENSING_HPIPM with several
 qp_solver_cond_N on the plain-acados OCP, and usv-nmpc's own OCP with both QP solvers (its
@@ -106,6 +111,12 @@ def summarize(r: dict) -> dict:
     return out
 
 
+def plain_flags(args) -> dict:
+    """The plain-acados peers' compile flags: acados's default (-O2), or with --plain-native this CPU's
+    instruction set too, as usv-nmpc compiles its own solvers (AcadosOptions.native_cpu)."""
+    return {"compile_flags": "-O2 -march=native"} if getattr(args, "plain_native", False) else {}
+
+
 def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, list[str]]:
     from peers.plain_acados import PlainAcados
     from peers.usv_nmpc import UsvNmpc
@@ -117,7 +128,7 @@ def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, 
     peers = [usv]
     base = dict(usv.options)
     if not condensing:
-        pa = PlainAcados(model, H, base, TS)
+        pa = PlainAcados(model, H, dict(base, **plain_flags(args)), TS)
         pa.label = "plain acados"
         peers.append(pa)
         from usv_nmpc.models.registry import model_info
@@ -248,6 +259,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tol", type=float, default=1e-6, help="first-thrust agreement [N] (default 1e-6)")
     ap.add_argument("--seed", type=int, default=0, help="plant seed (noiseless run: initial conditions only)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
+    ap.add_argument("--plain-native", action="store_true", help="compile the plain-acados peers for this CPU "
+                    "too (-march=native, as usv-nmpc's solvers are): how much of a ratio is the instruction set")
     ap.add_argument("--no-dompc", dest="dompc", action="store_false", help="leave out the do-mpc peer")
     ap.add_argument("--dompc-venv", type=Path, default=None, help="venv of the do-mpc peer (see --setup-dompc)")
     ap.add_argument("--setup-dompc", action="store_true", help="create the do-mpc venv (pinned do-mpc, casadi, "
@@ -285,7 +298,7 @@ def main(argv=None) -> int:
                 if model.transition(H).structure != "recursive":
                     notes.append(f"{name} H={H}: position peers take recursive models only: skipped")
                     continue
-                mission, peers = position.make_peers(model, H, TS)
+                mission, peers = position.make_peers(model, H, TS, plain_flags(args))
                 checks = position.same_ocp_check(peers, mission, H, TS, args.seed)
                 t0 = time.perf_counter()
                 rec = position.run_interleaved(peers, mission, n_updates, H, TS, args.seed)

@@ -111,6 +111,44 @@ def test_other_options_get_another_solver(fossen, fossen_controller):
     assert VelocityOcpOptions(horizon=H, use_cython=False).solver_key() == key_a
 
 
+def test_a_build_for_this_cpu_is_keyed_by_it_and_flies_the_portable_builds_thrusts(fossen, fossen_controller,
+                                                                                   monkeypatch):
+    from usv_nmpc.control import cpu_target
+    from usv_nmpc.plant.heron import HeronPlant
+
+    here = cpu_target.native_target()
+    assert here is not None  # gcc says what -march=native means on every machine we build on
+    native, portable = VelocityOcpOptions(horizon=H), VelocityOcpOptions(horizon=H, native_cpu=False)
+    assert native.compile_flags() == "-O2 -march=native" and portable.compile_flags() == "-O2"
+    assert native.solver_key()["native_cpu"] == here and portable.solver_key()["native_cpu"] is None
+    # a cache shared with another CPU never hands this one the other's code
+    key_here = native.solver_key()
+    monkeypatch.setattr(cpu_target, "native_target", lambda: "x86_64:another-cpu:0123456789ab")
+    assert VelocityOcpOptions(horizon=H).solver_key() != key_here
+    monkeypatch.undo()
+    # bit for bit the same thrusts as the portable build (no FMA contraction, nothing reordered)
+    logs = [run_closed_loop(HeronPlant(seed=0), c, refs.yaw_task(8.0), 8.0)
+            for c in (fossen_controller, RtiController(fossen, portable))]
+    assert logs[0].tau.shape == logs[1].tau.shape and np.ptp(logs[0].tau) > 10.0  # thrusts that move
+    np.testing.assert_array_equal(logs[0].tau, logs[1].tau)
+
+
+def test_a_compiler_that_cannot_say_its_native_target_gets_portable_builds(monkeypatch, tmp_path):
+    from usv_nmpc.control import cpu_target
+
+    here = cpu_target.native_target()
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    o = VelocityOcpOptions(horizon=H)
+    assert o.compile_flags() == "-O2" and o.solver_key()["native_cpu"] is None
+    fake = tmp_path / "cc"  # a compiler that answers nothing useful to -Q --help=target
+    fake.write_text("#!/bin/sh\necho 'The following options are target specific:'\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    assert o.compile_flags() == "-O2" and o.solver_key()["native_cpu"] is None
+    monkeypatch.undo()  # the compiler back: its answer was not replaced by these
+    assert cpu_target.native_target() == here and o.compile_flags().endswith("-march=native")
+
+
 def _solver_returns(monkeypatch, c, status, plan):
     """The controller's OCP answers (status, plan) on every path of an update (step by step, one call)."""
     monkeypatch.setattr(c.ocp, "solve", lambda: (status, plan.copy()))

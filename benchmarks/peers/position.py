@@ -42,14 +42,14 @@ class UsvNmpcPosition:
         return int(self.controller.failure_count)
 
 
-def make_peers(model, H: int, Ts: float):
+def make_peers(model, H: int, Ts: float, plain_opts: dict | None = None):
     from usv_nmpc.control.missions import star_mission
 
     mission = star_mission()
     weights = (mission.Q, mission.R, mission.Q if mission.Qf is None else mission.Qf)
     usv = UsvNmpcPosition(model, H, weights)
     usv.label = "usv-nmpc position"
-    plain = PlainAcadosPosition(model, H, usv.options, weights, Ts)
+    plain = PlainAcadosPosition(model, H, dict(usv.options, **(plain_opts or {})), weights, Ts)
     plain.label = "plain acados position"
     return mission, [usv, plain]
 

@@ -7,6 +7,7 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from ..config import THRUST_MAX, THRUST_MIN, TS
+from . import cpu_target
 from .weights import THESIS_VELOCITY_Q, THESIS_VELOCITY_R, BoatUnits, check_weights
 
 NY_X = 7  # position output h_x: x, y, cos psi, sin psi, u, v, r (eq. 3.21)
@@ -34,6 +35,9 @@ class AcadosOptions:
     hpipm_cond_alg: int | None = None
     hpipm_mode: str = "BALANCE"  # acados default; HPIPM IPM tuning (SPEED_ABS, SPEED, BALANCE, ROBUST)
     ext_fun_compile_flags: str = "-O2"  # C flags of the generated model/cost code (acados default)
+    # compile that code for this machine's CPU (-march=native added; the same numbers, control/cpu_target.py);
+    # False: the compiler's portable default, code any CPU of the architecture runs
+    native_cpu: bool = True
     use_cython: bool = True  # Cython wrapper: ~1 us per set/get instead of ~9 us (ctypes)
     # recursive OCPs: x0, references and warm start in one C call per update (codegen/stage_io.py)
     # instead of ~4H + 5 wrapper calls (~0.1 ms at H = 20); False keeps the Python set/get path
@@ -90,11 +94,18 @@ class AcadosOptions:
     def gauss_newton(self) -> bool:
         return self.hessian_approx == "GAUSS_NEWTON"
 
+    def compile_flags(self) -> str:
+        """The C flags acados's Makefile compiles the solver's generated code with."""
+        if self.native_cpu and cpu_target.native_target() is not None:
+            return f"{self.ext_fun_compile_flags} {cpu_target.NATIVE_FLAG}"
+        return self.ext_fun_compile_flags
+
     def solver_key(self) -> dict:
-        """The options that change the compiled solver."""
+        """The options that change the compiled solver (a native build: with the CPU target it is for)."""
         d = asdict(self)
         for k in self.RUN_TIME:
             d.pop(k)
+        d["native_cpu"] = cpu_target.native_target() if self.native_cpu else None
         return d
 
 

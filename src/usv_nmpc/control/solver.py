@@ -32,7 +32,7 @@ def apply_acados_options(ocp, options: AcadosOptions, N: int, sqp: bool) -> None
     so.print_level = 0
     so.qp_solver_cond_ric_alg = options.qp_solver_cond_ric_alg
     so.hpipm_mode = options.hpipm_mode
-    so.ext_fun_compile_flags = options.ext_fun_compile_flags
+    so.ext_fun_compile_flags = options.compile_flags()
     so.tf = float(N)  # unit time steps: acados's stage-cost scaling by dt is then a no-op (eq. 3.5)
     ocp.dims.N = N
 

@@ -79,6 +79,8 @@ def _rti_options(ocp, opts: dict) -> None:
     if opts.get("cond_N") is not None:
         so.qp_solver_cond_N = int(opts["cond_N"])
     so.qp_solver_iter_max = int(opts.get("qp_solver_iter_max", 50))
+    if opts.get("compile_flags"):  # e.g. "-O2 -march=native": acados built for this CPU, as usv-nmpc is
+        so.ext_fun_compile_flags = str(opts["compile_flags"])
     so.print_level = 0
 
 
@@ -393,7 +395,7 @@ class PlainAcados(PlainPeer):
     name = "plain acados"
 
     def __init__(self, model, H: int, opts: dict, Ts: float):
-        """opts: Q, R, Qf, thrust_min, thrust_max, qp_solver (and cond_N, qp_solver_iter_max)."""
+        """opts: Q, R, Qf, thrust_min, thrust_max, qp_solver (and cond_N, qp_solver_iter_max, compile_flags)."""
         self.model, self.horizon, self.opts = model, H, dict(opts)
         self.tr = model.transition(H)
         self.recursive = self.tr.structure == "recursive"
