@@ -246,10 +246,15 @@ def template():
     return at
 
 
+def c_compiler() -> str | None:
+    """The C compiler the builds use ($CC, else gcc, else cc, on PATH); None if there is none."""
+    cc = os.environ.get("CC")
+    return shutil.which(cc) if cc else (shutil.which("gcc") or shutil.which("cc"))
+
+
 def check_toolchain() -> str:
     """The C compiler to use; a clear error naming what to install if there is none."""
-    cc = os.environ.get("CC")
-    cc = shutil.which(cc) if cc else (shutil.which("gcc") or shutil.which("cc"))
+    cc = c_compiler()
     if not cc:
         raise AcadosBuildError(
             "no C compiler found (gcc/cc not on PATH): acados solvers are compiled at first use. "

@@ -1,7 +1,7 @@
 """What the C compiler makes of -march=native on this machine: the target a solver is compiled for.
 
 Solvers compiled for this CPU's instruction set run the generated model, condensing and stage I/O
-code with its vector units (AVX2 here: 7-12 % off an update, docs/speed.md). The numbers stay those
+code with its vector units (AVX2 here: 4-7 % off a network's update, docs/speed.md). The numbers stay those
 of the portable build: acados compiles with -std=c99, under which gcc contracts no multiply-add
 into an FMA and no floating-point operation is reordered. Such code can fault on an older CPU, so a
 solver cache shared between machines keys these builds by the target resolved here.
@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import platform
-import shutil
 import subprocess
+
+from . import acados_env
 
 NATIVE_FLAG = "-march=native"
 
@@ -21,8 +21,8 @@ NATIVE_FLAG = "-march=native"
 def native_target() -> str | None:
     """'<machine>:<arch>:<hash of the enabled target options>' of the compiler's -march=native here;
     None when there is no compiler or it cannot say (not gcc, or no -march=native for this
-    architecture): then builds stay portable. Asked once per compiler (the one $CC or cc names now)."""
-    cc = shutil.which(os.environ.get("CC") or "cc")  # acados's Makefile compiles with $(CC)
+    architecture): then builds stay portable. Asked once per compiler (the one the builds would use now)."""
+    cc = acados_env.c_compiler()
     return None if cc is None else _target_of(cc)
 
 
