@@ -81,8 +81,9 @@ def run_searches(searches: list, *, workers: int | None = None, progress: bool =
     jobs = [Job(key=f"search-{i}", fn=SEARCH_JOB, payload=p, cost=float(len(p["guess"])))
             for i, (p, _) in enumerate(searches)]
     with local_pool(engine, n) as pool:  # the run's engine when it is a local one; one job: in this process
-        pool.run(jobs, on_result=lambda job, r: searches[int(job.key.split("-")[1])][1].update(r["ceiling"]),
-                   progress=False)
+        results = pool.run(jobs, progress=False)
+    for job, (_, entry) in zip(jobs, searches):
+        entry.update(results[job.key]["ceiling"])
 
 
 def _logged_thrusts(path: Path) -> np.ndarray:

@@ -175,16 +175,15 @@ def _fly_in_pool(jobs: list, specs: dict, pool: VariantPool, plant_spec: str, pl
                    "plant_spec": plant_spec, "plant_args": plant_args}
         cost = specs[name]["task"].duration * (REFERENCE_COST if is_reference(m) else 1.0)
         work.append(Job(key=f"variant-{i}", fn=JOB_FUNCTION, payload=payload, cost=cost))
-    out: list = [None] * len(jobs)
-
-    def done(job, result):
-        out[int(job.key.split("-")[1])] = (ClosedLoopLog(**result["log"]), result["metrics"])
-        builds.note(result.get("builds"))  # a solver a worker compiled counts in the run's builds
-
     if progress:
         print(f"velocity variants: {len(work)} runs, {n} at a time", file=sys.stderr, flush=True)
     with local_pool(pool.engine, n) as engine:
-        engine.run(work, on_result=done, progress=progress, desc="velocity variants")
+        results = engine.run(work, progress=progress, desc="velocity variants")
+    out = []
+    for job in work:  # in job order, whatever order they finished in
+        r = results[job.key]
+        builds.note(r.get("builds"))  # a solver a worker compiled counts in the run's builds
+        out.append((ClosedLoopLog(**r["log"]), r["metrics"]))
     return out
 
 
