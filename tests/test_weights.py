@@ -189,6 +189,49 @@ def test_generated_recursive_step_jacobian_and_x0_are_the_models(cell, layers, t
         np.testing.assert_allclose(x0, m.initial_state(nh, th), rtol=0, atol=1e-12)
 
 
+
+@pytest.mark.parametrize("cell,layers", [("gru", 2), ("lstm", 2)])
+def test_row_blocked_products_give_the_one_row_at_a_time_numbers_bit_for_bit(cell, layers, tmp_path, monkeypatch):
+    """The step's and the x0 map's matrix-vector sums computed several rows at a time (codegen/kernels.py
+    ROW_BLOCK) add in each row's own order: the same step, Jacobian and x0 as one row at a time, for
+    blocks that divide the rows and blocks that leave a remainder (width 5: 15 GRU / 20 LSTM gate rows,
+    head 4 and 3)."""
+    import ctypes
+
+    from usv_nmpc.codegen import kernels
+    from usv_nmpc.codegen.sources import model_code
+    from usv_nmpc.models.gru import Seq2SeqGRU
+    from usv_nmpc.models.seq2seq import Seq2Seq
+
+    m = _untrained(Seq2SeqGRU if cell == "gru" else Seq2Seq, layers, seed=2)
+    tr = m.transition(5)
+    nx = tr.x.shape[0]
+    P = ctypes.POINTER(ctypes.c_double)
+    rng = np.random.default_rng(7)
+    cases = [(rng.normal(size=nx), rng.uniform(-19.88, 33.6, size=2), rng.normal(scale=0.5, size=(5, 3)),
+              rng.uniform(-19.88, 33.6, size=(5, 2))) for _ in range(3)]
+    out = {}
+    for B in (1, 3, 4, 8):
+        monkeypatch.setattr(kernels, "ROW_BLOCK", B)
+        mc = model_code(tr.hooks)
+        srcs = {"s": mc.step("fj"), "e": mc.x0.source("x0f")}
+        assert (B > 1) == ("double z0 = " in srcs["s"] and "z1 = " in srcs["s"])  # rows side by side
+        (tmp_path / f"b{B}").mkdir()
+        lib = _compile(srcs, tmp_path / f"b{B}", "k")
+        W = np.ascontiguousarray(mc.weights)
+        res = []
+        for x, u, nh, th in cases:
+            xn, J, x0 = np.zeros(nx), np.zeros((nx, nx + 2)), np.zeros(nx)
+            assert lib.fj((P * 3)(_P(x), _P(u), _P(W)), (P * 2)(_P(xn), _P(J)), None, None, 0) == 0
+            assert lib.x0f(_P(nh), _P(th), _P(x0), _P(W)) == 0
+            res.append((xn, J, x0))
+        out[B] = res
+    for B in (3, 4, 8):
+        for a, b in zip(out[1], out[B]):
+            for va, vb in zip(a, b):
+                np.testing.assert_array_equal(va, vb)
+
+
 @pytest.mark.parametrize("ocp", ["velocity", "position"])
 def test_generated_condensed_cost_is_the_mx_cost_with_its_gauss_newton_hessian(ocp, tmp_path):
     """The condensed OCP's EXTERNAL cost from the MS-MLP's layers: value, gradient J^T w (y - yref) and

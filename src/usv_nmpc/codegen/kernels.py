@@ -23,7 +23,7 @@ from ..models.layers import LstmCell, RecurrentEncoder, RecurrentStep, state_lay
 from .casadi_abi import casadi_abi_source
 from .weights import Packer
 
-CODEGEN = 1  # bump when the C below changes (part of the solver cache keys through the sources' text)
+CODEGEN = 2  # bump when the C below changes (part of the solver cache keys through the sources' text)
 
 ACT = {"tanh": ("tanh({z})", "1.0 - {y} * {y}"), "relu": ("({z} > 0.0 ? {z} : 0.0)", "({z} > 0.0 ? 1.0 : 0.0)"),
         "sigmoid": ("1.0 / (1.0 + exp(-{z}))", "{y} * (1.0 - {y})"), "identity": ("{z}", "1.0")}
@@ -37,6 +37,41 @@ def nan_guard(outs: list[tuple[str, int]]) -> str:
 
 def _sig(a: str) -> str:
     return f"1.0 / (1.0 + exp(-{a}))"
+
+
+ROW_BLOCK = 4  # rows of a matrix-vector product computed together (independent sums, each in its own order)
+
+
+def rows_c(R: int, chains: list, finish, B: int | None = None) -> str:
+    """C of R rows of matrix-vector sums, B rows at a time: row r's chain `name` starts at init(r) and
+    adds w[j] * v[j] for j in order over each (base(r), v, n) of its loops, then finish(r, {name: C
+    variable}) uses the sums. A row's additions are those of one row at a time, in the same order (the
+    same numbers bit for bit); the B chains are independent, so their additions overlap in the core
+    instead of waiting on each other's latency."""
+    B = ROW_BLOCK if B is None else B
+
+    def block(rows: list[str]) -> list[str]:
+        out = []
+        for name, init, _ in chains:
+            out.append("    double " + ", ".join(f"{name}{b} = {init(r)}" for b, r in enumerate(rows)) + ";")
+        for name, _, loops in chains:
+            for base, v, n in loops:
+                ptrs = " ".join(f"const double* {name}w{b} = {base(r)};" for b, r in enumerate(rows))
+                adds = " ".join(f"{name}{b} += {name}w{b}[j] * vj;" for b in range(len(rows)))
+                out.append(f"    {{ {ptrs} for (int j = 0; j < {n}; ++j) {{ const double vj = {v}[j]; {adds} }} }}")
+        for b, r in enumerate(rows):
+            out.append("    " + finish(r, {name: f"{name}{b}" for name, _, _ in chains}))
+        return out
+
+    if R <= B:  # one block, no loop
+        return "\n".join(["  {"] + block([str(r) for r in range(R)]) + ["  }"])
+    full = R - R % B
+    c = []
+    if full:
+        c += [f"  for (int r = 0; r < {full}; r += {B}) {{"] + block([f"(r + {b})" for b in range(B)]) + ["  }"]
+    if R % B:
+        c += [f"  for (int r = {full}; r < {R}; ++r) {{"] + block(["r"]) + ["  }"]
+    return "\n".join(c)
 
 
 class _Head:
@@ -63,13 +98,14 @@ class _Head:
             y = out if last and self.fold else f"{t}y{k + 1}"
             need_d = not last or not self.fold
             c.append(f"  double {y}[{m}];" + (f" double {t}d{k + 1}[{m}];" if need_d else ""))
-            c.append(f"  for (int r = 0; r < {m}; ++r) {{ const double* wr = W + {ow} + r * {prev_n}; double z = W[{ob} + r];"
-                     f" for (int j = 0; j < {prev_n}; ++j) z += wr[j] * {prev}[j];")
             if need_d:
                 fa, fd = ACT[act]
-                c.append(f"    double y = {fa.format(z='z')}; {y}[r] = y; {t}d{k + 1}[r] = {fd.format(z='z', y='y')}; }}")
+                fin = (lambda r, z, y=y, k=k, fa=fa, fd=fd: f"{{ double y = {fa.format(z=z['z'])}; {y}[{r}] = y;"  # noqa: E731
+                       f" {t}d{k + 1}[{r}] = {fd.format(z=z['z'], y='y')}; }}")
             else:
-                c.append(f"    {y}[r] = z; }}")
+                fin = lambda r, z, y=y: f"{y}[{r}] = {z['z']};"  # noqa: E731
+            c.append(rows_c(m, [("z", lambda r, ob=ob: f"W[{ob} + {r}]",
+                                [(lambda r, ow=ow, pn=prev_n: f"W + {ow} + {r} * {pn}", prev, prev_n)])], fin))
             prev, prev_n = y, m
         if not self.fold:
             os_, om = self.out_off
@@ -137,20 +173,19 @@ class _Layers:
         cell, o = self.cells[l], self.offs[l]
         n, m = cell.hidden, cell.inputs
         G = cell.gates * n
-        if isinstance(inputs, list):
-            terms = "".join(f" + W[{o['WI']} + {m} * r + {j}] * {v}" if j else f" + W[{o['WI']} + {m} * r] * {v}"
-                            for j, v in enumerate(inputs))
-            in_c = ""
+        if isinstance(inputs, list):  # the first layer: its few inputs unrolled into the start of the sum
+            def z0(r):
+                return f"W[{o['BI']} + {r}]" + "".join(f" + W[{o['WI']} + {m} * {r} + {j}] * {v}" if j else
+                                                       f" + W[{o['WI']} + {m} * {r}] * {v}" for j, v in enumerate(inputs))
+            z_loops = []
         else:
-            terms = ""
-            in_c = f" const double* wi = W + {o['WI']} + r * {m}; for (int j = 0; j < {m}; ++j) z += wi[j] * {inputs}[j];"
-        wh = f"const double* wr = W + {o['WH']} + r * {n};"
+            def z0(r):
+                return f"W[{o['BI']} + {r}]"
+            z_loops = [(lambda r: f"W + {o['WI']} + {r} * {m}", inputs, m)]
+        hidden = (lambda r: f"W + {o['WH']} + {r} * {n}", h, n)
         if isinstance(cell, LstmCell):
             out = [f"  double a{sfx}[{G}];",
-                   f"  for (int r = 0; r < {G}; ++r) {{",
-                   f"    {wh} double z = W[{o['BI']} + r]{terms};{in_c}",
-                   f"    for (int j = 0; j < {n}; ++j) z += wr[j] * {h}[j];",
-                   f"    a{sfx}[r] = z;", "  }"]
+                   rows_c(G, [("z", z0, z_loops + [hidden])], lambda r, v: f"a{sfx}[{r}] = {v['z']};")]
             if in_place:
                 out += [f"  for (int k = 0; k < {n}; ++k) {{",
                         f"    const double i = {_sig(f'a{sfx}[k]')}, f = {_sig(f'a{sfx}[{n} + k]')};",
@@ -165,10 +200,8 @@ class _Layers:
                         f" h1{sfx}[k] = go{sfx}[k] * tc{sfx}[k];", "  }"]
             return "\n".join(out)
         out = [f"  double gx{sfx}[{G}], gh{sfx}[{G}];",
-               f"  for (int r = 0; r < {G}; ++r) {{",
-               f"    {wh} double z = W[{o['BI']} + r]{terms};{in_c}",
-               f"    double y = W[{o['BH']} + r]; for (int j = 0; j < {n}; ++j) y += wr[j] * {h}[j];",
-               f"    gx{sfx}[r] = z; gh{sfx}[r] = y;", "  }"]
+               rows_c(G, [("z", z0, z_loops), ("y", lambda r: f"W[{o['BH']} + {r}]", [hidden])],
+                     lambda r, v: f"gx{sfx}[{r}] = {v['z']}; gh{sfx}[{r}] = {v['y']};")]
         upd = (f"    const double rk = {_sig(f'(gx{sfx}[k] + gh{sfx}[k])')}, zk = {_sig(f'(gx{sfx}[{n} + k] + gh{sfx}[{n} + k])')};\n"
                f"    const double nk = tanh(gx{sfx}[{2 * n} + k] + rk * gh{sfx}[{2 * n} + k]);")
         if in_place:

@@ -19,10 +19,10 @@ import numpy as np
 
 from ..models.layers import MultiStepNet
 from .casadi_abi import casadi_abi_source
-from .kernels import ACT, nan_guard
+from .kernels import ACT, nan_guard, rows_c
 from .weights import GET, Packer, declare
 
-CODEGEN = 1  # bump when the C below changes
+CODEGEN = 2  # bump when the C below changes
 
 # AVX2 and baseline clones of the network function, picked at load time by the CPU (GCC on x86-64):
 # ~2.5x on its matrix products; no FMA, so both clones round alike (the same numbers on every CPU)
@@ -62,9 +62,10 @@ class MultiStepKernel:
             m = d.sizes[0]
             fa, fd = ACT[d.activation]
             c.append(f"  double y{k}[{m}], d{k}[{m}];")
-            c.append(f"  for (int r = 0; r < {m}; ++r) {{ const double* wr = W + {ow} + r * {prev_n}; double s = W[{ob} + r];"
-                     f" for (int j = 0; j < {prev_n}; ++j) s += wr[j] * {prev}[j];"
-                     f" double y = {fa.format(z='s')}; y{k}[r] = y; d{k}[r] = {fd.format(z='s', y='y')}; }}")
+            c.append(rows_c(m, [("s", lambda r, ob=ob: f"W[{ob} + {r}]",
+                                [(lambda r, ow=ow, pn=prev_n: f"W + {ow} + {r} * {pn}", prev, prev_n)])],
+                           lambda r, v, k=k, fa=fa, fd=fd: f"{{ double y = {fa.format(z=v['s'])}; y{k}[{r}] = y;"
+                                                           f" d{k}[{r}] = {fd.format(z=v['s'], y='y')}; }}"))
             prev, prev_n = f"y{k}", m
         res = net.residual
         f_last = f"y{L - 1}"
