@@ -2,11 +2,12 @@
 
     .venv/bin/python benchmarks/bench_peers.py [--models DIR] [--horizons 5 12 20 [40 80]]
         [--updates 150] [--quick] [--condensing [--cond-n 1 2 5 10]] [--position] [--json PATH]
-        [--plain-native] [--setup-dompc]
+        [--plain-native] [--block K] [--setup-dompc]
 
 Per model and horizon, the noiseless yaw-rate task (4.5.1) on the built-in Heron, flown by each
 peer in its own closed loop, the loops stepped in lockstep (one update of each peer per round,
-the order rotated every round) so that the load of a shared machine falls on all of them alike:
+the order rotated every round) so that the load of a shared machine falls on all of them alike
+(--block K: K consecutive updates of each peer per turn instead; see "Caches" below):
 - usv-nmpc: the project's controller as shipped (benchmarks/peers/usv_nmpc.py);
 - plain acados: the same OCP as a user of acados_template writes it, as the thesis did
   (benchmarks/peers/plain_acados.py: MX disc_dyn_expr, NONLINEAR_LS, ctypes wrapper, per-stage set);
@@ -33,6 +34,15 @@ usv-nmpc compiles its solvers for this CPU (-march=native, AcadosOptions.native_
 numbers as a portable build); plain acados compiles with its default -O2, as a user of
 acados_template gets it. --plain-native compiles the plain-acados peers for this CPU too, to say how
 much of a ratio is the instruction set.
+
+Caches: update by update, each update of one peer runs right after an update of the other and
+finds the caches it left; plain acados's update touches several MB (CasADi's workspaces, its
+Jacobians and condensing), usv-nmpc's ~1 MB (the stages' Jacobians), so the alternation slows the
+smaller one the most (Seq2Seq, H = 20: usv-nmpc 1.5x slower than flown alone, plain acados 1.03x;
+docs/speed.md). --block 25 keeps each peer's caches warm as when it flies alone (the first update
+of each turn cold, left to the median), and a round still lasts well under a second; the study's
+"x plain acados" columns fly in such turns (experiments/peers/timing.py PEER_TURN). The default
+stays update by update, the measure the speed targets were set on.
 
 --condensing: FULL_CONDENSING_HPIPM against PARTIAL_CONDENSING_HPIPM with several
 qp_solver_cond_N on the plain-acados OCP, and usv-nmpc's own OCP with both QP solvers (its
@@ -70,8 +80,9 @@ def machine() -> dict:
             "python": platform.python_version(), "platform": platform.platform()}
 
 
-def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -> list[dict]:
-    """Fly each peer in its own closed loop, one update each per round; per-peer timing records."""
+def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int, block: int = 1) -> list[dict]:
+    """Fly each peer in its own closed loop, `block` updates of each per turn (1: update by update);
+    per-peer timing records."""
     from peers.loop import timed_update
     from usv_nmpc.experiments.peers.timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
@@ -90,7 +101,7 @@ def run_interleaved(peers: list, reference, n_updates: int, H: int, seed: int) -
             obs[j] = plants[j].step(timed_update(peers[j], rec[j], obs[j].nu, window))
         return step
 
-    interleave([update(j) for j in range(len(peers))], n_updates)  # order rotated, no GC pauses inside
+    interleave([update(j) for j in range(len(peers))], n_updates, block)  # order rotated, no GC pauses inside
     return rec
 
 
@@ -257,6 +268,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cond-n", type=int, nargs="+", default=[1, 2, 5, 10], help="qp_solver_cond_N values "
                     "for --condensing (plus N; those <= N)")
     ap.add_argument("--tol", type=float, default=1e-6, help="first-thrust agreement [N] (default 1e-6)")
+    ap.add_argument("--block", type=int, default=1, help="updates of one peer per turn (default 1: update by "
+                    "update, each update finds the caches the other peer's update left; e.g. 25: each peer's "
+                    "caches warm, as when it flies alone)")
     ap.add_argument("--seed", type=int, default=0, help="plant seed (noiseless run: initial conditions only)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     ap.add_argument("--plain-native", action="store_true", help="compile the plain-acados peers for this CPU "
@@ -276,6 +290,8 @@ def main(argv=None) -> int:
     n_updates = 30 if args.quick and args.updates == 150 else args.updates
     if n_updates < 3:
         ap.error(f"--updates must be >= 3, got {n_updates}")
+    if args.block < 1 or args.block > n_updates:
+        ap.error(f"--block must be 1 .. --updates ({n_updates}), got {args.block}")
     if any(h < 1 for h in horizons):
         ap.error(f"--horizons must be positive integers, got {horizons}")
 
@@ -285,7 +301,8 @@ def main(argv=None) -> int:
 
     mach = machine()
     print(f"machine: {mach['cpu']}, {mach['cores']} cores, load average {mach['load_average']} (start)")
-    print("ratios, not absolute ms, are the claim: all peers run in this process, interleaved update by update")
+    print("ratios, not absolute ms, are the claim: all peers run in this process, interleaved "
+          + ("update by update" if args.block == 1 else f"in turns of {args.block} updates each"))
     reference = yaw_task(n_updates * TS)
     results, notes, worst, worst_plan, fails = [], [], 0.0, 0.0, 0
     for H in horizons:
@@ -301,13 +318,13 @@ def main(argv=None) -> int:
                 mission, peers = position.make_peers(model, H, TS, plain_flags(args))
                 checks = position.same_ocp_check(peers, mission, H, TS, args.seed)
                 t0 = time.perf_counter()
-                rec = position.run_interleaved(peers, mission, n_updates, H, TS, args.seed)
+                rec = position.run_interleaved(peers, mission, n_updates, H, TS, args.seed, args.block)
             else:
                 peers, pnotes = make_peers(name, model, H, args, args.condensing)
                 notes += pnotes
                 checks = same_ocp_check(peers, model, H, reference, args.seed)
                 t0 = time.perf_counter()
-                rec = run_interleaved(peers, reference, n_updates, H, args.seed)
+                rec = run_interleaved(peers, reference, n_updates, H, args.seed, args.block)
             rows = []
             for p, r, chk in zip(peers, rec, checks):
                 row = summarize(r)
@@ -329,7 +346,8 @@ def main(argv=None) -> int:
     mach["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     print_tables(results, args.condensing)
     print(f"\nmachine: {mach['cpu']}, {mach['cores']} cores, load average {mach['load_average']} at start, "
-          f"{mach['load_average_end']} at end; {n_updates} updates per peer (first left out)")
+          f"{mach['load_average_end']} at end; {n_updates} updates per peer (first left out), "
+          f"{'update by update' if args.block == 1 else f'turns of {args.block} updates'}")
     for n in notes:
         print("note:", n)
     ok = worst <= args.tol
@@ -341,6 +359,7 @@ def main(argv=None) -> int:
     if args.json:
         atomic_write(args.json, json.dumps({"machine": mach, "updates": n_updates, "tolerance": args.tol,
                                             "condensing": args.condensing, "position": args.position,
+                                            "block": args.block,
                                             "statistics": "wall: perf_counter "
                                             "median/mean/p90; cpu: thread_time median/mean; first update left out",
                                             "max_first_thrust_diff": worst,

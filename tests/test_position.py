@@ -447,3 +447,24 @@ def test_position_table_times_plain_acados_on_the_same_ocp(fossen, controller):
     ratio = peer["plain_acados"]["cpu_median_ms"] / peer["usv_nmpc"]["cpu_median_ms"]
     assert peer["ratio_cpu_median"] == pytest.approx(ratio)
     assert "recursive models only" in position_vs_plain(random_msmlp(20), controller, star_mission())["skipped"]
+    assert peer["turn"] == 8  # fewer updates than a turn: one turn each
+
+
+def test_peers_fly_in_turns_each_loop_in_its_own_order():
+    """The timing race's turns: `block` consecutive updates of one loop, the loops' order rotated every
+    round, each loop's own updates 0 .. n-1 in order (the same closed loops whatever the turn)."""
+    from usv_nmpc.experiments.peers.timing import interleave
+
+    def calls(n, block, loops=2):
+        seen = []
+        interleave([lambda k, j=j: seen.append((j, k)) for j in range(loops)], n, block)
+        return seen
+
+    assert calls(3, 1) == [(0, 0), (1, 0), (1, 1), (0, 1), (0, 2), (1, 2)]  # update by update
+    assert calls(7, 3) == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (1, 3), (1, 4), (1, 5),
+                           (0, 3), (0, 4), (0, 5), (0, 6), (1, 6)]
+    for n, block in ((150, 25), (30, 25), (10, 40)):
+        seen = calls(n, block, loops=3)
+        assert all([k for j, k in seen if j == i] == list(range(n)) for i in range(3))
+    with pytest.raises(ValueError, match="block"):
+        interleave([lambda k: None], 5, 0)

@@ -77,8 +77,9 @@ def same_ocp_check(peers, mission, H: int, Ts: float, seed: int) -> list[dict]:
     return out
 
 
-def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int) -> list[dict]:
-    """Each peer flies the star map in its own closed loop, one update each per round (order rotated)."""
+def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int, block: int = 1) -> list[dict]:
+    """Each peer flies the star map in its own closed loop, `block` updates of each per turn (order
+    rotated every round)."""
     from peers.loop import timed_update
     from usv_nmpc.experiments.peers.timing import interleave
     from usv_nmpc.plant.heron import HeronPlant
@@ -98,5 +99,5 @@ def run_interleaved(peers, mission, n_updates: int, H: int, Ts: float, seed: int
             obs[j] = plants[j].step(timed_update(peers[j], rec[j], obs[j].nu, eta, ref))
         return step
 
-    interleave([update(j) for j in range(len(peers))], n_updates)
+    interleave([update(j) for j in range(len(peers))], n_updates, block)
     return rec

@@ -3,8 +3,11 @@ of Tables 4.6 and 4.10.
 
 Per model and horizon, after the study's own run: our controller and the same OCP written in plain
 acados (experiments/plain_acados*.py) each fly the task in their own closed loop on the built-in
-Heron, noiseless, one update of each per round with the order swapped every round, so the load of a
-shared machine falls on both alike. Per update: wall clock (time.perf_counter) and the calling
+Heron, noiseless, in turns of PEER_TURN updates each with the order swapped every round, so the load
+of a shared machine falls on both alike. (Update by update, each update would find the caches the
+other's update left: plain acados's update touches several MB, ours ~1 MB, so that alternation slowed
+ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in turns each update finds
+its own controller's data in the caches, as on a boat.) Per update: wall clock (time.perf_counter) and the calling
 thread's CPU time (time.thread_time, which leaves out preemptions); the first update (cold start)
 is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
 Same problem check: from a reset, both make the loop's first update, and again with the reference
@@ -23,6 +26,7 @@ from ...config import TS
 FIRST_THRUST_TOL = 1e-6  # [N] the same OCP gives the same first thrust
 PEER_UPDATES = 150  # per controller: a bounded extra cost per study
 QUICK_PEER_UPDATES = 30
+PEER_TURN = 25  # updates of one controller per turn: its caches warm (the turn's first update cold, left to the median)
 
 
 def peer_setting(ctx) -> dict:
@@ -47,14 +51,22 @@ def summarize(wall: list, cpu: list, skip: int = 1) -> dict:
             "cpu_mean_ms": float(c.mean()), "n": int(w.size)}
 
 
-def interleave(updates: list, n_updates: int) -> None:
-    """Call each loop's update(k) once per round, the order rotated every round, no GC pauses inside."""
+def interleave(updates: list, n_updates: int, block: int = 1) -> None:
+    """Call each loop's update(k), k = 0 .. n_updates - 1, `block` consecutive updates of one loop per
+    turn, the loops' order rotated every round; no GC pauses inside. Each loop's own updates run in
+    order whatever the block (the same closed loops). block = 1: the loops alternate update by update,
+    so every update of one follows the other's and finds its caches evicted by it; a larger block
+    keeps a loop's caches warm as when it flies alone, while the machine's load still falls on both
+    within a round."""
+    if block < 1:
+        raise ValueError(f"block must be >= 1 update, got {block}")
     gc.collect()
     gc.disable()
     try:
-        for k in range(n_updates):
-            for j in np.roll(np.arange(len(updates)), -k):
-                updates[j](k)
+        for r, k0 in enumerate(range(0, n_updates, block)):
+            for j in np.roll(np.arange(len(updates)), -r):
+                for k in range(k0, min(k0 + block, n_updates)):
+                    updates[j](k)
     finally:
         gc.enable()
 
@@ -88,7 +100,7 @@ def _result(recs: list, first_thrust_diff: float, fails: list, n: int, build_s: 
             "ratio_wall_median": plain["median_ms"] / ours["median_ms"],
             "first_thrust_diff": float(first_thrust_diff),
             "first_thrust_ok": bool(first_thrust_diff <= FIRST_THRUST_TOL),
-            "tolerance": FIRST_THRUST_TOL, "updates": int(n),
+            "tolerance": FIRST_THRUST_TOL, "updates": int(n), "turn": int(min(PEER_TURN, n)),
             "qp_failures": {"usv_nmpc": int(fails[0]), "plain_acados": int(fails[1])},
             "plain_build_or_load_s": float(build_s)}
 
@@ -110,7 +122,7 @@ def _race(controller, plain, make_plant, loop_args, n_updates: int, diff: float)
         recs.append(rec)
         updates.append(update)
     f0 = sum(controller.failures.values())
-    interleave(updates, n_updates)
+    interleave(updates, n_updates, min(PEER_TURN, n_updates))
     fails = [sum(controller.failures.values()) - f0, plain.failures]
     return _result(recs, diff, fails, n_updates, plain.build_seconds)
 
@@ -219,10 +231,11 @@ def ratio_note(peers: list[dict]) -> str:
     if not ran:
         return ""
     worst = max(p["first_thrust_diff"] for p in ran)
-    n = ran[0]["updates"]
+    n, turn = ran[0]["updates"], ran[0].get("turn", 1)  # results before turns: update by update
     bad = sum(not p["first_thrust_ok"] for p in ran)
+    how = "update by update" if turn == 1 else f"in turns of {turn} updates"
     s = (f'"× plain acados": plain acados\'s thread-CPU median per update / ours, both flown in this process '
-         f"interleaved update by update ({n} updates each, noiseless, built-in Heron; > 1: ours is faster). "
+         f"{how} ({n} updates each, noiseless, built-in Heron; > 1: ours is faster). "
          f"First thrust vs plain acados: max |difference| {worst:.1e} N")
     s += (f"; {bad} row(s) marked (!) differ by more than {FIRST_THRUST_TOL:g} N: not the same OCP there."
           if bad else f" (tolerance {FIRST_THRUST_TOL:g} N: the same OCP).")
