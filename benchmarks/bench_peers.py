@@ -36,9 +36,9 @@ acados_template gets it. --plain-native compiles the plain-acados peers for this
 much of a ratio is the instruction set.
 
 Caches: update by update, each update of one peer runs right after an update of the other and
-finds the caches it left; plain acados's update touches several MB (CasADi's workspaces, its
-Jacobians and condensing), usv-nmpc's ~1 MB (the stages' Jacobians), so the alternation slows the
-smaller one the most (Seq2Seq, H = 20: usv-nmpc 1.5x slower than flown alone, plain acados 1.03x;
+finds the caches it left; plain acados's update touches more memory (CasADi's workspaces, its
+Jacobians, HPIPM's condensing of every state) than usv-nmpc's ~1 MB (the stages' Jacobians), and the
+alternation slows the faster one the most (Seq2Seq, H = 20: usv-nmpc 1.5x slower than flown alone, plain acados 1.03x;
 docs/speed.md). --block 25 keeps each peer's caches warm as when it flies alone (the first update
 of each turn cold, left to the median), and a round still lasts well under a second; the study's
 "x plain acados" columns fly in such turns (experiments/peers/timing.py PEER_TURN). The default

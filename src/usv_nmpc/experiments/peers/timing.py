@@ -5,8 +5,8 @@ Per model and horizon, after the study's own run: our controller and the same OC
 acados (experiments/plain_acados*.py) each fly the task in their own closed loop on the built-in
 Heron, noiseless, in turns of PEER_TURN updates each with the order swapped every round, so the load
 of a shared machine falls on both alike. (Update by update, each update would find the caches the
-other's update left: plain acados's update touches several MB, ours ~1 MB, so that alternation slowed
-ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in turns each update finds
+other's update left: plain acados's update touches more memory than ours (~1 MB), and that alternation
+slowed ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in turns each update finds
 its own controller's data in the caches, as on a boat.) Per update: wall clock (time.perf_counter) and the calling
 thread's CPU time (time.thread_time, which leaves out preemptions); the first update (cold start)
 is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
