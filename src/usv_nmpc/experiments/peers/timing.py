@@ -5,11 +5,11 @@ Per model and horizon, after the study's own run: our controller and the same OC
 acados (experiments/plain_acados*.py) each fly the task in their own closed loop on the built-in
 Heron, noiseless, in turns of PEER_TURN updates each with the order swapped every round, so the load
 of a shared machine falls on both alike. (Update by update, each update would find the caches the
-other's update left: plain acados's update touches more memory than ours (~1 MB), and that alternation
-slowed ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in turns each update finds
-its own controller's data in the caches, as on a boat.) Per update: wall clock (time.perf_counter) and the calling
-thread's CPU time (time.thread_time, which leaves out preemptions); the first update (cold start)
-is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
+other's update left: plain acados's update touches more memory than ours (~1 MB), and that
+alternation slowed ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in
+turns each update finds its own controller's data in the caches, as on a boat.) Per update: wall
+clock (time.perf_counter) and the calling thread's CPU time (time.thread_time, which leaves out
+preemptions); the first update (cold start) is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
 Same problem check: from a reset, both make the loop's first update, and again with the reference
 scaled by 0.05 (an interior solution: the task's first plan sits mostly on the thrust bounds); the
 first thrusts must agree to FIRST_THRUST_TOL, else the row is marked.
