@@ -37,9 +37,9 @@ much of a ratio is the instruction set.
 
 Caches: update by update, each update of one peer runs right after an update of the other and
 finds the caches it left; plain acados's update touches more memory (CasADi's workspaces, its
-Jacobians, HPIPM's condensing of every state) than usv-nmpc's ~1 MB (the stages' Jacobians), and the
-alternation slows the faster one the most (Seq2Seq, H = 20: usv-nmpc 1.5x slower than flown alone, plain acados 1.03x;
-docs/speed.md). --block 25 keeps each peer's caches warm as when it flies alone (the first update
+Jacobians, HPIPM's condensing of every state) than usv-nmpc's ~1 MB (the stages' Jacobians), and
+the alternation slows the faster one the most (Seq2Seq, H = 20: usv-nmpc 1.5x slower than flown
+alone, plain acados 1.03x; docs/speed.md). --block 25 keeps each peer's caches warm as when it flies alone (the first update
 of each turn cold, left to the median), and a round still lasts well under a second; the study's
 "x plain acados" columns fly in such turns (experiments/peers/timing.py PEER_TURN). The default
 stays update by update, the measure the speed targets were set on.
@@ -125,7 +125,7 @@ def summarize(r: dict) -> dict:
 def plain_flags(args) -> dict:
     """The plain-acados peers' compile flags: acados's default (-O2), or with --plain-native this CPU's
     instruction set too, as usv-nmpc compiles its own solvers (AcadosOptions.native_cpu)."""
-    return {"compile_flags": "-O2 -march=native"} if getattr(args, "plain_native", False) else {}
+    return {"compile_flags": "-O2 -march=native"} if args.plain_native else {}
 
 
 def make_peers(name: str, model, H: int, args, condensing: bool) -> tuple[list, list[str]]:

@@ -74,6 +74,21 @@ def rows_c(R: int, chains: list, finish, B: int | None = None) -> str:
     return "\n".join(c)
 
 
+
+def dense_c(m: int, ow: int, ob: int, x: str, n_in: int, y: str, act: str = "identity", d: str | None = None,
+            name: str = "z") -> str:
+    """C of a Dense layer's m rows (W row-major at ow in the block, b at ob) on the vector x (n_in),
+    by `rows_c`: y[r] = act(W x + b)[r] and, with d, d[r] = act' there; without d, y is the sum itself."""
+    if d is None:
+        def fin(r, v):
+            return f"{y}[{r}] = {v[name]};"
+    else:
+        fa, fd = ACT[act]
+
+        def fin(r, v):
+            return f"{{ double y = {fa.format(z=v[name])}; {y}[{r}] = y; {d}[{r}] = {fd.format(z=v[name], y='y')}; }}"
+    return rows_c(m, [(name, lambda r: f"W[{ob} + {r}]", [(lambda r: f"W + {ow} + {r} * {n_in}", x, n_in)])], fin)
+
 class _Head:
     """A Dense head on a hidden vector: forward C and the backward chain G = d out / d in (3 x n)."""
 
@@ -98,14 +113,7 @@ class _Head:
             y = out if last and self.fold else f"{t}y{k + 1}"
             need_d = not last or not self.fold
             c.append(f"  double {y}[{m}];" + (f" double {t}d{k + 1}[{m}];" if need_d else ""))
-            if need_d:
-                fa, fd = ACT[act]
-                fin = (lambda r, z, y=y, k=k, fa=fa, fd=fd: f"{{ double y = {fa.format(z=z['z'])}; {y}[{r}] = y;"  # noqa: E731
-                       f" {t}d{k + 1}[{r}] = {fd.format(z=z['z'], y='y')}; }}")
-            else:
-                fin = lambda r, z, y=y: f"{y}[{r}] = {z['z']};"  # noqa: E731
-            c.append(rows_c(m, [("z", lambda r, ob=ob: f"W[{ob} + {r}]",
-                                [(lambda r, ow=ow, pn=prev_n: f"W + {ow} + {r} * {pn}", prev, prev_n)])], fin))
+            c.append(dense_c(m, ow, ob, prev, prev_n, y, act, f"{t}d{k + 1}" if need_d else None))
             prev, prev_n = y, m
         if not self.fold:
             os_, om = self.out_off

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..models.layers import MultiStepNet
 from .casadi_abi import casadi_abi_source
-from .kernels import ACT, nan_guard, rows_c
+from .kernels import dense_c, nan_guard
 from .weights import GET, Packer, declare
 
 CODEGEN = 2  # bump when the C below changes
@@ -60,12 +60,8 @@ class MultiStepKernel:
         prev, prev_n = "z", n_in
         for k, (d, (ow, ob)) in enumerate(zip(net.layers, self.o_layers)):
             m = d.sizes[0]
-            fa, fd = ACT[d.activation]
             c.append(f"  double y{k}[{m}], d{k}[{m}];")
-            c.append(rows_c(m, [("s", lambda r, ob=ob: f"W[{ob} + {r}]",
-                                [(lambda r, ow=ow, pn=prev_n: f"W + {ow} + {r} * {pn}", prev, prev_n)])],
-                           lambda r, v, k=k, fa=fa, fd=fd: f"{{ double y = {fa.format(z=v['s'])}; y{k}[{r}] = y;"
-                                                           f" d{k}[{r}] = {fd.format(z=v['s'], y='y')}; }}"))
+            c.append(dense_c(m, ow, ob, prev, prev_n, f"y{k}", d.activation, f"d{k}", name="s"))
             prev, prev_n = f"y{k}", m
         res = net.residual
         f_last = f"y{L - 1}"

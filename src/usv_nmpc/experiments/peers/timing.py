@@ -9,7 +9,8 @@ other's update left: plain acados's update touches more memory than ours (~1 MB)
 alternation slowed ours 1.5x and plain acados's 1.03x against each flown alone, docs/speed.md; in
 turns each update finds its own controller's data in the caches, as on a boat.) Per update: wall
 clock (time.perf_counter) and the calling thread's CPU time (time.thread_time, which leaves out
-preemptions); the first update (cold start) is left out. The ratio is plain acados / ours on the thread-CPU median (> 1: ours is faster).
+preemptions); the first update (cold start) is left out. The ratio is plain acados / ours on the
+thread-CPU median (> 1: ours is faster).
 Same problem check: from a reset, both make the loop's first update, and again with the reference
 scaled by 0.05 (an interior solution: the task's first plan sits mostly on the thrust bounds); the
 first thrusts must agree to FIRST_THRUST_TOL, else the row is marked.
