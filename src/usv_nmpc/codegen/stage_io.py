@@ -232,7 +232,7 @@ class StageIO:
         self.slot = int(slot)  # this solver's weight block in its library (the update's x0 map reads it)
         self._plan = np.empty(1 + horizon * nu)
         self._states = np.empty(1 + (horizon + 1) * nx)
-        self._ubuf: dict[int, np.ndarray] = {}
+        self._ubuf: dict[tuple, tuple] = {}  # the update's buffer and views, per shapes of its parts
 
     def _call(self, buf: np.ndarray, what: str) -> None:
         self.solver.custom_update(buf)  # C writes into buf: it must stay float64 and contiguous
@@ -275,22 +275,34 @@ class StageIO:
         """The update in one C call: x0 = [x0_part; the compiled x0 map of (nu_hist, tau_hist)] (or
         x0_part = x0 with no map), references ref (H+1, ny_x), with `warm` the last solution shifted
         (states, and inputs clipped to the box) and x_0 = x0, the RTI step; (status, plan (H, nu)
-        clipped to the box)."""
-        x0_part, ref = np.ravel(x0_part), np.ravel(ref)
-        hist = () if nu_hist is None else (np.ravel(nu_hist), np.ravel(tau_hist))
-        n = 3 + x0_part.size + sum(h.size for h in hist) + ref.size
-        buf = self._ubuf.get(n)
-        if buf is None:
-            buf = self._ubuf[n] = np.empty(n)
+        clipped to the box). The parts are float arrays (the controller's own)."""
+        if nu_hist is None:
+            parts, shapes = (x0_part, ref), (x0_part.shape, ref.shape)
+        else:
+            parts = (x0_part, nu_hist, tau_hist, ref)
+            shapes = (x0_part.shape, nu_hist.shape, tau_hist.shape, ref.shape)
+        lay = self._ubuf.get(shapes)
+        if lay is None:  # the buffer and its views for these shapes, made once
+            lay = self._ubuf[shapes] = self._layout(shapes)
+        buf, views, plan = lay
         buf[0] = _OP_UPDATE
         buf[1] = (SHIFT | SET_X0_GUESS | U_SHIFT) if warm else 0
         buf[2] = self.slot
-        i = 3
-        for part in (x0_part, *hist, ref):
-            buf[i:i + part.size] = part
-            i += part.size
+        for v, a in zip(views, parts):
+            v[...] = a
         self._call(buf, "update")
-        return int(buf[1]), buf[2:2 + self.H * self.nu].reshape(self.H, self.nu).copy()
+        return int(buf[1]), plan.copy()
+
+    def _layout(self, shapes: tuple) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """The update's buffer for parts of these shapes: (buffer, a view of it shaped like each part,
+        the (H, nu) view the plan comes back in)."""
+        sizes = [int(np.prod(s, dtype=int)) for s in shapes]
+        buf = np.empty(3 + sum(sizes))
+        views, i = [], 3
+        for s, n in zip(shapes, sizes):
+            views.append(buf[i:i + n].reshape(s))
+            i += n
+        return buf, views, buf[2:2 + self.H * self.nu].reshape(self.H, self.nu)
 
     def runs_our_rti_step(self) -> bool:
         """Whether the solver's SQP_RTI step is one of ours (put in place at its creation)."""

@@ -142,7 +142,8 @@ class RtiController:
         if ref.shape != (self.horizon + 1, self.ref_width):
             raise ValueError(f"reference window must be (H+1, {self.ref_width}) = ({self.horizon + 1}, "
                              f"{self.ref_width}), got {ref.shape}")
-        if not math.isfinite(nu.sum()):
+        a, b, c = nu.tolist()
+        if not math.isfinite(a + b + c):
             # no usable measurement: keep the plan, never feed NaN to the solver
             self.failures["bad_measurement"] += 1
             plan = self._fallback()
@@ -154,11 +155,12 @@ class RtiController:
             self.statuses.append(-1)
             self._push(plan[0])
             return plan[0].copy()
-        if self._nu_hist is None:  # start: pad with the first measurement (and zero thrust)
+        hist = self._nu_hist
+        if hist is None:  # start: pad with the first measurement (and zero thrust)
             self._nu_hist = np.tile(nu, (self.n_vel, 1))
         else:
-            self._nu_hist[:-1] = self._nu_hist[1:]
-            self._nu_hist[-1] = nu
+            hist[:-1] = hist[1:]
+            hist[-1] = nu
         t1 = time.perf_counter()
         done = self._one_call(ref)
         if done is None:
@@ -171,21 +173,22 @@ class RtiController:
             status, plan = done  # clipped to the box in C
         t2 = time.perf_counter()
         self.statuses.append(status)
-        self._solved = status in self._ok_status and math.isfinite(plan.sum())  # a NaN or inf anywhere
-        if not self._solved:
+        solved = self._solved = status in self._ok_status and math.isfinite(plan.sum())  # a NaN or inf anywhere
+        if not solved:
             self.failures["qp_status" if status not in self._ok_status else "non_finite"] += 1
             plan = self._fallback()
             self.ocp.reset()  # drop a possibly corrupted iterate; the next warm start is the fallback plan
             self.ocp.forget_states()
-        if done is None or not self._solved:  # QP bounds hold up to solver tolerance; the plant checks them exactly
+        if done is None or not solved:  # QP bounds hold up to solver tolerance; the plant checks them exactly
             lo, hi = self._box
             plan = np.minimum(np.maximum(plan, lo), hi)
         self._plan = plan
         tau = plan[0].copy()
         self._push(tau)
-        self.timing.prep.append(t1 - t0)
-        self.timing.solve.append(t2 - t1)
-        self.timing.cpu.append(time.thread_time() - c0)
+        timing = self.timing
+        timing.prep.append(t1 - t0)
+        timing.solve.append(t2 - t1)
+        timing.cpu.append(time.thread_time() - c0)
         return tau
 
     @property
