@@ -5,6 +5,7 @@ PY      ?= python3.11
 VENV    := .venv
 BIN     := $(VENV)/bin
 OUT     ?= results
+TEST_WORKERS ?= 2  # pytest processes (`make test TEST_WORKERS=0`: one, in this process)
 ARGS    ?=
 
 .PHONY: run quick test bench figures clean
@@ -26,7 +27,7 @@ quick: $(VENV)
 	$(BIN)/usv-nmpc reproduce --out $(OUT)-quick --quick $(ARGS)
 
 test: $(VENV)
-	$(BIN)/python -m pytest -q --durations=20 $(ARGS)
+	$(BIN)/python -m pytest -q --durations=20 -n $(TEST_WORKERS) $(ARGS)
 
 bench: $(VENV)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

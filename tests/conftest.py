@@ -7,6 +7,34 @@ from pathlib import Path
 import pytest
 
 
+# `make test` runs the suite on two processes (pytest-xdist). Each file's tests stay in one process,
+# so a module's shared solvers and trainings are made once; the files that share the session's quick
+# study run in one process (it is made once), and so do the files that start a Ray (one local Ray at
+# a time on this machine). (xdist's own `loadgroup` marks do nothing under pytest 9: it renames node
+# ids, which pytest 9 no longer reads.)
+SHARED_PROCESS = {
+    "test_budget.py": "quick-study", "test_golden.py": "quick-study", "test_reproduce.py": "quick-study",
+    "test_engine.py": "ray", "test_engine_study.py": "ray", "test_loopback.py": "ray",
+}
+
+
+def shared_process(nodeid: str) -> str:
+    """The unit of work a test goes in: its file, or the group its file shares a process with."""
+    name = nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+    return SHARED_PROCESS.get(name, name)
+
+
+@pytest.hookimpl(optionalhook=True)  # an xdist hook: defined only when the suite runs on several processes
+def pytest_xdist_make_scheduler(config, log):
+    from xdist.scheduler import LoadScopeScheduling
+
+    class ByFileAndGroup(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return shared_process(nodeid)
+
+    return ByFileAndGroup(config, log)
+
+
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A Ray of this machine on loopback only, with 2 CPUs, for the module's tests (skipped without Ray)."""
