@@ -109,7 +109,7 @@ def main() -> None:
     args_ = (n_tr, n_va, cfg.batch_size, cfg.history, H, cfg.width, cfg.head_hidden)
     shapes, merged = floor_shapes(*args_), floor_shapes(*args_, merged=True)
     flop = sum(2 * m * k * n for m, k, n in shapes)
-    flop_m = sum(2 * m * k * n for m, k, n in merged)
+    assert sum(2 * m * k * n for m, k, n in merged) == flop  # merging keeps the arithmetic
     peak_shape = [(1024, 1024, 1024)]
     print(machine())
     print(f"Seq2Seq LSTM 1 x {cfg.width}, head {cfg.head_hidden}, H = {H}, batch {cfg.batch_size}: "
@@ -126,10 +126,10 @@ def main() -> None:
                 peaks.append(2 * 1024 ** 3 / _products(peak_shape, 5))
         print(f"  round {r + 1}: epoch {epochs[-1]:.3f} s, GEMM floor {floors[-1]:.3f} s "
               f"({flop / floors[-1] / 1e9:.1f} GFLOP/s), merged {floors_m[-1]:.3f} s "
-              f"({flop_m / floors_m[-1] / 1e9:.1f} GFLOP/s); 1024^3 product {peaks[-1] / 1e9:.1f} GFLOP/s")
+              f"({flop / floors_m[-1] / 1e9:.1f} GFLOP/s); 1024^3 product {peaks[-1] / 1e9:.1f} GFLOP/s")
     e, f, fm = statistics.median(epochs), statistics.median(floors), statistics.median(floors_m)
     print(f"median: epoch {e:.3f} s; GEMM floor {f:.3f} s ({flop / f / 1e9:.1f} GFLOP/s), epoch / floor = {e / f:.2f}; "
-          f"merged {fm:.3f} s ({flop_m / fm / 1e9:.1f} GFLOP/s), epoch / floor = {e / fm:.2f}; "
+          f"merged {fm:.3f} s ({flop / fm / 1e9:.1f} GFLOP/s), epoch / floor = {e / fm:.2f}; "
           f"1024^3 product {statistics.median(peaks) / 1e9:.1f} GFLOP/s "
           f"(epoch / floor: the most a faster LSTM kernel could gain, keeping these products)")
     print(machine())

@@ -189,7 +189,6 @@ def test_generated_recursive_step_jacobian_and_x0_are_the_models(cell, layers, t
         np.testing.assert_allclose(x0, m.initial_state(nh, th), rtol=0, atol=1e-12)
 
 
-
 @pytest.mark.parametrize("cell,layers", [("gru", 2), ("lstm", 2)])
 def test_row_blocked_products_give_the_one_row_at_a_time_numbers_bit_for_bit(cell, layers, tmp_path, monkeypatch):
     """The step's and the x0 map's matrix-vector sums computed several rows at a time (codegen/kernels.py

@@ -74,7 +74,6 @@ def rows_c(R: int, chains: list, finish, B: int | None = None) -> str:
     return "\n".join(c)
 
 
-
 def dense_c(m: int, ow: int, ob: int, x: str, n_in: int, y: str, act: str = "identity", d: str | None = None,
             name: str = "z") -> str:
     """C of a Dense layer's m rows (W row-major at ow in the block, b at ob) on the vector x (n_in),
@@ -88,6 +87,7 @@ def dense_c(m: int, ow: int, ob: int, x: str, n_in: int, y: str, act: str = "ide
         def fin(r, v):
             return f"{{ double y = {fa.format(z=v[name])}; {y}[{r}] = y; {d}[{r}] = {fd.format(z=v[name], y='y')}; }}"
     return rows_c(m, [(name, lambda r: f"W[{ob} + {r}]", [(lambda r: f"W + {ow} + {r} * {n_in}", x, n_in)])], fin)
+
 
 class _Head:
     """A Dense head on a hidden vector: forward C and the backward chain G = d out / d in (3 x n)."""
